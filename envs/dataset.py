@@ -1,0 +1,211 @@
+"""The demonstration dataset format: written by experiments.gen_data, read by training.
+
+A dataset is a directory:
+
+  DIR/meta.json          DatasetMeta (format_version, suite, tasks, episodes, expert_success_rate, ...)
+  DIR/shard-00000.npz    one shard per generated batch (usually one task), uncompressed arrays:
+      images    uint8   (E, T, C, R, R, 3)  camera frames before each action (C = len(meta.cameras))
+      proprio   float32 (E, T, P)           proprioception before each action (P = meta.proprio_dim)
+      actions   float32 (E, T, A)           the expert's action at each step (A = meta.action_dim)
+      states    float32 (E, T, S)           simulator state (qpos) before each action, for replay
+      length    int32   (E,)                valid steps; steps >= length are padding (last frame repeated)
+      task_id   int32   (E,)                index into meta.tasks
+      success   bool    (E,)                whether the expert succeeded
+
+Episodes are padded to the task suite's step limit T so windows are gathered with one fancy index,
+with no Python loop per sample. Every file is written to a temporary name and renamed, so an
+interrupted gen_data leaves only whole shards and resumes from the first missing one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import zipfile
+from typing import Any
+
+import numpy as np
+
+FORMAT_VERSION = 1
+ARRAY_SPECS = {  # name -> (dtype, number of dimensions)
+    "images": (np.uint8, 6),
+    "proprio": (np.float32, 3),
+    "actions": (np.float32, 3),
+    "states": (np.float32, 3),
+    "length": (np.int32, 1),
+    "task_id": (np.int32, 1),
+    "success": (np.bool_, 1),
+}
+
+
+class DatasetError(ValueError):
+  """A dataset directory is missing, incomplete or inconsistent; the message names the file."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetMeta:
+  """Contents of meta.json."""
+  suite: str
+  tasks: tuple[dict[str, str], ...]  # ({"name": ..., "instruction": ...}, ...)
+  episodes: int
+  expert_success_rate: float
+  action_dim: int
+  proprio_dim: int
+  control_hz: float
+  image_size: int
+  cameras: tuple[str, ...]
+  max_steps: int
+  shards: int
+  dynamic: bool = False
+  seed: int = 0
+  format_version: int = FORMAT_VERSION
+  extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+  def to_json(self) -> dict[str, Any]:
+    d = dataclasses.asdict(self)
+    d["tasks"] = [dict(t) for t in self.tasks]
+    d["cameras"] = list(self.cameras)
+    return d
+
+  @classmethod
+  def from_json(cls, d: dict[str, Any], path: str = "meta.json") -> "DatasetMeta":
+    names = {f.name for f in dataclasses.fields(cls)}
+    required = {f.name for f in dataclasses.fields(cls)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+    missing = sorted(required - set(d))
+    if missing:
+      raise DatasetError(f"{path}: missing field(s) {missing}")
+    version = d.get("format_version", FORMAT_VERSION)
+    if version != FORMAT_VERSION:
+      raise DatasetError(f"{path}: format_version {version}, this sjax reads {FORMAT_VERSION}")
+    d = {k: v for k, v in d.items() if k in names}
+    d["tasks"] = tuple(dict(t) for t in d["tasks"])
+    d["cameras"] = tuple(d["cameras"])
+    return cls(**d)
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+  """A loaded dataset: meta plus the shards' arrays concatenated along episodes (shapes above)."""
+  meta: DatasetMeta
+  images: np.ndarray
+  proprio: np.ndarray
+  actions: np.ndarray
+  states: np.ndarray
+  length: np.ndarray
+  task_id: np.ndarray
+  success: np.ndarray
+
+  @property
+  def num_episodes(self) -> int:
+    return int(self.length.shape[0])
+
+
+def _atomic_write(path: str, write_fn) -> None:
+  """Calls write_fn(file) on a temp file next to path, fsyncs, then renames it onto path."""
+  directory = os.path.dirname(os.path.abspath(path))
+  os.makedirs(directory, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.basename(path))
+  try:
+    with os.fdopen(fd, "wb") as f:
+      write_fn(f)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.remove(tmp)
+    raise
+
+
+def write_json(path: str, obj: Any) -> None:
+  """Writes obj as indented JSON, atomically."""
+  _atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, sort_keys=True).encode()))
+
+
+def shard_path(directory: str, index: int) -> str:
+  return os.path.join(directory, f"shard-{index:05d}.npz")
+
+
+def validate_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
+  """Checks names, dtypes, ranks and that all arrays agree on (E, T)."""
+  missing = sorted(set(ARRAY_SPECS) - set(arrays))
+  if missing:
+    raise DatasetError(f"{where}: missing array(s) {missing}")
+  for name, (dtype, ndim) in ARRAY_SPECS.items():
+    a = arrays[name]
+    if a.dtype != dtype or a.ndim != ndim:
+      raise DatasetError(f"{where}: array '{name}' is {a.dtype}{list(a.shape)}, "
+                         f"expected {np.dtype(dtype).name} with {ndim} dims")
+  e, t = arrays["actions"].shape[:2]
+  for name in ("images", "proprio", "states"):
+    if arrays[name].shape[:2] != (e, t):
+      raise DatasetError(f"{where}: '{name}' leading shape {arrays[name].shape[:2]} != actions' {(e, t)}")
+  for name in ("length", "task_id", "success"):
+    if arrays[name].shape != (e,):
+      raise DatasetError(f"{where}: '{name}' shape {arrays[name].shape} != ({e},)")
+  if np.any(arrays["length"] < 1) or np.any(arrays["length"] > t):
+    raise DatasetError(f"{where}: 'length' outside [1, {t}]")
+
+
+def write_shard(directory: str, index: int, arrays: dict[str, np.ndarray]) -> str:
+  """Validates and writes one shard atomically; returns its path."""
+  arrays = {k: np.asarray(v) for k, v in arrays.items()}
+  validate_arrays(arrays, f"shard {index}")
+  path = shard_path(directory, index)
+  _atomic_write(path, lambda f: np.savez(f, **arrays))
+  return path
+
+
+def write_meta(directory: str, meta: DatasetMeta) -> None:
+  write_json(os.path.join(directory, "meta.json"), meta.to_json())
+
+
+def load_meta(directory: str) -> DatasetMeta:
+  """Reads and checks DIR/meta.json."""
+  path = os.path.join(directory, "meta.json")
+  if not os.path.isdir(directory):
+    raise DatasetError(f"dataset directory {directory!r} does not exist (run experiments.gen_data)")
+  if not os.path.exists(path):
+    raise DatasetError(f"{path} is missing: not a dataset, or gen_data did not finish")
+  try:
+    with open(path) as f:
+      d = json.load(f)
+  except (json.JSONDecodeError, UnicodeDecodeError) as err:
+    raise DatasetError(f"{path} is not valid JSON: {err}") from None
+  return DatasetMeta.from_json(d, path)
+
+
+def load(directory: str) -> Dataset:
+  """Loads and validates a whole dataset; raises DatasetError naming the bad file or field."""
+  meta = load_meta(directory)
+  parts: dict[str, list[np.ndarray]] = {k: [] for k in ARRAY_SPECS}
+  for i in range(meta.shards):
+    path = shard_path(directory, i)
+    if not os.path.exists(path):
+      raise DatasetError(f"{path} is missing ({meta.shards} shards in meta.json)")
+    try:
+      with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+      raise DatasetError(f"{path} is corrupt: {err}") from None
+    validate_arrays(arrays, path)
+    for k in ARRAY_SPECS:
+      parts[k].append(arrays[k])
+  data = {k: np.concatenate(v, axis=0) for k, v in parts.items()}
+  n = data["length"].shape[0]
+  if n != meta.episodes:
+    raise DatasetError(f"{directory}: meta.json says {meta.episodes} episodes, shards hold {n}")
+  images = data["images"]
+  expect = (len(meta.cameras), meta.image_size, meta.image_size, 3)
+  if images.shape[2:] != expect:
+    raise DatasetError(f"{directory}: images are (cams, R, R, 3) = {images.shape[2:]}, meta says {expect}")
+  if data["actions"].shape[-1] != meta.action_dim:
+    raise DatasetError(f"{directory}: actions have dim {data['actions'].shape[-1]}, meta says {meta.action_dim}")
+  if data["proprio"].shape[-1] != meta.proprio_dim:
+    raise DatasetError(f"{directory}: proprio has dim {data['proprio'].shape[-1]}, meta says {meta.proprio_dim}")
+  if np.any(data["task_id"] < 0) or np.any(data["task_id"] >= len(meta.tasks)):
+    raise DatasetError(f"{directory}: task_id outside [0, {len(meta.tasks)})")
+  return Dataset(meta=meta, **data)

@@ -1,0 +1,32 @@
+"""Process-wide JAX settings that must be in place before jax is first imported.
+
+XLA's CPU fusion emitters made MJX kinematics exponential in the depth of a joint chain and doubled
+MJX compile times on the CPU (DESIGN.md section 7), so they are switched off unless the user already
+chose. A persistent compilation cache turns a 30 s MJX compile into a few seconds in the next process.
+"""
+
+import os
+
+_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def configure_xla_flags() -> None:
+  """Adds the CPU fusion-emitter flag to XLA_FLAGS unless the user set that flag already."""
+  flags = os.environ.get("XLA_FLAGS", "")
+  if "xla_cpu_use_fusion_emitters" not in flags:
+    os.environ["XLA_FLAGS"] = (flags + " " + _FLAG).strip()
+
+
+def enable_compilation_cache(path: str | None = None) -> str:
+  """Turns on JAX's persistent compilation cache (default: $SJAX_CACHE or ~/.cache/sjax/jax)."""
+  import jax  # pylint: disable=g-import-not-at-top
+
+  path = path or os.environ.get("SJAX_CACHE") or os.path.expanduser("~/.cache/sjax/jax")
+  os.makedirs(path, exist_ok=True)
+  jax.config.update("jax_compilation_cache_dir", path)
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+  jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+  return path
+
+
+configure_xla_flags()
