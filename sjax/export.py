@@ -1,0 +1,165 @@
+"""jax.export of a policy's init and step, loadable and callable with jax and numpy alone.
+
+`export_pair` writes, for one batch size:
+
+  DIR/init.jaxexp     serialized jax.export.Exported of init(params, *init_args) -> carry
+  DIR/step.jaxexp     serialized Exported of step(params, carry, *step_args) -> (carry, *outputs)
+  DIR/params.npz      the params pytree flattened, keys = tree paths (jax.tree_util.keystr)
+  DIR/signature.json  argument names in call order ("order"), shapes and dtypes, the params' flattening order, the carry's
+                      shapes, and any extra metadata (for a policy: schedule, emit, pre-tokenised
+                      instructions of the training tasks, norm stats already folded into the step)
+
+Params and carry cross the boundary as flat lists of arrays: user pytree classes (flax struct
+dataclasses in a schedule's carry) would not deserialize without sjax, flat lists always do.
+
+Serialization: `Exported.serialize()` (flatbuffers) when the `flatbuffers` package is installed;
+otherwise the Exported object is pickled (minus its VJP closure, so the export is forward-only).
+signature["serialization"] says which ("jax.export" or "pickle"); the loader below handles both.
+
+Loading and calling (jax and numpy only; this is what the README shows):
+
+    import json, pickle, numpy as np
+    from jax import export
+    d = "DIR"
+    sig = json.load(open(f"{d}/signature.json"))
+    raw = lambda n: open(f"{d}/{n}.jaxexp", "rb").read()
+    load = lambda n: (export.deserialize(bytearray(raw(n))) if sig["serialization"] == "jax.export"
+                      else pickle.loads(raw(n)))
+    init, step = load("init"), load("step")
+    z = np.load(f"{d}/params.npz")
+    params = [z[k] for k in sig["params"]["order"]]
+    b = sig["meta"]["batch_size"]
+    images = np.zeros(sig["step"]["args"]["images"]["shape"], np.uint8)   # from the cameras
+    proprio = np.zeros(sig["step"]["args"]["proprio"]["shape"], np.float32)
+    tokens = np.asarray([sig["meta"]["tokens"][sig["meta"]["instructions"][0]]] * b, np.int32)
+    key = np.zeros(sig["init"]["args"]["key"]["shape"], np.uint32)
+    carry = init.call(params, images, proprio, tokens, key)   # the order of sig["init"]["order"]
+    carry, actions, info = step.call(params, carry, images, proprio)   # actions: (B, emit, 7)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pickle
+from typing import Any, Callable, Mapping, Sequence
+
+import jax
+import numpy as np
+
+from envs.dataset import _atomic_write, write_json
+
+FILES = ("init.jaxexp", "step.jaxexp", "params.npz", "signature.json")
+
+
+def serialize(exp: jax.export.Exported) -> tuple[bytes, str]:
+  """Returns (bytes, method): flatbuffers via Exported.serialize, else a forward-only pickle."""
+  try:
+    return bytes(exp.serialize()), "jax.export"
+  except ImportError:  # jax's serializer needs the optional flatbuffers package
+    return pickle.dumps(dataclasses.replace(exp, _get_vjp=None)), "pickle"
+
+
+def deserialize(blob: bytes, method: str) -> jax.export.Exported:
+  """Inverse of serialize."""
+  if method == "jax.export":
+    return jax.export.deserialize(bytearray(blob))
+  if method == "pickle":
+    return pickle.loads(blob)
+  raise ValueError(f"unknown export serialization {method!r} (expected 'jax.export' or 'pickle')")
+
+
+def _spec(x) -> dict[str, Any]:
+  return {"shape": [int(d) for d in x.shape], "dtype": np.dtype(x.dtype).name}
+
+
+def flatten_params(params) -> tuple[list[str], list[np.ndarray], Any]:
+  """Flattens a params pytree; returns (keys, arrays, treedef) with keys = keystr of each path."""
+  leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
+  keys = [jax.tree_util.keystr(path) for path, _ in leaves]
+  if len(set(keys)) != len(keys):
+    raise ValueError("flatten_params: two params leaves share a tree path")
+  return keys, [np.asarray(leaf) for _, leaf in leaves], treedef
+
+
+def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping[str, Any],
+                step_args: Mapping[str, Any], out_dir: str, *, platforms: Sequence[str] | None = None,
+                meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
+  """Exports init and step of a pure (params, ...) policy and writes the four files to out_dir.
+
+  Args:
+    init_fn: init_fn(params, *init_args) -> carry (any pytree of arrays).
+    step_fn: step_fn(params, carry, *step_args) -> (carry, *outputs); outputs are arrays or
+      dicts/lists/tuples of arrays.
+    params: the params pytree (first argument of both).
+    init_args, step_args: ordered {name: array or jax.ShapeDtypeStruct} giving the shapes to export for.
+    out_dir: created if missing; each file is written atomically.
+    platforms: lowering platforms (default: the default backend; ("cpu", "cuda") for both).
+    meta: JSON-serialisable extra metadata stored under signature["meta"].
+  Returns:
+    The signature dict written to signature.json.
+  """
+  keys, arrays, treedef = flatten_params(params)
+  flat_specs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in arrays]
+  init_specs = [jax.ShapeDtypeStruct(np.shape(v), v.dtype) for v in init_args.values()]
+  step_specs = [jax.ShapeDtypeStruct(np.shape(v), v.dtype) for v in step_args.values()]
+
+  def init_flat(flat_params, *args):
+    carry = init_fn(jax.tree_util.tree_unflatten(treedef, flat_params), *args)
+    return jax.tree_util.tree_leaves(carry)
+
+  carry_shape = jax.eval_shape(init_fn, jax.tree_util.tree_unflatten(treedef, flat_specs), *init_specs)
+  carry_leaves, carry_def = jax.tree_util.tree_flatten(carry_shape)
+
+  def step_flat(flat_params, flat_carry, *args):
+    carry = jax.tree_util.tree_unflatten(carry_def, flat_carry)
+    out = step_fn(jax.tree_util.tree_unflatten(treedef, flat_params), carry, *args)
+    return (jax.tree_util.tree_leaves(out[0]),) + tuple(out[1:])
+
+  platforms = tuple(platforms or (jax.default_backend(),))
+  carry_specs = [jax.ShapeDtypeStruct(c.shape, c.dtype) for c in carry_leaves]
+  exp_init = jax.export.export(jax.jit(init_flat), platforms=platforms)(flat_specs, *init_specs)
+  exp_step = jax.export.export(jax.jit(step_flat), platforms=platforms)(flat_specs, carry_specs,
+                                                                          *step_specs)
+  out_shapes = jax.eval_shape(step_flat, flat_specs, carry_specs, *step_specs)[1:]
+  blobs = [serialize(e) for e in (exp_init, exp_step)]
+  signature = {
+      "format": "sjax.export/1",
+      "serialization": blobs[0][1],
+      "platforms": list(platforms),
+      "params": {"order": keys, "specs": [_spec(a) for a in arrays]},
+      "init": {"order": list(init_args),
+               "args": {k: _spec(v) for k, v in zip(init_args, init_specs)},
+               "call": "init.call(params_list, " + ", ".join(init_args) + ") -> carry_list"},
+      "step": {"order": list(step_args),
+               "args": {k: _spec(v) for k, v in zip(step_args, step_specs)},
+               "outputs": jax.tree_util.tree_map(_spec, list(out_shapes)),
+               "call": "step.call(params_list, carry_list, " + ", ".join(step_args) +
+                       ") -> (carry_list, *outputs)"},
+      "carry": [_spec(c) for c in carry_leaves],
+      "meta": dict(meta or {}),
+  }
+  os.makedirs(out_dir, exist_ok=True)
+  for name, (blob, _) in zip(("init.jaxexp", "step.jaxexp"), blobs):
+    _atomic_write(os.path.join(out_dir, name), lambda f, b=blob: f.write(b))
+  _atomic_write(os.path.join(out_dir, "params.npz"),
+                lambda f: np.savez(f, **dict(zip(keys, arrays))))
+  write_json(os.path.join(out_dir, "signature.json"), signature)
+  return signature
+
+
+def load(out_dir: str):
+  """Loads an export directory: returns (init Exported, step Exported, params list, signature)."""
+  missing = [f for f in FILES if not os.path.exists(os.path.join(out_dir, f))]
+  if missing:
+    raise ValueError(f"export directory {out_dir!r} lacks {missing}")
+  with open(os.path.join(out_dir, "signature.json")) as f:
+    sig = json.load(f)
+  exps = []
+  for name in ("init", "step"):
+    with open(os.path.join(out_dir, f"{name}.jaxexp"), "rb") as f:
+      exps.append(deserialize(f.read(), sig["serialization"]))
+  with np.load(os.path.join(out_dir, "params.npz")) as z:
+    params = [z[k] for k in sig["params"]["order"]]
+  return exps[0], exps[1], params, sig

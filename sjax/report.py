@@ -1,0 +1,261 @@
+"""Tables (Markdown) and plots (PNG) shaped like the paper's, made only from result files.
+
+Every table and plot is a function of the loaded results (sjax.results.load_dir); one whose inputs are
+absent is skipped and the skip is written into the report, so a partial sweep still gives a report.
+Numbers are percentages like the paper; act/s and TTFA come from the bench attached to each result.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Mapping
+
+import numpy as np
+
+from envs.dataset import _atomic_write
+
+FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
+FAMILY_TITLES = {"background": "Background", "robot_init": "Robot", "camera": "Camera",
+                 "language": "Language", "noise": "Noise", "layout": "Layout", "light": "Light"}
+SUITE_ORDER = ("spatial", "object", "goal", "long")
+
+Results = Mapping[str, Mapping[str, Any]]
+
+
+def label(result: Mapping[str, Any]) -> str:
+  """A row label like the paper's: 'Vanilla, H_exec=10', 'Staircase, H_exec=50', 'Gated p80'."""
+  c = result["config"]
+  if c.get("label"):
+    return str(c["label"])
+  schedule = c.get("schedule", "?")
+  if schedule == "vanilla":
+    return f"Vanilla, H_exec={c.get('h_exec')}"
+  if schedule == "gated":
+    return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}"
+  return f"Staircase, H_exec={c.get('H', c.get('h_exec'))} (K={c.get('K')}, G={c.get('G')})"
+
+
+def _pct(x: float | None) -> str:
+  return "-" if x is None else f"{100.0 * float(x):.1f}"
+
+
+def _num(x: float | None, fmt: str = "{:.1f}") -> str:
+  return "-" if x is None else fmt.format(float(x))
+
+
+def _md(header: list[str], rows: list[list[str]]) -> str:
+  lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"]
+  lines += ["| " + " | ".join(r) + " |" for r in rows]
+  return "\n".join(lines) + "\n"
+
+
+def _clean(r: Mapping[str, Any]) -> bool:
+  c = r["config"]
+  return not c.get("perturbation") and not c.get("dynamic")
+
+
+def _sort_key(r: Mapping[str, Any]):
+  c = r["config"]
+  order = {"vanilla": 0, "staircase": 1, "gated": 2}
+  return (c.get("host", ""), order.get(c.get("schedule"), 3), c.get("h_exec") or 0, label(r))
+
+
+def main_table(results: Results) -> str | None:
+  """Main comparison: SR per suite, average, act/s and TTFA for every unperturbed static result."""
+  rows_in = sorted((r for r in results.values() if _clean(r)), key=_sort_key)
+  if not rows_in:
+    return None
+  suites = [s for s in SUITE_ORDER if any(s in r["per_suite"] for r in rows_in)]
+  suites += sorted({s for r in rows_in for s in r["per_suite"]} - set(suites))
+  header = ["Host", "Policy"] + [s.capitalize() for s in suites] + ["Avg. [95% CI]", "Act/s", "TTFA (ms)"]
+  rows = []
+  for r in rows_in:
+    lo, hi = r["mean_sr_ci"]
+    rows.append([str(r["config"].get("host", "-")), label(r)] +
+                [_pct(r["per_suite"].get(s)) for s in suites] +
+                [f"{_pct(r['mean_sr'])} [{_pct(lo)}, {_pct(hi)}]", _num(r["actions_per_second"]),
+                 _num(r["ttfa_ms"])])
+  return _md(header, rows)
+
+
+def hosts_table(results: Results) -> str | None:
+  """Transfer across hosts: the main table restricted to results from two or more hosts."""
+  hosts = {r["config"].get("host") for r in results.values() if _clean(r)}
+  if len(hosts) < 2:
+    return None
+  return main_table(results)
+
+
+def perturbation_table(results: Results) -> str | None:
+  """LIBERO-Plus-like: one row per policy, one column per perturbation family, and the average."""
+  cells: dict[str, dict[str, float]] = {}
+  for r in results.values():
+    for family, entry in r["per_perturbation"].items():
+      cells.setdefault(label(r), {})[family] = entry["sr"]
+  if not cells:
+    return None
+  families = [f for f in FAMILY_ORDER if any(f in v for v in cells.values())]
+  header = ["Method"] + [FAMILY_TITLES.get(f, f) for f in families] + ["Avg."]
+  rows = []
+  for name in sorted(cells):
+    v = cells[name]
+    avg = np.mean([v[f] for f in families]) if all(f in v for f in families) else None
+    rows.append([name] + [_pct(v.get(f)) for f in families] + [_pct(avg)])
+  return _md(header, rows)
+
+
+def speed_table(results: Results) -> str | None:
+  """Speed ladder: act/s, speed-up over vanilla H_exec=10 (when present) and TTFA, per policy."""
+  seen: dict[str, Mapping[str, Any]] = {}
+  for r in sorted(results.values(), key=_sort_key):
+    if r["actions_per_second"] is not None:
+      seen.setdefault(label(r), r)
+  if not seen:
+    return None
+  base = next((r["actions_per_second"] for r in seen.values()
+               if r["config"].get("schedule") == "vanilla" and r["config"].get("h_exec") == 10), None)
+  rows = []
+  for name, r in seen.items():
+    speedup = "-" if not base else f"{r['actions_per_second'] / base:.2f}x"
+    rows.append([name, _num(r["actions_per_second"]), speedup, _num(r["ttfa_ms"]),
+                 str(r.get("speed", {}).get("device", "-"))])
+  return _md(["Method", "Action/s", "Speedup", "TTFA (ms)", "Device"], rows)
+
+
+def dynamic_table(results: Results) -> str | None:
+  """Dynamic (turntable) tasks: SR per task and the macro-average, per policy."""
+  dyn = sorted((r for r in results.values() if r["config"].get("dynamic")), key=_sort_key)
+  if not dyn:
+    return None
+  tasks = sorted({t for r in dyn for t in r["per_task"]})
+  rows = [[label(r)] + [_pct(r["per_task"].get(t)) for t in tasks] + [_pct(r["mean_sr"])] for r in dyn]
+  return _md(["Policy"] + tasks + ["Avg."], rows)
+
+
+def _plt():
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  return plt
+
+
+def _save(fig, path: str) -> None:
+  def write(f):
+    fig.savefig(f, format="png", dpi=120, bbox_inches="tight")
+  _atomic_write(path, write)
+  _plt().close(fig)
+
+
+def plot_sr_vs_speed(results: Results, path: str) -> bool:
+  """The teaser: SR against executed actions per second, one point per unperturbed policy."""
+  pts = [(r["actions_per_second"], 100 * r["mean_sr"], label(r)) for r in results.values()
+         if _clean(r) and r["actions_per_second"] is not None]
+  if not pts:
+    return False
+  plt = _plt()
+  fig, ax = plt.subplots(figsize=(5, 3.5))
+  for x, y, name in pts:
+    ax.scatter([x], [y], marker="*" if "Staircase" in name else "o", s=80)
+    ax.annotate(name, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+  ax.set_xlabel("executed actions per second")
+  ax.set_ylabel("success rate (%)")
+  ax.grid(alpha=0.3)
+  _save(fig, path)
+  return True
+
+
+def plot_sr_vs_h_exec(results: Results, path: str) -> bool:
+  """SR against the vanilla execution horizon, with the staircase policy as a reference line."""
+  van = sorted((r["config"]["h_exec"], 100 * r["mean_sr"]) for r in results.values()
+               if _clean(r) and r["config"].get("schedule") == "vanilla" and r["config"].get("h_exec"))
+  if len(van) < 2:
+    return False
+  plt = _plt()
+  fig, ax = plt.subplots(figsize=(4.5, 3.2))
+  ax.plot([v[0] for v in van], [v[1] for v in van], "o-", label="vanilla")
+  stair = [100 * r["mean_sr"] for r in results.values()
+           if _clean(r) and r["config"].get("schedule") == "staircase"]
+  if stair:
+    ax.axhline(max(stair), color="C3", ls="--", label="staircase (full chunk)")
+  ax.set_xlabel("H_exec")
+  ax.set_ylabel("success rate (%)")
+  ax.legend(fontsize=8)
+  ax.grid(alpha=0.3)
+  _save(fig, path)
+  return True
+
+
+def plot_gate(results: Results, path: str) -> bool:
+  """The gate curve: SR against act/s for fixed commit-X and percentile gates pX."""
+  pts = [(r["config"].get("gate", ""), r["actions_per_second"], 100 * r["mean_sr"])
+         for r in results.values() if r["config"].get("schedule") == "gated" and _clean(r)]
+  pts = [p for p in pts if p[1] is not None]
+  if len(pts) < 2:
+    return False
+  plt = _plt()
+  fig, ax = plt.subplots(figsize=(4.5, 3.2))
+  for kind, marker in (("commit", "s-"), ("p", "o-")):
+    sel = sorted((x, y, g) for g, x, y in pts if str(g).startswith(kind))
+    if sel:
+      ax.plot([s[0] for s in sel], [s[1] for s in sel], marker, label="commit-X" if kind == "commit" else "pX")
+      for x, y, g in sel:
+        ax.annotate(g, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+  ax.set_xlabel("executed actions per second")
+  ax.set_ylabel("success rate (%)")
+  ax.legend(fontsize=8)
+  ax.grid(alpha=0.3)
+  _save(fig, path)
+  return True
+
+
+def plot_k_by_g(results: Results, path: str) -> bool:
+  """Two panels: SR against K at G=10 and against G at K=5 (H = K x G) for staircase results."""
+  st = [r for r in results.values() if _clean(r) and r["config"].get("schedule") == "staircase"]
+  by_k = sorted((r["config"]["K"], 100 * r["mean_sr"]) for r in st if r["config"].get("G") == 10)
+  by_g = sorted((r["config"]["G"], 100 * r["mean_sr"]) for r in st if r["config"].get("K") == 5)
+  if len(by_k) < 2 and len(by_g) < 2:
+    return False
+  plt = _plt()
+  fig, axes = plt.subplots(1, 2, figsize=(7, 3), sharey=True)
+  for ax, pts, name in ((axes[0], by_k, "K (G = 10)"), (axes[1], by_g, "G (K = 5)")):
+    if pts:
+      ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-")
+    ax.set_xlabel(name)
+    ax.grid(alpha=0.3)
+  axes[0].set_ylabel("success rate (%)")
+  _save(fig, path)
+  return True
+
+
+TABLES = (("Main comparison", main_table), ("Hosts", hosts_table),
+          ("Perturbations (LIBERO-Plus categories)", perturbation_table),
+          ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table))
+PLOTS = (("sr_vs_speed.png", plot_sr_vs_speed), ("sr_vs_h_exec.png", plot_sr_vs_h_exec),
+         ("gate_curve.png", plot_gate), ("k_by_g.png", plot_k_by_g))
+
+
+def write_report(results: Results, out_dir: str) -> dict[str, list[str]]:
+  """Writes out_dir/report.md and the PNG plots; returns {"written": [...], "skipped": [...]}."""
+  os.makedirs(out_dir, exist_ok=True)
+  written, skipped = [], []
+  parts = [f"# Results\n\nFrom {len(results)} result file(s). Success rates in %, "
+           "95% Wilson intervals on pooled episodes.\n"]
+  for title, fn in TABLES:
+    table = fn(results)
+    if table is None:
+      skipped.append(title)
+      parts.append(f"## {title}\n\n_Skipped: no result files with the inputs for this table._\n")
+    else:
+      parts.append(f"## {title}\n\n{table}")
+  parts.append("## Plots\n")
+  for name, fn in PLOTS:
+    if fn(results, os.path.join(out_dir, name)):
+      written.append(name)
+      parts.append(f"![{name}]({name})\n")
+    else:
+      skipped.append(name)
+      parts.append(f"_Skipped {name}: its inputs are absent._\n")
+  md = "\n".join(parts)
+  _atomic_write(os.path.join(out_dir, "report.md"), lambda f: f.write(md.encode()))
+  written.insert(0, "report.md")
+  return {"written": written, "skipped": skipped}

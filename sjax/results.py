@@ -1,0 +1,217 @@
+"""Evaluation result files: the schema, Wilson intervals, atomic writing and loading.
+
+A result file is one JSON object per evaluation (experiments.eval writes one, a sweep writes many):
+
+  format              "sjax.eval/1"
+  per_task            {task name: success rate in [0, 1]}
+  per_task_ci         {task name: [lo, hi]}   Wilson 95% interval
+  per_task_episodes   {task name: episodes}
+  per_suite           {suite: success rate}    (macro-average over the suite's tasks)
+  per_suite_ci        {suite: [lo, hi]}        (Wilson on the suite's pooled episodes)
+  mean_sr, mean_sr_ci macro-average over all tasks evaluated; Wilson on all episodes pooled
+  episodes, successes totals over all tasks
+  per_perturbation    {family: {level, sr, ci}}  empty without --perturbation
+  actions_per_second, ttfa_ms, latency_ms_p50   the bench's speed protocol (batch 1, p50), or null
+  counters            per-episode means: steps, backbone_calls, expert_calls, actions_per_backbone_call,
+                      and the number of unstable (NaN physics) episodes
+  throughput          closed-loop evaluation speed: env_steps_per_second, episodes_per_second, wall_s
+  delta               percentiles of the future-prediction error delta_j seen in the rollout
+  config              everything that names the evaluation (workdir, schedule, h_exec, K, G, ...)
+
+Success rates are fractions; the report prints percentages like the paper.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from envs.dataset import write_json
+
+FORMAT = "sjax.eval/1"
+REQUIRED_FIELDS = ("format", "per_task", "per_task_ci", "per_task_episodes", "per_suite", "per_suite_ci",
+                   "mean_sr", "mean_sr_ci", "episodes", "successes", "per_perturbation",
+                   "actions_per_second", "ttfa_ms", "latency_ms_p50", "counters", "throughput", "delta",
+                   "config")
+COUNTER_FIELDS = ("steps", "backbone_calls", "expert_calls", "actions_per_backbone_call", "unstable")
+DELTA_PERCENTILES = (50, 70, 80, 90, 95)
+
+
+class ResultError(ValueError):
+  """A result file is missing, unreadable or lacks a field of the contract; the message names it."""
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
+  """Wilson score interval for a binomial proportion (95% by default).
+
+  Args:
+    successes: number of successes, 0 <= successes <= trials.
+    trials: number of trials; 0 trials gives the uninformative (0, 1).
+    z: the normal quantile (1.96 for 95%).
+  Returns:
+    (lo, hi) with 0 <= lo <= successes / trials <= hi <= 1.
+  """
+  if trials < 0 or successes < 0 or successes > trials:
+    raise ValueError(f"wilson_interval: need 0 <= successes <= trials, got {successes}/{trials}")
+  if trials == 0:
+    return 0.0, 1.0
+  p = successes / trials
+  z2 = z * z
+  denom = 1.0 + z2 / trials
+  centre = (p + z2 / (2 * trials)) / denom
+  half = z * math.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials)) / denom
+  # Clamp to [0, 1] and to the point estimate: rounding can leave either bound a hair outside.
+  return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
+
+
+def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np.ndarray,
+              success: np.ndarray, steps: np.ndarray, backbone_calls: np.ndarray,
+              expert_calls: np.ndarray, unstable: np.ndarray, delta: np.ndarray | None,
+              *, config: Mapping[str, Any], speed: Mapping[str, Any] | None = None,
+              throughput: Mapping[str, Any] | None = None,
+              perturbation: tuple[str, float] | None = None) -> dict[str, Any]:
+  """Builds a result dict (the schema above) from per-episode arrays of one evaluation.
+
+  Args:
+    task_names, task_suites: (T,) the name and suite of each task id.
+    task_id: int (N,) episodes' task ids; success, unstable: bool (N,); steps, backbone_calls,
+      expert_calls: int (N,) per-episode counters.
+    delta: f32 (N, calls) or None: the delta trace; NaN entries (calls after the episode ended) are
+      ignored.
+    config: the evaluation's settings, stored verbatim.
+    speed: the bench's {actions_per_second, ttfa_ms, latency_ms_p50} or None.
+    throughput: {env_steps_per_second, episodes_per_second, wall_s} or None.
+    perturbation: (family, level) or None.
+  Returns:
+    A JSON-serialisable dict with every field of REQUIRED_FIELDS.
+  """
+  task_id = np.asarray(task_id)
+  success = np.asarray(success, bool)
+  n = int(task_id.shape[0])
+  for name, a in (("success", success), ("steps", steps), ("backbone_calls", backbone_calls),
+                  ("expert_calls", expert_calls), ("unstable", unstable)):
+    if np.shape(a) != (n,):
+      raise ValueError(f"summarize: '{name}' has shape {np.shape(a)}, expected ({n},) like task_id")
+  per_task, per_task_ci, per_task_n = {}, {}, {}
+  suite_tasks: dict[str, list[str]] = {}
+  suite_counts: dict[str, list[int]] = {}
+  for t, (name, suite) in enumerate(zip(task_names, task_suites)):
+    mask = task_id == t
+    k, m = int(success[mask].sum()), int(mask.sum())
+    if m == 0:
+      continue
+    per_task[name] = k / m
+    per_task_ci[name] = list(wilson_interval(k, m))
+    per_task_n[name] = m
+    suite_tasks.setdefault(suite, []).append(name)
+    counts = suite_counts.setdefault(suite, [0, 0])
+    counts[0] += k
+    counts[1] += m
+  per_suite = {s: float(np.mean([per_task[t] for t in names])) for s, names in suite_tasks.items()}
+  per_suite_ci = {s: list(wilson_interval(*suite_counts[s])) for s in suite_tasks}
+  k_all = int(success.sum())
+  mean_sr = float(np.mean(list(per_task.values()))) if per_task else 0.0
+  bb = np.asarray(backbone_calls, np.float64)
+  counters = {
+      "steps": float(np.mean(steps)) if n else 0.0,
+      "backbone_calls": float(np.mean(bb)) if n else 0.0,
+      "expert_calls": float(np.mean(expert_calls)) if n else 0.0,
+      "actions_per_backbone_call": float(np.sum(steps) / max(1.0, np.sum(bb))),
+      "unstable": int(np.sum(unstable)),
+  }
+  delta_stats: dict[str, Any] = {}
+  if delta is not None:
+    finite = np.asarray(delta, np.float64)
+    finite = finite[np.isfinite(finite)]
+    if finite.size:
+      delta_stats = {f"p{q}": float(np.percentile(finite, q)) for q in DELTA_PERCENTILES}
+      delta_stats["count"] = int(finite.size)
+  per_perturbation = {}
+  if perturbation is not None:
+    family, level = perturbation
+    per_perturbation[family] = {"level": float(level), "sr": mean_sr,
+                                "ci": list(wilson_interval(k_all, n))}
+  speed = dict(speed or {})
+  return {
+      "format": FORMAT,
+      "per_task": per_task, "per_task_ci": per_task_ci, "per_task_episodes": per_task_n,
+      "per_suite": per_suite, "per_suite_ci": per_suite_ci,
+      "mean_sr": mean_sr, "mean_sr_ci": list(wilson_interval(k_all, n)),
+      "episodes": n, "successes": k_all,
+      "per_perturbation": per_perturbation,
+      "actions_per_second": speed.get("actions_per_second"),
+      "ttfa_ms": speed.get("ttfa_ms"),
+      "latency_ms_p50": speed.get("latency_ms_p50"),
+      "speed": speed,
+      "counters": counters,
+      "throughput": dict(throughput or {}),
+      "delta": delta_stats,
+      "config": dict(config),
+  }
+
+
+def validate(result: Mapping[str, Any], where: str = "result") -> None:
+  """Raises ResultError naming the first field of the contract that is missing or malformed."""
+  missing = [f for f in REQUIRED_FIELDS if f not in result]
+  if missing:
+    raise ResultError(f"{where}: missing field(s) {missing}")
+  if result["format"] != FORMAT:
+    raise ResultError(f"{where}: format {result['format']!r}, this sjax reads {FORMAT!r}")
+  if not 0.0 <= float(result["mean_sr"]) <= 1.0:
+    raise ResultError(f"{where}: mean_sr {result['mean_sr']} outside [0, 1]")
+  missing = [f for f in COUNTER_FIELDS if f not in result["counters"]]
+  if missing:
+    raise ResultError(f"{where}: counters lack {missing}")
+
+
+def write(path: str, result: Mapping[str, Any]) -> None:
+  """Validates and writes one result file atomically."""
+  validate(result, path)
+  write_json(path, dict(result))
+
+
+def load(path: str) -> dict[str, Any]:
+  """Reads and validates one result file."""
+  try:
+    with open(path) as f:
+      result = json.load(f)
+  except FileNotFoundError:
+    raise ResultError(f"{path}: no such result file") from None
+  except (json.JSONDecodeError, UnicodeDecodeError) as err:
+    raise ResultError(f"{path}: not valid JSON ({err})") from None
+  validate(result, path)
+  return result
+
+
+def is_complete(path: str) -> bool:
+  """True when path holds a valid result (a sweep skips those on resume)."""
+  try:
+    load(path)
+    return True
+  except ResultError:
+    return False
+
+
+def load_dir(directory: str) -> dict[str, dict[str, Any]]:
+  """Loads every valid *.json result under directory (recursively), keyed by path relative to it.
+
+  Files that are not results (other JSON, partial writes) are skipped, so a report can point at a
+  whole run directory.
+  """
+  if not os.path.isdir(directory):
+    raise ResultError(f"results directory {directory!r} does not exist")
+  out = {}
+  for root, _, files in os.walk(directory):
+    for name in sorted(files):
+      if not name.endswith(".json") or name.startswith(".tmp-"):
+        continue
+      path = os.path.join(root, name)
+      try:
+        out[os.path.relpath(path, directory)] = load(path)
+      except ResultError:
+        continue
+  return dict(sorted(out.items()))

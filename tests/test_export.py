@@ -1,0 +1,93 @@
+"""Export round trip: the exported step, loaded in a process without sjax, matches in-process calls."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sjax import export
+
+LOADER = textwrap.dedent("""
+    import json, pickle, sys, numpy as np
+    from jax import export
+    d, inputs, out = sys.argv[1], sys.argv[2], sys.argv[3]
+    sig = json.load(open(f"{d}/signature.json"))
+    raw = lambda n: open(f"{d}/{n}.jaxexp", "rb").read()
+    load = lambda n: (export.deserialize(bytearray(raw(n))) if sig["serialization"] == "jax.export"
+                      else pickle.loads(raw(n)))
+    init, step = load("init"), load("step")
+    z = np.load(f"{d}/params.npz")
+    params = [z[k] for k in sig["params"]["order"]]
+    x = np.load(inputs)
+    carry = init.call(params, *[x["init_" + k] for k in sig["init"]["order"]])
+    actions = []
+    for _ in range(3):
+      carry, a, info = step.call(params, carry, *[x["step_" + k] for k in sig["step"]["order"]])
+      actions.append(np.asarray(a))
+    assert not any(m.startswith(("sjax", "envs")) for m in sys.modules), "loader imported sjax"
+    np.save(out, np.stack(actions))
+""")
+
+
+class _Carry:
+  """A user pytree class in the carry: the flat-list boundary must hide it from the loader."""
+
+  def __init__(self, x, t):
+    self.x, self.t = x, t
+
+
+jax.tree_util.register_pytree_node(_Carry, lambda c: ((c.x, c.t), None), lambda _, xs: _Carry(*xs))
+
+
+def _init(params, obs, key):
+  noise = jax.random.normal(key, obs.shape)
+  return _Carry(obs @ params["w"]["kernel"] + 0.1 * noise, jnp.zeros((), jnp.int32))
+
+
+def _step(params, carry, obs):
+  x = jnp.tanh(carry.x + obs @ params["w"]["kernel"] + params["b"])
+  return _Carry(x, carry.t + 1), x[:, None, :] * 2.0, {"t": carry.t}
+
+
+def run_loader(out_dir, inputs, tmp_path):
+  """Runs the README loader in a fresh interpreter that never imports sjax; returns its actions."""
+  script = tmp_path / "loader.py"
+  script.write_text(LOADER)
+  inp = tmp_path / "inputs.npz"
+  np.savez(inp, **inputs)
+  out = tmp_path / "actions.npy"
+  env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+  proc = subprocess.run([sys.executable, str(script), str(out_dir), str(inp), str(out)],
+                        cwd=str(tmp_path), env=env, capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  return np.load(out)
+
+
+def test_exported_pure_step_matches_in_process_calls_without_sjax(tmp_path):
+  rng = np.random.default_rng(0)
+  params = {"w": {"kernel": rng.normal(size=(3, 3)).astype(np.float32)},
+            "b": rng.normal(size=(3,)).astype(np.float32)}
+  obs = rng.normal(size=(2, 3)).astype(np.float32)
+  key = np.asarray(jax.random.PRNGKey(3))
+  sig = export.export_pair(_init, _step, params, {"obs": obs, "key": key}, {"obs": obs},
+                           str(tmp_path / "exp"), meta={"name": "toy"})
+  assert sig["params"]["order"] == ["['b']", "['w']['kernel']"]
+  assert json.load(open(tmp_path / "exp" / "signature.json"))["meta"] == {"name": "toy"}
+  carry = _init(params, obs, key)
+  expected = []
+  for _ in range(3):
+    carry, a, _ = _step(params, carry, obs)
+    expected.append(np.asarray(a))
+  got = run_loader(tmp_path / "exp", {"init_obs": obs, "init_key": key, "step_obs": obs}, tmp_path)
+  np.testing.assert_allclose(got, np.stack(expected), rtol=1e-6, atol=1e-6)
+
+
+def test_load_names_missing_files(tmp_path):
+  with pytest.raises(ValueError, match="lacks"):
+    export.load(str(tmp_path))

@@ -1,0 +1,104 @@
+"""Results files and the report: Wilson intervals, the schema, tables and PNGs from synthetic files."""
+
+import os
+
+import numpy as np
+import pytest
+
+from sjax import report, results
+
+
+def test_wilson_interval_matches_known_values_and_brackets_estimate():
+  lo, hi = results.wilson_interval(45, 50)
+  # Reference values of the Wilson score interval for 45/50 at 95%.
+  assert lo == pytest.approx(0.7864, abs=1e-3) and hi == pytest.approx(0.9565, abs=1e-3)
+  assert results.wilson_interval(0, 10)[0] == 0.0 and results.wilson_interval(10, 10)[1] == 1.0
+  for k in range(0, 21):
+    lo, hi = results.wilson_interval(k, 20)
+    assert 0.0 <= lo <= k / 20 <= hi <= 1.0
+  assert results.wilson_interval(0, 0) == (0.0, 1.0)
+  with pytest.raises(ValueError, match="successes <= trials"):
+    results.wilson_interval(5, 3)
+
+
+def _result(schedule, sr, *, h_exec=10, K=5, G=10, aps=100.0, host="lawam", gate=None,
+            perturbation=None, dynamic=False, n=20, seed=0):
+  rng = np.random.default_rng(seed)
+  task_id = np.repeat(np.arange(2), n // 2)
+  success = rng.random(n) < sr
+  config = {"schedule": schedule, "h_exec": h_exec, "K": K, "G": G, "H": K * G, "host": host,
+            "gate": gate, "perturbation": perturbation, "dynamic": dynamic}
+  r = results.summarize(["a", "b"], ["spatial", "spatial"], task_id, success, np.full(n, 100),
+                        np.full(n, 10), np.full(n, 50), np.zeros(n, bool),
+                        np.where(rng.random((n, 5)) < 0.5, rng.random((n, 5)), np.nan),
+                        config=config, speed={"actions_per_second": aps, "ttfa_ms": 10.0,
+                                              "latency_ms_p50": 10.0},
+                        throughput={"env_steps_per_second": 1.0},
+                        perturbation=(perturbation, 0.5) if perturbation else None)
+  return r
+
+
+def test_summary_has_every_contract_field_and_consistent_rates(tmp_path):
+  r = _result("vanilla", 0.5)
+  for field in results.REQUIRED_FIELDS:
+    assert field in r
+  k = r["successes"]
+  assert r["episodes"] == 20
+  assert r["mean_sr"] == pytest.approx(np.mean(list(r["per_task"].values())))
+  assert r["per_suite"]["spatial"] == pytest.approx(r["mean_sr"])
+  assert r["mean_sr_ci"][0] <= k / 20 <= r["mean_sr_ci"][1]
+  assert r["counters"]["actions_per_backbone_call"] == pytest.approx(10.0)
+  assert r["delta"]["p50"] <= r["delta"]["p95"]
+  path = str(tmp_path / "r.json")
+  results.write(path, r)
+  assert results.load(path)["mean_sr"] == r["mean_sr"]
+  assert results.is_complete(path)
+
+
+def test_incomplete_result_files_are_rejected_naming_the_field(tmp_path):
+  r = _result("vanilla", 0.5)
+  del r["ttfa_ms"]
+  with pytest.raises(results.ResultError, match="ttfa_ms"):
+    results.write(str(tmp_path / "bad.json"), r)
+  (tmp_path / "partial.json").write_text('{"per_task": ')
+  assert not results.is_complete(str(tmp_path / "partial.json"))
+  assert results.load_dir(str(tmp_path)) == {}
+
+
+def test_report_writes_tables_and_pngs_from_synthetic_results(tmp_path):
+  rdir = tmp_path / "results"
+  rows = {
+      "v10": _result("vanilla", 0.8, h_exec=10, aps=80),
+      "v30": _result("vanilla", 0.7, h_exec=30, aps=240),
+      "v50": _result("vanilla", 0.6, h_exec=50, aps=400),
+      "st": _result("staircase", 0.9, h_exec=50, aps=290),
+      "k3": _result("staircase", 0.85, K=3, G=10, aps=250),
+      "k7": _result("staircase", 0.8, K=7, G=10, aps=300),
+      "g5": _result("staircase", 0.82, K=5, G=5, aps=200),
+      "c4": _result("gated", 0.8, gate="commit-4", aps=250),
+      "c5": _result("gated", 0.85, gate="commit-5", aps=290),
+      "p80": _result("gated", 0.9, gate="p80", aps=270),
+      "cam": _result("staircase", 0.7, perturbation="camera"),
+      "light": _result("staircase", 0.75, perturbation="light"),
+      "dyn": _result("staircase", 0.3, dynamic=True),
+  }
+  for name, r in rows.items():
+    results.write(str(rdir / f"{name}.json"), r)
+  loaded = results.load_dir(str(rdir))
+  assert len(loaded) == len(rows)
+  out = report.write_report(loaded, str(tmp_path / "report"))
+  for png in ("sr_vs_speed.png", "sr_vs_h_exec.png", "gate_curve.png", "k_by_g.png"):
+    path = tmp_path / "report" / png
+    assert png in out["written"]
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+  md = (tmp_path / "report" / "report.md").read_text()
+  assert "Vanilla, H_exec=10" in md and "Camera" in md and "Light" in md
+  # The speed ladder is relative to vanilla H_exec=10: 400 act/s over 80 act/s.
+  assert "5.00x" in md
+  assert "Hosts" in out["skipped"]  # one host only: the transfer table has no inputs
+
+
+def test_report_skips_everything_with_a_note_when_results_are_absent(tmp_path):
+  out = report.write_report({}, str(tmp_path))
+  assert out["written"] == ["report.md"]
+  assert "Skipped" in (tmp_path / "report.md").read_text()
