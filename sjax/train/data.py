@@ -1,0 +1,186 @@
+"""Training windows from demonstration episodes, assembled on the host with numpy fancy indexing.
+
+A window starting at step s of an episode holds the H actions A[s : s+H] and the K+1 boundary
+observations o[s + j G] for j = 0..K (the paper's grid [0, 10, ..., 50] for H = 50, K = 5). Positions
+past the episode's end are masked out of every loss (mask = 0); boundary observations past the end
+clamp to the episode's last frame, which is what the robot would see after it stopped.
+
+Only successful expert episodes are used. The last 1% of them (at least one) is the validation split;
+the rest is the training split, from which the action normalisation statistics come.
+
+Batch i is a pure function of (seed, i), so a resumed run sees exactly the batches an uninterrupted
+run would have seen.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Callable
+
+import numpy as np
+
+from envs import dataset as dataset_lib
+
+STD_FLOOR = 1e-2  # a dimension the expert never moves (e.g. a fixed rotation) must not blow up
+VAL_FRACTION = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class Norm:
+  """Per-dimension action statistics: normalised = (a - mean) / std."""
+  mean: np.ndarray  # f32 (A,)
+  std: np.ndarray  # f32 (A,), >= STD_FLOOR
+
+  def normalize(self, a: np.ndarray) -> np.ndarray:
+    return ((a - self.mean) / self.std).astype(np.float32)
+
+  def unnormalize(self, a: np.ndarray) -> np.ndarray:
+    return (a * self.std + self.mean).astype(np.float32)
+
+  def to_json(self) -> dict[str, list[float]]:
+    return {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std]}
+
+  @classmethod
+  def from_json(cls, d: dict) -> "Norm":
+    return cls(mean=np.asarray(d["mean"], np.float32), std=np.asarray(d["std"], np.float32))
+
+
+def compute_norm(actions: np.ndarray, length: np.ndarray, floor: float = STD_FLOOR) -> Norm:
+  """Mean / std over the valid steps of actions (E, T, A) with lengths (E,); std floored."""
+  valid = np.arange(actions.shape[1])[None, :] < length[:, None]
+  flat = actions[valid].astype(np.float64)
+  return Norm(mean=flat.mean(0).astype(np.float32),
+              std=np.maximum(flat.std(0), floor).astype(np.float32))
+
+
+def save_norm(path: str, norm: Norm) -> None:
+  dataset_lib.write_json(path, norm.to_json())
+
+
+def load_norm(path: str) -> Norm:
+  with open(path) as f:
+    return Norm.from_json(json.load(f))
+
+
+def split_episodes(success: np.ndarray, val_fraction: float = VAL_FRACTION) -> tuple[np.ndarray, np.ndarray]:
+  """(train, val) indices of the successful episodes: val is the last val_fraction (at least one)."""
+  ok = np.flatnonzero(success)
+  if ok.size < 2:
+    raise dataset_lib.DatasetError(
+        f"need at least 2 successful episodes for a train/val split, found {ok.size}")
+  n_val = max(1, int(round(val_fraction * ok.size)))
+  return ok[:-n_val], ok[-n_val:]
+
+
+def boundary_offsets(H: int, K: int) -> np.ndarray:
+  """The K+1 boundary offsets 0, G, ..., K G within a window (G = H // K)."""
+  if H % K:
+    raise ValueError(f"H={H} is not a multiple of K={K}")
+  return np.arange(K + 1, dtype=np.int64) * (H // K)
+
+
+class WindowSampler:
+  """Draws windows of (H actions, K+1 boundary observations) from a subset of episodes.
+
+  Every valid start step of every episode is equally likely. `batch(i)` returns a dict:
+    images  uint8 (B, K+1, C, R, R, 3)  boundary frames o_0, o_G, ..., o_KG
+    proprio f32   (B, K+1, P)
+    actions f32   (B, H, A)             normalised actions (0 where masked)
+    mask    f32   (B, H)                1 where the step is inside the episode
+    tokens  int32 (B, L)                the task instruction's tokens
+  """
+
+  def __init__(self, data: dataset_lib.Dataset, episodes: np.ndarray, *, H: int, K: int,
+               norm: Norm, task_tokens: np.ndarray, batch_size: int, seed: int):
+    if len(episodes) == 0:
+      raise ValueError("WindowSampler needs at least one episode")
+    if task_tokens.ndim != 2 or task_tokens.shape[0] != len(data.meta.tasks):
+      raise ValueError(f"task_tokens must be (num_tasks={len(data.meta.tasks)}, L), "
+                       f"got {task_tokens.shape}")
+    self.data, self.H, self.K = data, H, K
+    self.episodes = np.asarray(episodes, np.int64)
+    self.batch_size, self.seed = batch_size, seed
+    self.task_tokens = task_tokens.astype(np.int32)
+    self.offsets = boundary_offsets(H, K)
+    # Normalise once; padding steps become 0 so masked positions stay finite and harmless.
+    acts = norm.normalize(data.actions)
+    valid = np.arange(acts.shape[1])[None, :] < data.length[:, None]
+    self.actions = np.where(valid[..., None], acts, 0.0).astype(np.float32)
+    lengths = data.length[self.episodes].astype(np.int64)
+    self.cum = np.cumsum(lengths)  # flat window index -> (episode, start) by searchsorted
+    self.num_windows = int(self.cum[-1])
+
+  def indices(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """(episode ids (B,), start steps (B,)) of batch i, a pure function of (seed, i)."""
+    rng = np.random.default_rng([self.seed, i])
+    flat = rng.integers(0, self.num_windows, size=self.batch_size)
+    slot = np.searchsorted(self.cum, flat, side="right")
+    start = flat - (self.cum[slot] - self.data.length[self.episodes[slot]])
+    return self.episodes[slot], start
+
+  def gather(self, ep: np.ndarray, start: np.ndarray) -> dict[str, np.ndarray]:
+    """The windows at (ep (B,), start (B,)); one fancy index per array, no loop per sample."""
+    d = self.data
+    T = d.actions.shape[1]
+    last = d.length[ep].astype(np.int64)[:, None] - 1
+    obs_t = np.minimum(start[:, None] + self.offsets[None, :], last)  # (B, K+1)
+    act_t = start[:, None] + np.arange(self.H)[None, :]  # (B, H)
+    mask = act_t <= last
+    act_t = np.minimum(act_t, T - 1)
+    return {
+        "images": d.images[ep[:, None], obs_t],
+        "proprio": d.proprio[ep[:, None], obs_t].astype(np.float32),
+        "actions": np.where(mask[..., None], self.actions[ep[:, None], act_t], 0.0).astype(np.float32),
+        "mask": mask.astype(np.float32),
+        "tokens": self.task_tokens[d.task_id[ep]],
+    }
+
+  def batch(self, i: int) -> dict[str, np.ndarray]:
+    return self.gather(*self.indices(i))
+
+
+@dataclasses.dataclass(frozen=True)
+class Data:
+  """A loaded dataset with its split, normalisation and samplers."""
+  dataset: dataset_lib.Dataset
+  train_episodes: np.ndarray
+  val_episodes: np.ndarray
+  norm: Norm
+  train: WindowSampler
+  val: WindowSampler
+
+
+def load_data(directory: str, *, H: int, K: int, batch_size: int, seed: int,
+              tokenize: Callable[[list[str]], np.ndarray], norm: Norm | None = None,
+              val_batch_size: int | None = None) -> Data:
+  """Loads DIR, splits it, computes (or reuses) the normalisation, and builds both samplers.
+
+  Args:
+    directory: a dataset written by experiments.gen_data (envs/dataset.py format).
+    H, K: chunk length and number of boundaries; G = H // K.
+    batch_size: windows per training batch.
+    seed: sampler seed; batch i depends on (seed, i) only.
+    tokenize: list of instructions -> int32 (num_tasks, L), e.g. the model's Tokenizer.encode.
+    norm: statistics to reuse (a resumed run reads W/norm.json); computed from the train split if None.
+    val_batch_size: windows per validation batch (default batch_size).
+  """
+  ds = dataset_lib.load(directory)
+  if ds.actions.shape[1] < 1:
+    raise dataset_lib.DatasetError(f"{directory}: episodes have no steps")
+  train_ep, val_ep = split_episodes(ds.success)
+  if norm is None:
+    norm = compute_norm(ds.actions[train_ep], ds.length[train_ep])
+  if norm.mean.shape != (ds.meta.action_dim,):
+    raise ValueError(f"norm has {norm.mean.shape[0]} dims, dataset actions have {ds.meta.action_dim}")
+  tokens = np.asarray(tokenize([t["instruction"] for t in ds.meta.tasks]), np.int32)
+  common = dict(H=H, K=K, norm=norm, task_tokens=tokens)
+  return Data(
+      dataset=ds, train_episodes=train_ep, val_episodes=val_ep, norm=norm,
+      train=WindowSampler(ds, train_ep, batch_size=batch_size, seed=seed, **common),
+      val=WindowSampler(ds, val_ep, batch_size=val_batch_size or batch_size, seed=seed + 1, **common))
+
+
+def norm_path(workdir: str) -> str:
+  return os.path.join(workdir, "norm.json")

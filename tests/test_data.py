@@ -1,0 +1,94 @@
+"""Training windows: boundary grid, end-of-episode mask and clamping, split, normalisation, determinism."""
+
+import numpy as np
+import pytest
+
+from envs import dataset as dataset_lib
+from sjax.train import data as data_lib
+from sjax.train import testing
+
+H, K = 10, 5
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+  d = str(tmp_path_factory.mktemp("ds"))
+  testing.write_synthetic_dataset(d, episodes=12, steps=24, image_size=8, failed=2)
+  return data_lib.load_data(d, H=H, K=K, batch_size=32, seed=3, tokenize=testing.simple_tokenize)
+
+
+def test_windows_match_a_per_sample_reference(data):
+  ds, sampler = data.dataset, data.train
+  ep, start = sampler.indices(5)
+  b = sampler.gather(ep, start)
+  G = H // K
+  for n in range(len(ep)):
+    e, s, L = ep[n], start[n], ds.length[ep[n]]
+    for j in range(K + 1):
+      t = min(s + j * G, L - 1)
+      np.testing.assert_array_equal(b["images"][n, j], ds.images[e, t])
+      np.testing.assert_array_equal(b["proprio"][n, j], ds.proprio[e, t])
+    for p in range(H):
+      inside = s + p < L
+      assert b["mask"][n, p] == float(inside)
+      want = data.norm.normalize(ds.actions[e, s + p]) if inside else np.zeros(7, np.float32)
+      np.testing.assert_allclose(b["actions"][n, p], want, atol=1e-6)
+    np.testing.assert_array_equal(b["tokens"][n], sampler.task_tokens[ds.task_id[e]])
+
+
+def test_windows_ending_inside_an_episode_are_masked_and_clamped(data):
+  ds, sampler = data.dataset, data.train
+  e = sampler.episodes[0]
+  L = int(ds.length[e])
+  b = sampler.gather(np.array([e]), np.array([L - 3]))
+  np.testing.assert_array_equal(b["mask"][0], (np.arange(H) < 3).astype(np.float32))
+  for j in range(1, K + 1):  # offsets 2, 4, ... all fall at or past the end -> last frame
+    np.testing.assert_array_equal(b["images"][0, j], ds.images[e, min(L - 3 + 2 * j, L - 1)])
+
+
+def test_only_successful_episodes_and_last_one_percent_held_out(data):
+  ok = np.flatnonzero(data.dataset.success)
+  assert not set(data.train_episodes) & set(data.val_episodes)
+  assert set(data.train_episodes) | set(data.val_episodes) == set(ok)
+  np.testing.assert_array_equal(data.val_episodes, ok[-1:])  # 1% of 10, at least one
+  tr, va = data_lib.split_episodes(np.ones(1000, bool))
+  assert va.tolist() == list(range(990, 1000)) and len(tr) == 990
+  for _ in range(3):
+    ep, _ = data.train.indices(_)
+    assert set(ep) <= set(data.train_episodes)
+
+
+def test_norm_comes_from_train_split_and_std_is_floored(data):
+  ds = data.dataset
+  tr = data.train_episodes
+  valid = np.arange(ds.actions.shape[1])[None] < ds.length[tr][:, None]
+  acts = ds.actions[tr][valid]
+  np.testing.assert_allclose(data.norm.mean, acts.mean(0), atol=1e-5)
+  np.testing.assert_allclose(data.norm.std, np.maximum(acts.std(0), data_lib.STD_FLOOR), atol=1e-5)
+  const = data_lib.compute_norm(np.ones((2, 5, 3), np.float32), np.array([5, 3]))
+  np.testing.assert_allclose(const.std, data_lib.STD_FLOOR)
+
+
+def test_batch_i_is_a_pure_function_of_seed_and_i(data):
+  again = data_lib.WindowSampler(data.dataset, data.train_episodes, H=H, K=K, norm=data.norm,
+                                 task_tokens=data.train.task_tokens, batch_size=32, seed=3)
+  for i in (0, 7):
+    a, b = data.train.batch(i), again.batch(i)
+    for k in a:
+      np.testing.assert_array_equal(a[k], b[k])
+  assert not np.array_equal(data.train.indices(0)[1], data.train.indices(1)[1])
+
+
+def test_norm_round_trips_through_json(tmp_path, data):
+  path = str(tmp_path / "norm.json")
+  data_lib.save_norm(path, data.norm)
+  back = data_lib.load_norm(path)
+  np.testing.assert_array_equal(back.mean, data.norm.mean)
+  x = np.random.default_rng(0).normal(size=(4, 7)).astype(np.float32)
+  np.testing.assert_allclose(back.unnormalize(back.normalize(x)), x, atol=1e-5)
+
+
+def test_missing_dataset_names_the_directory(tmp_path):
+  with pytest.raises(dataset_lib.DatasetError, match="does not exist"):
+    data_lib.load_data(str(tmp_path / "nope"), H=H, K=K, batch_size=2, seed=0,
+                       tokenize=testing.simple_tokenize)
