@@ -1,0 +1,193 @@
+"""A trained model + a schedule as pure closed-loop functions; the scripted expert as a Policy.
+
+A Policy has the schedules' step shape (DESIGN.md section 3) with params as the first argument:
+
+  init(params, obs, tokens, keys) -> carry
+      obs = {"images": uint8 (B, C, R, R, 3), "proprio": f32 (B, 7)}, tokens int32 (B, L),
+      keys: (B,) PRNG keys, one per episode (so an episode's actions do not depend on the batch).
+  step(params, carry, obs) -> (carry, actions f32 (B, emit, 7), info)
+      actions are in the environment's units (un-normalised with the checkpoint's norm stats);
+      info = {"did_plan": bool (B,), "expert_calls": int32 (B,), "delta": f32 (B,)}.
+
+Both are batched over episodes: callers must not vmap them (the replan decision is a batch-level
+lax.cond, see notes/INTERFACES.md). Instructions are tokenised on the host, once per task, with
+`policy.tokenize(list_of_str) -> np.int32 (n, L)`.
+
+Schedules (`make_policy(..., schedule)`):
+  vanilla    n_steps Euler steps from noise, then executes h_exec actions (1 <= h_exec <= H) and replans
+  staircase  executes the whole chunk H = K x G, G actions per call, replanning once per K calls
+  gated      staircase that replans early when delta_j > threshold after min_commit sub-chunks;
+             threshold=-inf is "commit-X" (always replan after exactly min_commit = X sub-chunks)
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, NamedTuple, Sequence
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+SCHEDULES = ("vanilla", "staircase", "gated")
+
+
+class Policy(NamedTuple):
+  """Pure batched closed-loop functions (module docstring) and what evaluation needs to drive them."""
+  init: Callable[..., Any]
+  step: Callable[..., Any]
+  emit: int  # actions per step call
+  name: str
+  tokenize: Callable[[Sequence[str]], np.ndarray]
+  settings: dict[str, Any]  # schedule settings, stored in result files
+  needs_state: bool = False  # True for the scripted expert: it reads the env State, not pixels
+  init_plans: bool = False  # True when init already runs the backbone once (counted by the rollout)
+
+
+class PolicyError(ValueError):
+  """A schedule or checkpoint that does not fit; the message names the flag or field."""
+
+
+def _did_you_mean(name, choices):
+  from sjax.config import did_you_mean  # pylint: disable=g-import-not-at-top
+  return did_you_mean(name, choices)
+
+
+def check_schedule(cfg, schedule: str, *, h_exec: int | None, n_steps: int, threshold: float,
+                   min_commit: int) -> int | None:
+  """Validates schedule settings against the checkpoint's chunking; returns the h_exec to use.
+
+  Raises PolicyError with a one-line message naming the flag (before anything is traced).
+  """
+  if schedule not in SCHEDULES:
+    raise PolicyError(f"--schedule={schedule!r} is not one of {SCHEDULES}{_did_you_mean(schedule, SCHEDULES)}")
+  if n_steps < 1:
+    raise PolicyError(f"--n_steps={n_steps} must be >= 1")
+  if schedule == "vanilla":
+    h_exec = cfg.H if h_exec is None else h_exec
+    if not 1 <= h_exec <= cfg.H:
+      raise PolicyError(f"--h_exec={h_exec} does not fit the checkpoint's chunk H={cfg.H} "
+                        f"(vanilla needs 1 <= h_exec <= H)")
+    return h_exec
+  if h_exec is not None and h_exec != cfg.H:
+    raise PolicyError(f"--h_exec={h_exec}: the {schedule} schedule executes the whole chunk "
+                      f"H=K*G={cfg.K}*{cfg.G}={cfg.H} of this checkpoint (pass --h_exec={cfg.H} or omit it)")
+  if schedule == "gated":
+    if not 1 <= min_commit <= cfg.K:
+      raise PolicyError(f"--min_commit={min_commit} must be in [1, K={cfg.K}] for this checkpoint")
+    if math.isnan(threshold):
+      raise PolicyError("--threshold is NaN")
+  return None
+
+
+def check_params(cfg, params) -> None:
+  """Checks that params have the shapes cfg's host expects (a checkpoint from another preset fails)."""
+  from sjax import models  # pylint: disable=g-import-not-at-top
+  expected = jax.eval_shape(models.make_host(cfg).init, jax.random.PRNGKey(0))
+  exp_leaves = dict((jax.tree_util.keystr(p), l) for p, l in jax.tree_util.tree_flatten_with_path(expected)[0])
+  got_leaves = dict((jax.tree_util.keystr(p), l) for p, l in jax.tree_util.tree_flatten_with_path(params)[0])
+  for key in sorted(set(exp_leaves) | set(got_leaves)):
+    if key not in got_leaves or key not in exp_leaves:
+      raise PolicyError(f"params do not match preset {cfg.name!r}: leaf {key} is "
+                        f"{'missing' if key not in got_leaves else 'unexpected'}")
+    if tuple(got_leaves[key].shape) != tuple(exp_leaves[key].shape):
+      raise PolicyError(f"params do not match preset {cfg.name!r}: {key} has shape "
+                        f"{tuple(got_leaves[key].shape)}, expected {tuple(exp_leaves[key].shape)}")
+
+
+def _as_batched_key(keys):
+  """Per-episode keys (B,) typed or (B, 2) uint32 -> typed (B,)."""
+  if jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
+    return keys
+  return jax.random.wrap_key_data(keys)
+
+
+def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,
+                threshold: float = math.inf, min_commit: int = 4) -> Policy:
+  """A trained model + a schedule as a Policy.
+
+  Args:
+    source: a sjax.train.checkpoint.Restored, or a tuple (cfg: ModelConfig, params, norm) with
+      norm = {"mean": f32 (A,), "std": f32 (A,)}.
+    schedule: "vanilla" | "staircase" | "gated".
+    n_steps: vanilla's Euler steps per chunk. h_exec: vanilla's executed prefix (default H).
+    threshold, min_commit: the gate (gated only).
+  Returns:
+    A Policy; the params to pass to its functions are the checkpoint's (`source.params`).
+  Raises:
+    PolicyError (one line) for a schedule that does not fit the checkpoint or mismatched params.
+  """
+  from sjax import models, schedules  # pylint: disable=g-import-not-at-top
+  from sjax.models import tokenizer as tokenizer_lib  # pylint: disable=g-import-not-at-top
+
+  cfg, params, norm = (source.config, source.params, source.norm) if hasattr(source, "config") else source
+  h_exec = check_schedule(cfg, schedule, h_exec=h_exec, n_steps=n_steps, threshold=threshold,
+                          min_commit=min_commit)
+  check_params(cfg, params)
+  mean = np.asarray(norm["mean"], np.float32)
+  std = np.asarray(norm["std"], np.float32)
+  if mean.shape != (cfg.action_dim,) or std.shape != (cfg.action_dim,):
+    raise PolicyError(f"norm stats have shapes mean{mean.shape} std{std.shape}, expected "
+                      f"({cfg.action_dim},) for the checkpoint's action_dim")
+  host = models.make_host(cfg)
+  kw = dict(n_steps=n_steps)
+  if schedule == "vanilla":
+    kw["h_exec"] = h_exec
+  if schedule == "gated":
+    kw.update(threshold=threshold, min_commit=min_commit)
+  sched = schedules.make_schedule(schedule, host, cfg, **kw)
+  tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
+  mean_j, std_j = jnp.asarray(mean), jnp.asarray(std)
+  b_img = (cfg.num_cameras, cfg.image_size, cfg.image_size, 3)
+
+  def init(params, obs, tokens, keys):
+    chex.assert_shape(obs["images"], (None,) + b_img)
+    chex.assert_shape(obs["proprio"], (None, cfg.proprio_dim))
+    chex.assert_shape(tokens, (obs["images"].shape[0], None))
+    return sched.init(params, obs, tokens, _as_batched_key(keys))
+
+  def step(params, carry, obs):
+    carry, actions, info = sched.step(params, carry, obs)
+    return carry, actions.astype(jnp.float32) * std_j + mean_j, info
+
+  settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec if schedule == "vanilla" else cfg.H,
+              "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
+              "threshold": None if schedule != "gated" else float(threshold),
+              "min_commit": min_commit if schedule == "gated" else None}
+  return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
+                tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
+                settings=settings, init_plans=bool(getattr(sched, "init_plans", False)))
+
+
+def expert_policy(env) -> Policy:
+  """The env's scripted expert as a Policy (for tests and for checking the rollout itself).
+
+  Its obs is the batched env State (Policy.needs_state), it emits one action per call, and it never
+  runs a backbone. tokens are ignored (a (B, 1) placeholder is fine).
+  """
+  import envs.expert  # pylint: disable=g-import-not-at-top
+  ex = envs.expert.make(env)
+  return scripted_policy(ex.init, ex.act, action_dim=env.action_dim)
+
+
+def scripted_policy(init_one: Callable, act_one: Callable, *, action_dim: int = 7) -> Policy:
+  """Wraps unbatched init_one(key, state) / act_one(expert_state, state) -> (expert_state, action)."""
+
+  def init(params, state, tokens, keys):
+    del params, tokens
+    return jax.vmap(init_one)(_as_batched_key(keys), state)
+
+  def step(params, carry, state):
+    del params
+    carry, action = jax.vmap(act_one)(carry, state)
+    chex.assert_shape(action, (None, action_dim))
+    b = action.shape[0]
+    info = {"did_plan": jnp.zeros((b,), bool), "expert_calls": jnp.zeros((b,), jnp.int32),
+            "delta": jnp.full((b,), jnp.nan, jnp.float32)}
+    return carry, action[:, None, :].astype(jnp.float32), info
+
+  return Policy(init=init, step=step, emit=1, name="expert",
+                tokenize=lambda texts: np.zeros((len(texts), 1), np.int32),
+                settings={"schedule": "expert"}, needs_state=True)
+
