@@ -99,7 +99,8 @@ def make_fake_host(H: int, action_dim: int = 7, num_cameras: int = 2, d_h: int =
   def plan(params, obs, tokens):
     p = params["backbone"]
     e = obs["proprio"] @ p["w_e"] + p["tok"][tokens % 256].mean(axis=1)
-    z = jnp.tanh(obs["proprio"] @ p["w_z"] + 0.1 * encode(params, obs).mean(axis=(1, 2))[:, None])
+    pixels = obs["images"].astype(jnp.float32).mean(axis=(1, 2, 3, 4))[:, None] / 255.0
+    z = jnp.tanh(obs["proprio"] @ p["w_z"] + pixels)
     return e[:, None, :], z
 
   def predict(params, h, z):
