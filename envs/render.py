@@ -234,3 +234,87 @@ def render(
   colour = jnp.where(hit[..., None], colour, params.background)
   pixels = jnp.round(jnp.clip(colour, 0.0, 1.0) * 255.0).astype(jnp.uint8)
   return pixels.reshape(len(cameras), image_size, image_size, 3)
+
+
+# A stand-in tabletop for `benchmark` when no model is given: floor, table, five objects, a
+# three-geom gripper carrying the wrist camera; about the geom count of one suite's scene.
+_BENCH_XML = """
+<mujoco>
+  <asset><material name="table" rgba="0.55 0.4 0.3 1"/></asset>
+  <default><geom contype="0" conaffinity="0"/></default>
+  <worldbody>
+    <light directional="true" dir="0.3 0.2 -1"/>
+    <geom type="plane" size="2 2 0.1" rgba="0.3 0.3 0.3 1"/>
+    <geom type="box" pos="0 0 0.2" size="0.4 0.4 0.02" material="table"/>
+    <camera name="third" pos="0 -0.9 0.6" xyaxes="1 0 0 0 0.5 0.866" fovy="45"/>
+    <geom type="box" pos="0 0 0.27" size="0.04 0.04 0.04" rgba="1 0 0 1"/>
+    <geom type="sphere" pos="0.2 0.1 0.26" size="0.04" rgba="0 0.8 0 1"/>
+    <geom type="capsule" pos="-0.2 0.1 0.27" size="0.03 0.03" rgba="0 0 1 1"/>
+    <geom type="ellipsoid" pos="0 0.25 0.27" size="0.06 0.03 0.05" rgba="1 1 0 1"/>
+    <geom type="box" pos="0.15 -0.15 0.24" size="0.08 0.08 0.02" rgba="0.9 0.9 0.9 1"/>
+    <body name="gripper" pos="0 0 0.55">
+      <freejoint/>
+      <geom type="box" size="0.04 0.02 0.02" rgba="0.2 0.2 0.2 1"/>
+      <geom type="box" pos="0.03 0 -0.05" size="0.008 0.015 0.04" rgba="0.2 0.2 0.2 1"/>
+      <geom type="box" pos="-0.03 0 -0.05" size="0.008 0.015 0.04" rgba="0.2 0.2 0.2 1"/>
+      <camera name="wrist" pos="0 -0.05 0" xyaxes="1 0 0 0 1 0" fovy="60"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def benchmark(
+    m: mujoco.MjModel | None = None,
+    cameras: Sequence[int | str] = ("third", "wrist"),
+    *,
+    sizes: Sequence[int] = (16, 32, 64),
+    batches: Sequence[int] = (1, 16),
+    shadows: Sequence[bool] = (False, True),
+    repeats: int = 5,
+) -> list[dict]:
+  """Times jit(vmap(render)) over a batch of identical states on the default device.
+
+  Returns one dict per (image_size, batch, shadows): compile_s (lower + compile), ms_per_call
+  (median of `repeats` calls after one warm-up) and ms_per_frame (per image, all cameras counted).
+  """
+  m = mujoco.MjModel.from_xml_string(_BENCH_XML) if m is None else m
+  mx = mjx.put_model(m)
+  cams = camera_ids(m, cameras)
+  data = jax.jit(lambda d: mjx.camlight(mx, mjx.kinematics(mx, d)))(mjx.make_data(mx))
+  params = default_params(m, cams)
+  rows = []
+  for size in sizes:
+    for batch in batches:
+      for shadow in shadows:
+        tile = lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x))
+        batched = (jax.tree.map(tile, data), jax.tree.map(tile, params))
+        fn = jax.jit(jax.vmap(lambda d, p: render(mx, d, p, cameras=cams, image_size=size,
+                                                  shadows=shadow)))
+        start = time.perf_counter()
+        compiled = fn.lower(*batched).compile()
+        compile_s = time.perf_counter() - start
+        compiled(*batched).block_until_ready()
+        times = []
+        for _ in range(repeats):
+          start = time.perf_counter()
+          compiled(*batched).block_until_ready()
+          times.append(time.perf_counter() - start)
+        ms = 1e3 * float(np.median(times))
+        rows.append(dict(image_size=size, batch=batch, shadows=shadow, compile_s=round(compile_s, 2),
+                         ms_per_call=round(ms, 2), ms_per_frame=round(ms / (batch * len(cams)), 3),
+                         device=str(jax.devices()[0].device_kind)))
+  return rows
+
+
+def main() -> None:
+  """`python -m envs.render`: prints the benchmark table (markdown) for the stand-in scene."""
+  print("| R | batch | shadows | compile s | ms / call | ms / frame | device |")
+  print("|---|---|---|---|---|---|---|")
+  for row in benchmark():
+    print(f"| {row['image_size']} | {row['batch']} | {row['shadows']} | {row['compile_s']} | "
+          f"{row['ms_per_call']} | {row['ms_per_frame']} | {row['device']} |", flush=True)
+
+
+if __name__ == "__main__":
+  main()
