@@ -1,0 +1,280 @@
+"""Closed-loop evaluation of a trained workdir under one schedule; writes one result JSON.
+
+  python -m experiments.eval --workdir=W --schedule=staircase|vanilla|gated --h_exec=N \
+      --episodes_per_task=50 [--suite=S] [--perturbation=NAME --level=L] [--dynamic] [--seed=0] \
+      --out=FILE.json
+
+The result file follows sjax/results.py (per_task, per_suite, mean_sr with Wilson 95% CIs, counters,
+the bench's act/s and TTFA, closed-loop throughput: env steps/s and episodes/s).
+
+Seeds. Episode i of an evaluation uses key fold_in(fold_in(key(seed), SPLIT_TAGS[split]), i). The
+split tags are large constants that experiments.gen_data never folds in (it keys its episodes from
+key(seed) directly), so evaluation episodes are disjoint from the training data's. Two splits:
+  validation  for tuning (the gate threshold is the p-th percentile of delta_j on validation
+              episodes: --gate_percentile=p80), never reported;
+  test        held-out episodes for every reported number (the default).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import Any
+
+from absl import app, flags, logging
+
+SPLIT_TAGS = {"test": 0x7E57_5EED, "validation": 0x0A11_DA7E}
+GATE_PERCENTILES = ("none", "p50", "p70", "p80", "p90", "p95")
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "training workdir (experiments.train) to evaluate")
+_SCHEDULE = flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"],
+                              "inference schedule")
+_H_EXEC = flags.DEFINE_integer("h_exec", None, "vanilla: actions executed per chunk (default H); "
+                               "staircase/gated: must equal H or be omitted")
+_N_STEPS = flags.DEFINE_integer("n_steps", 10, "vanilla: Euler steps per chunk")
+_THRESHOLD = flags.DEFINE_float("threshold", math.inf, "gated: replan when delta_j exceeds this "
+                                "(-inf: commit-X with X = --min_commit); see --gate_percentile")
+_GATE_PERCENTILE = flags.DEFINE_enum("gate_percentile", "none", GATE_PERCENTILES,
+                                     "gated: threshold = this percentile of validation deltas")
+_MIN_COMMIT = flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks executed before the gate may fire")
+_EPISODES = flags.DEFINE_integer("episodes_per_task", 50, "episodes per task (the paper: 50)")
+_SUITE = flags.DEFINE_string("suite", None, "task suite (default: the suite of the training data)")
+_PERTURBATION = flags.DEFINE_string("perturbation", None, "perturbation family (envs.perturb.FAMILIES)")
+_LEVEL = flags.DEFINE_float("level", 0.5, "perturbation level in [0, 1]")
+_DYNAMIC = flags.DEFINE_boolean("dynamic", False, "turntable (dynamic) variants of the tasks")
+_SEED = flags.DEFINE_integer("seed", 0, "evaluation seed")
+_SPLIT = flags.DEFINE_enum("split", "test", list(SPLIT_TAGS), "seed split (see module docstring)")
+_BATCH = flags.DEFINE_integer("batch_size", 0, "episodes per compiled rollout call (0: all at once)")
+_MAX_STEPS = flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the task suite's)")
+_BENCH = flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA (speed protocol)")
+_BENCH_CALLS = flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
+_PRESET = flags.DEFINE_string("preset", None, "if set, fail unless the checkpoint is of this preset")
+_WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+_LABEL = flags.DEFINE_string("label", None, "row label in the report (default: from the schedule)")
+_OUT = flags.DEFINE_string("out", None, "result JSON path")
+
+flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+flags.register_validator("level", lambda v: 0.0 <= v <= 1.0, "--level must be in [0, 1]")
+flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
+flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
+flags.register_validator("bench_calls", lambda v: v >= 1, "--bench_calls must be >= 1")
+
+
+class EvalError(ValueError):
+  """Bad evaluation input, named in one line."""
+
+
+_ENVS: dict[tuple, Any] = {}
+_RESTORED: dict[tuple, Any] = {}
+_POLICIES: dict[tuple, Any] = {}
+
+
+def default_suite(workdir: str) -> str:
+  """The suite of the dataset the workdir was trained on (W/config.json's data dir)."""
+  from envs import dataset  # pylint: disable=g-import-not-at-top
+  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
+  cfg = checkpoint.read_config(workdir)
+  data = cfg.get("data") or cfg.get("train", {}).get("data")
+  if not data:
+    raise EvalError(f"{workdir}/config.json names no training data: pass --suite")
+  return dataset.load_meta(data).suite
+
+
+def get_env(suite: str, dynamic: bool, image_size: int):
+  import envs  # pylint: disable=g-import-not-at-top
+  key = (suite, dynamic, image_size)
+  if key not in _ENVS:
+    _ENVS[key] = envs.make(suite, dynamic=dynamic, image_size=image_size)
+  return _ENVS[key]
+
+
+def get_restored(workdir: str, which: str = "best"):
+  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
+  key = (os.path.abspath(workdir), which)
+  if key not in _RESTORED:
+    _RESTORED[key] = checkpoint.restore_for_eval(workdir, which)
+  return _RESTORED[key]
+
+
+def get_policy(workdir: str, which: str, schedule: str, **kw):
+  """One Policy object per settings, so the rollout's compiled program is reused across calls."""
+  from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
+  key = (os.path.abspath(workdir), which, schedule, tuple(sorted(kw.items())))
+  if key not in _POLICIES:
+    _POLICIES[key] = policy_lib.make_policy(get_restored(workdir, which), schedule, **kw)
+  return _POLICIES[key]
+
+
+def episode_keys(seed: int, split: str, n: int):
+  """Per-episode keys of an evaluation split (module docstring)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  base = jax.random.fold_in(jax.random.key(seed), SPLIT_TAGS[split])
+  return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
+
+
+def check_inputs(cfg, env, perturbation: str | None, preset: str | None) -> None:
+  """One-line errors for a checkpoint that does not fit the env or the flags."""
+  import envs.perturb  # pylint: disable=g-import-not-at-top
+  from sjax.config import did_you_mean  # pylint: disable=g-import-not-at-top
+  if preset and preset != cfg.name:
+    raise EvalError(f"--preset={preset!r} but the checkpoint is of preset {cfg.name!r}")
+  if perturbation and perturbation not in envs.perturb.FAMILIES:
+    raise EvalError(f"--perturbation={perturbation!r} is not one of {tuple(envs.perturb.FAMILIES)}"
+                    f"{did_you_mean(perturbation, envs.perturb.FAMILIES)}")
+  if env.image_size != cfg.image_size or len(env.cameras) != cfg.num_cameras:
+    raise EvalError(f"the checkpoint (preset {cfg.name!r}) sees {cfg.num_cameras} cameras at "
+                    f"{cfg.image_size}px, the env renders {len(env.cameras)} at {env.image_size}px")
+
+
+def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, split: str,
+                 perturbation: str | None, level: float, batch_size: int, max_steps: int):
+  """Runs episodes_per_task episodes of every task; returns the concatenated rollout outputs."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  import envs.perturb  # pylint: disable=g-import-not-at-top
+  from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
+  n_tasks = len(env.tasks)
+  task_ids = np.repeat(np.arange(n_tasks, dtype=np.int32), episodes_per_task)
+  n = task_ids.shape[0]
+  keys = episode_keys(seed, split, n)
+  if perturbation == "language":  # host-side: a paraphrase per episode, tokenised once each
+    texts = [envs.perturb.paraphrase(env.tasks[t].instruction, seed * 1_000_003 + i, level)
+             for i, t in enumerate(task_ids)]
+    tokens = policy.tokenize(texts)
+    physical = None
+  else:
+    tokens = policy.tokenize([t.instruction for t in env.tasks])[task_ids]
+    physical = (perturbation, float(level)) if perturbation else None
+  batch = batch_size or n
+  parts = []
+  for start in range(0, n, batch):  # batches of episodes, not time steps: one compiled program
+    sl = slice(start, min(n, start + batch))
+    ids, ks, tok = task_ids[sl], keys[sl], tokens[sl]
+    if ids.shape[0] < batch and start > 0:  # pad the last batch to the compiled shape
+      pad = batch - ids.shape[0]
+      ids, tok = np.concatenate([ids, ids[:pad]]), np.concatenate([tok, tok[:pad]])
+      ks = _cat_keys(ks, pad)
+    out = rollout_lib.rollout(env, policy, params, ids, ks, tokens=tok,
+                              max_steps=max_steps or None, perturbation=physical)
+    m = sl.stop - sl.start
+    parts.append({k: (v[:m] if isinstance(v, np.ndarray) else v) for k, v in out.items()})
+    logging.info("episodes %d/%d: %d successes, %.1f s (compile %.1f s)", sl.stop, n,
+                 int(np.sum(parts[-1]["success"])), out["wall_s"], out["compile_s"])
+  merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k not in ("wall_s", "compile_s")}
+  merged["wall_s"] = sum(p["wall_s"] for p in parts)
+  merged["compile_s"] = sum(p["compile_s"] for p in parts)
+  return merged
+
+
+def _cat_keys(keys, pad):
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  return jnp.concatenate([keys, keys[:pad]])
+
+
+def calibrate_threshold(workdir: str, which: str, env, percentile: str, *, episodes_per_task: int,
+                        seed: int, batch_size: int, max_steps: int, min_commit: int) -> float:
+  """The gate threshold: a percentile of delta_j over validation episodes of the ungated staircase."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  restored = get_restored(workdir, which)
+  probe = get_policy(workdir, which, "gated", threshold=math.inf, min_commit=min_commit)
+  out = run_episodes(env, probe, restored.params, episodes_per_task=episodes_per_task, seed=seed,
+                     split="validation", perturbation=None, level=0.0, batch_size=batch_size,
+                     max_steps=max_steps)
+  deltas = out["delta"][np.isfinite(out["delta"])]
+  if deltas.size == 0:
+    raise EvalError("gate calibration saw no finite delta_j on the validation episodes")
+  return float(np.percentile(deltas, float(percentile[1:])))
+
+
+def speed(restored, schedule: str, settings: dict[str, Any], calls: int) -> dict[str, Any]:
+  """The bench's speed protocol (batch 1, warm-up, p50) for this schedule, or {} if unavailable."""
+  try:
+    from sjax import bench  # pylint: disable=g-import-not-at-top
+  except ImportError:
+    logging.warning("sjax.bench is not available: act/s and TTFA left empty")
+    return {}
+  return dict(bench.measure_policy(restored, schedule, settings, calls=calls))
+
+
+def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps: int = 10,
+             threshold: float = math.inf, gate_percentile: str = "none", min_commit: int = 4,
+             episodes_per_task: int = 50, suite: str | None = None, perturbation: str | None = None,
+             level: float = 0.5, dynamic: bool = False, seed: int = 0, split: str = "test",
+             batch_size: int = 0, max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
+             preset: str | None = None, which: str = "best", label: str | None = None) -> dict[str, Any]:
+  """Evaluates one (workdir, schedule, perturbation) setting; returns the result dict (not written)."""
+  from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
+  restored = get_restored(workdir, which)
+  cfg = restored.config
+  h_exec = policy_lib.check_schedule(cfg, schedule, h_exec=h_exec, n_steps=n_steps,
+                                     threshold=threshold, min_commit=min_commit)
+  suite = suite or default_suite(workdir)
+  env = get_env(suite, dynamic, cfg.image_size)
+  check_inputs(cfg, env, perturbation, preset)
+  gate = None
+  if schedule == "gated":
+    if gate_percentile != "none":
+      threshold = calibrate_threshold(workdir, which, env, gate_percentile,
+                                      episodes_per_task=max(1, episodes_per_task // 2), seed=seed,
+                                      batch_size=batch_size, max_steps=max_steps, min_commit=min_commit)
+      gate = gate_percentile
+    elif threshold == -math.inf:
+      gate = f"commit-{min_commit}"
+  kw = {"n_steps": n_steps}
+  if schedule == "vanilla":
+    kw["h_exec"] = h_exec
+  if schedule == "gated":
+    kw.update(threshold=threshold, min_commit=min_commit)
+  policy = get_policy(workdir, which, schedule, **kw)
+  logging.info("evaluating %s on %s (%d tasks x %d episodes)", policy.settings, suite, len(env.tasks),
+               episodes_per_task)
+  out = run_episodes(env, policy, restored.params, episodes_per_task=episodes_per_task, seed=seed,
+                     split=split, perturbation=perturbation, level=level, batch_size=batch_size,
+                     max_steps=max_steps)
+  spd = speed(restored, schedule, kw, bench_calls) if bench else {}
+  config = dict(policy.settings, workdir=os.path.abspath(workdir), checkpoint_step=restored.step,
+                objective=restored.objective, suite=suite, dynamic=dynamic, perturbation=perturbation,
+                level=level if perturbation else None, seed=seed, split=split,
+                episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
+                gate=gate, label=label, threshold=None if schedule != "gated" else _finite(threshold))
+  return results.summarize(
+      [t.name for t in env.tasks], [suite] * len(env.tasks), out["task_id"], out["success"],
+      out["steps"], out["backbone_calls"], out["expert_calls"], out["unstable"], out["delta"],
+      config=config, speed=spd, throughput=rollout_lib.throughput(out),
+      perturbation=(perturbation, level) if perturbation else None)
+
+
+def _finite(x: float):
+  """JSON has no infinities: store them as strings."""
+  return x if math.isfinite(x) else ("inf" if x > 0 else "-inf")
+
+
+def main(argv):
+  del argv
+  if not _WORKDIR.value or not _OUT.value:
+    raise app.UsageError("--workdir and --out are required")
+  t0 = time.perf_counter()
+  try:
+    result = evaluate(workdir=_WORKDIR.value, schedule=_SCHEDULE.value, h_exec=_H_EXEC.value,
+                      n_steps=_N_STEPS.value, threshold=_THRESHOLD.value,
+                      gate_percentile=_GATE_PERCENTILE.value, min_commit=_MIN_COMMIT.value,
+                      episodes_per_task=_EPISODES.value, suite=_SUITE.value,
+                      perturbation=_PERTURBATION.value, level=_LEVEL.value, dynamic=_DYNAMIC.value,
+                      seed=_SEED.value, split=_SPLIT.value, batch_size=_BATCH.value,
+                      max_steps=_MAX_STEPS.value, bench=_BENCH.value, bench_calls=_BENCH_CALLS.value,
+                      preset=_PRESET.value, which=_WHICH.value, label=_LABEL.value)
+  except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
+    raise SystemExit(f"eval: {err}") from None
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  results.write(_OUT.value, result)
+  logging.info("mean SR %.3f over %d episodes, %.0f env steps/s, %.1f s in all -> %s",
+               result["mean_sr"], result["episodes"], result["throughput"]["env_steps_per_second"],
+               time.perf_counter() - t0, _OUT.value)
+  print(f"mean_sr={result['mean_sr']:.4f} episodes={result['episodes']} out={_OUT.value}")
+
+
+if __name__ == "__main__":
+  app.run(main)

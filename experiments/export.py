@@ -1,0 +1,91 @@
+"""Exports a trained policy's init and step with jax.export; loading needs jax and numpy alone.
+
+  python -m experiments.export --workdir=W --schedule=staircase|vanilla|gated [--h_exec=N]
+      [--batch_size=1] [--platforms=cpu,cuda] --out=DIR
+
+Writes DIR/init.jaxexp, DIR/step.jaxexp, DIR/params.npz and DIR/signature.json (see sjax/export.py
+for the format and the ~15-line loader). The step includes the un-normalisation of actions.
+"""
+
+from __future__ import annotations
+
+import math
+
+from absl import app, flags, logging
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "training workdir to export")
+_SCHEDULE = flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"], "schedule")
+_H_EXEC = flags.DEFINE_integer("h_exec", None, "vanilla: executed prefix (default H)")
+_N_STEPS = flags.DEFINE_integer("n_steps", 10, "vanilla: Euler steps per chunk")
+_THRESHOLD = flags.DEFINE_float("threshold", math.inf, "gated: delta threshold")
+_MIN_COMMIT = flags.DEFINE_integer("min_commit", 4, "gated: minimum sub-chunks per chunk")
+_BATCH = flags.DEFINE_integer("batch_size", 1, "batch size the export is specialised to")
+_PLATFORMS = flags.DEFINE_list("platforms", None, "lowering platforms (default: this backend)")
+_SUITE = flags.DEFINE_string("suite", None, "suite whose instructions are pre-tokenised into "
+                             "signature.json (default: the training data's; '' for none)")
+_WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+_OUT = flags.DEFINE_string("out", None, "output directory")
+
+flags.register_validator("batch_size", lambda v: v >= 1, "--batch_size must be >= 1")
+
+
+def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int = 1,
+                   platforms=None, instructions=(), which: str = "best", **schedule_kw) -> dict:
+  """Exports the policy of one workdir; returns the signature (also written to out_dir)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from sjax import export, policy as policy_lib  # pylint: disable=g-import-not-at-top
+  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
+  restored = checkpoint.restore_for_eval(workdir, which)
+  cfg = restored.config
+  pol = policy_lib.make_policy(restored, schedule, **schedule_kw)
+  b = batch_size
+  images = jax.ShapeDtypeStruct((b, cfg.num_cameras, cfg.image_size, cfg.image_size, 3), np.uint8)
+  proprio = jax.ShapeDtypeStruct((b, cfg.proprio_dim), np.float32)
+  tokens = jax.ShapeDtypeStruct((b, cfg.max_tokens), np.int32)
+  keys = jax.ShapeDtypeStruct((b, 2), np.uint32)  # raw key data: a numpy caller can make these
+
+  def init(params, images, proprio, tokens, keys):
+    return pol.init(params, {"images": images, "proprio": proprio}, tokens, keys)
+
+  def step(params, carry, images, proprio):
+    return pol.step(params, carry, {"images": images, "proprio": proprio})
+
+  texts = list(instructions)
+  meta = {"batch_size": b, "emit": pol.emit, "settings": pol.settings, "instructions": texts,
+          "tokens": {t: row.tolist() for t, row in zip(texts, pol.tokenize(texts))} if texts else {},
+          "workdir": workdir, "checkpoint_step": restored.step,
+          "keys": "uint32 (B, 2) raw PRNG key data, e.g. np.stack([[0, seed] for each episode])"}
+  return export.export_pair(init, step, restored.params,
+                            {"images": images, "proprio": proprio, "tokens": tokens, "keys": keys},
+                            {"images": images, "proprio": proprio}, out_dir, platforms=platforms,
+                            meta=meta)
+
+
+def main(argv):
+  del argv
+  if not _WORKDIR.value or not _OUT.value:
+    raise app.UsageError("--workdir and --out are required")
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  kw = {"n_steps": _N_STEPS.value}
+  if _SCHEDULE.value == "vanilla":
+    kw["h_exec"] = _H_EXEC.value
+  elif _SCHEDULE.value == "gated":
+    kw.update(threshold=_THRESHOLD.value, min_commit=_MIN_COMMIT.value)
+  try:
+    instructions = ()
+    suite = _SUITE.value if _SUITE.value is not None else eval_lib.default_suite(_WORKDIR.value)
+    if suite:
+      import envs  # pylint: disable=g-import-not-at-top
+      instructions = [t.instruction for t in envs.make(suite).tasks]
+    sig = export_workdir(_WORKDIR.value, _SCHEDULE.value, _OUT.value, batch_size=_BATCH.value,
+                         platforms=_PLATFORMS.value, instructions=instructions, which=_WHICH.value, **kw)
+  except ValueError as err:
+    raise SystemExit(f"export: {err}") from None
+  logging.info("exported %d params leaves, emit %d, to %s", len(sig["params"]["order"]),
+               sig["meta"]["emit"], _OUT.value)
+  print(f"exported to {_OUT.value} ({sig['serialization']})")
+
+
+if __name__ == "__main__":
+  app.run(main)

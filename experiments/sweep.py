@@ -1,0 +1,141 @@
+"""Many evaluations in one launch, one result JSON each; resumes by skipping results that exist.
+
+  python -m experiments.sweep --workdir=W_STAIRCASE --vanilla_workdir=W_VANILLA --out=DIR \
+      [--groups=vanilla,staircase,kg,gate,perturbations,dynamic,hosts] \
+      [--workdirs=K3G10=Wa,K5G5=Wb,...] [--host_workdirs=pi05=Wc,flower=Wd] [--episodes_per_task=50]
+
+Groups (file names under DIR in brackets):
+  vanilla        the vanilla checkpoint at H_exec in {1, 5, 10, 20, 30, 50} (<= its H)  [vanilla_h{N}]
+  staircase      the staircase checkpoint, full chunk                                    [staircase]
+  kg             staircase on each --workdirs checkpoint (one per chunking, e.g. K in {3,5,7,10}
+                 at G=10 and G in {3,5,10,15,20} at K=5); K and G are read from each checkpoint
+                                                                                       [staircase_{name}]
+  gate           gated staircase: thresholds at validation percentiles p50..p95 (min commit 4)
+                 and fixed commit-3/4/5                                       [gated_p{X}, gated_commit{X}]
+  perturbations  the seven families at --level for staircase, vanilla(10), vanilla(50)
+                                                                              [pert_{family}_{policy}]
+  dynamic        turntable tasks for staircase, vanilla(10), vanilla(50)        [dynamic_{policy}]
+  hosts          each --host_workdirs checkpoint with staircase, vanilla(10), vanilla(50)
+                                                                                [host_{name}_{policy}]
+Evaluations of one checkpoint and schedule share one compiled rollout (same episode shapes), so a
+group costs one compile per distinct policy, not one per result.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+from absl import app, flags, logging
+
+GROUPS = ("vanilla", "staircase", "kg", "gate", "perturbations", "dynamic", "hosts")
+VANILLA_H_EXEC = (1, 5, 10, 20, 30, 50)
+GATE_PERCENTILES = ("p50", "p70", "p80", "p90", "p95")
+COMMITS = (3, 4, 5)
+FAMILIES = ("camera", "robot_init", "language", "light", "background", "noise", "layout")
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "the staircase (streaming-objective) checkpoint")
+_VANILLA_WORKDIR = flags.DEFINE_string("vanilla_workdir", None,
+                                       "the vanilla-objective checkpoint (default: --workdir)")
+_WORKDIRS = flags.DEFINE_list("workdirs", [], "NAME=W checkpoints for the K x G group, one per chunking")
+_HOST_WORKDIRS = flags.DEFINE_list("host_workdirs", [], "HOST=W checkpoints for the hosts group")
+_GROUPS = flags.DEFINE_list("groups", ["vanilla", "staircase", "gate"], f"groups to run, from {GROUPS}")
+_OUT = flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
+_EPISODES = flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
+_SUITE = flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
+_LEVEL = flags.DEFINE_float("level", 0.5, "perturbation level for the perturbations group")
+_SEED = flags.DEFINE_integer("seed", 0, "evaluation seed")
+_BATCH = flags.DEFINE_integer("batch_size", 0, "episodes per compiled rollout call (0: all)")
+_MAX_STEPS = flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
+_BENCH = flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA to every result")
+_BENCH_CALLS = flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
+
+flags.register_validator("groups", lambda v: all(g in GROUPS for g in v), f"--groups must be from {GROUPS}")
+flags.register_validator("workdirs", lambda v: all("=" in x for x in v), "--workdirs entries are NAME=W")
+flags.register_validator("host_workdirs", lambda v: all("=" in x for x in v),
+                         "--host_workdirs entries are HOST=W")
+flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+
+
+def _pairs(entries):
+  return [tuple(e.split("=", 1)) for e in entries]
+
+
+def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
+              level: float = 0.5, h_max: int = 50) -> list[tuple[str, dict]]:
+  """The sweep as (result name, eval.evaluate kwargs) pairs, in a stable order."""
+  three = (("staircase", dict(workdir=workdir, schedule="staircase")),
+           ("vanilla10", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(10, h_max))),
+           ("vanilla50", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(50, h_max))))
+  jobs = []
+  if "vanilla" in groups:
+    jobs += [(f"vanilla_h{h}", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=h))
+             for h in VANILLA_H_EXEC if h <= h_max]
+  if "staircase" in groups:
+    jobs.append(("staircase", dict(workdir=workdir, schedule="staircase")))
+  if "kg" in groups:
+    jobs += [(f"staircase_{name}", dict(workdir=w, schedule="staircase")) for name, w in workdirs]
+  if "gate" in groups:
+    jobs += [(f"gated_{p}", dict(workdir=workdir, schedule="gated", gate_percentile=p, min_commit=4))
+             for p in GATE_PERCENTILES]
+    jobs += [(f"gated_commit{c}", dict(workdir=workdir, schedule="gated", threshold=-math.inf,
+                                       min_commit=c)) for c in COMMITS]
+  if "perturbations" in groups:
+    jobs += [(f"pert_{fam}_{name}", dict(kw, perturbation=fam, level=level))
+             for fam in FAMILIES for name, kw in three]
+  if "dynamic" in groups:
+    jobs += [(f"dynamic_{name}", dict(kw, dynamic=True)) for name, kw in three]
+  if "hosts" in groups:
+    for host, w in host_workdirs:
+      jobs += [(f"host_{host}_{name}", dict(kw, workdir=w)) for name, kw in three]
+  return jobs
+
+
+def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
+  """Runs each job not yet complete under out_dir; returns {name: "done" | "skipped" | error}."""
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  status = {}
+  t0 = time.perf_counter()
+  for i, (name, kw) in enumerate(jobs):
+    path = os.path.join(out_dir, f"{name}.json")
+    if results.is_complete(path):
+      status[name] = "skipped"
+      continue
+    logging.info("[%d/%d] %s (%.0f s so far)", i + 1, len(jobs), name, time.perf_counter() - t0)
+    try:
+      r = eval_lib.evaluate(**dict(common, **kw), label=None)
+    except ValueError as err:  # one bad setting (e.g. h_exec > H) must not stop the sweep
+      logging.warning("%s failed: %s", name, err)
+      status[name] = f"error: {err}"
+      continue
+    results.write(path, r)
+    status[name] = "done"
+    logging.info("[%d/%d] %s: mean SR %.3f", i + 1, len(jobs), name, r["mean_sr"])
+  return status
+
+
+def main(argv):
+  del argv
+  if not _WORKDIR.value or not _OUT.value:
+    raise app.UsageError("--workdir and --out are required")
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  try:
+    h_max = eval_lib.get_restored(_VANILLA_WORKDIR.value or _WORKDIR.value).config.H
+  except ValueError as err:
+    raise SystemExit(f"sweep: {err}") from None
+  jobs = plan_jobs(workdir=_WORKDIR.value, vanilla_workdir=_VANILLA_WORKDIR.value or _WORKDIR.value,
+                   groups=_GROUPS.value, workdirs=_pairs(_WORKDIRS.value),
+                   host_workdirs=_pairs(_HOST_WORKDIRS.value), level=_LEVEL.value, h_max=h_max)
+  status = run_sweep(jobs, _OUT.value, episodes_per_task=_EPISODES.value, suite=_SUITE.value,
+                     seed=_SEED.value, batch_size=_BATCH.value, max_steps=_MAX_STEPS.value,
+                     bench=_BENCH.value, bench_calls=_BENCH_CALLS.value)
+  for name, s in status.items():
+    print(f"{name}: {s}")
+  if any(s.startswith("error") for s in status.values()):
+    raise SystemExit(1)
+
+
+if __name__ == "__main__":
+  app.run(main)
