@@ -1,0 +1,137 @@
+"""The main job (what `make run` calls): data, pretraining, both objectives, evaluation, report.
+
+  python -m experiments.run [--root=runs/main] [--scale=cpu|gpu] [--stages=...]
+
+Stages, each a subprocess of its own launcher (`sys.executable -m experiments.X`), in order:
+  data        gen_data: one suite, its tasks, scripted-expert demonstrations   -> ROOT/data
+  pretrain    frozen encoder E, latent-action model, predictor init             -> ROOT/pretrain
+  train_vanilla, train_staircase   the two objectives from the same data/init   -> ROOT/train-*
+  eval_*      vanilla(10), vanilla(50), staircase(50) and gated (p80 gate) on held-out test seeds
+                                                                                -> ROOT/results/*.json
+  report      tables + plots from ROOT/results                                  -> ROOT/report
+A stage is skipped when its completion marker ROOT/.done/STAGE exists (written atomically after the
+stage's launcher exited 0) or, for evaluations, when its result file is complete; the launchers
+resume internally too (gen_data by shard, train by checkpoint), so an interrupted run picks up where
+it stopped. --scale=cpu is sized for a 2-core CPU (<= 45 min); --scale=gpu is the same job larger.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+from absl import app, flags, logging
+
+SCALES = {
+    # 2-core CPU: the small preset, a short run; every number is still from a real closed loop.
+    "cpu": dict(preset="small", suite="spatial", data_episodes=24, pretrain_steps=300,
+                train_steps=1500, batch_size=16, eval_episodes=10, eval_batch=0, bench_calls=50),
+    "gpu": dict(preset="base", suite="spatial", data_episodes=200, pretrain_steps=5000,
+                train_steps=30000, batch_size=128, eval_episodes=50, eval_batch=0, bench_calls=200),
+}
+STAGES = ("data", "pretrain", "train_vanilla", "train_staircase", "eval", "report")
+EVALS = (("vanilla_h10", "vanilla", dict(h_exec=10)), ("vanilla_h50", "vanilla", dict(h_exec=50)),
+         ("staircase", "staircase", {}), ("gated_p80", "gated", dict(gate_percentile="p80")))
+
+_ROOT = flags.DEFINE_string("root", "runs/main", "output root of the main job")
+_SCALE = flags.DEFINE_enum("scale", "cpu", list(SCALES), "job size: cpu (2 cores, <= 45 min) or gpu")
+_STAGES = flags.DEFINE_list("stages", list(STAGES), f"stages to run, from {STAGES}")
+_PRESET = flags.DEFINE_string("preset", None, "override the scale's model preset")
+_SUITE = flags.DEFINE_string("suite", None, "override the scale's task suite")
+_TRAIN_STEPS = flags.DEFINE_integer("train_steps", None, "override the scale's training steps")
+_PRETRAIN_STEPS = flags.DEFINE_integer("pretrain_steps", None, "override the scale's pretraining steps")
+_DATA_EPISODES = flags.DEFINE_integer("data_episodes_per_task", None, "override demonstrations per task")
+_EVAL_EPISODES = flags.DEFINE_integer("eval_episodes_per_task", None, "override evaluation episodes per task")
+_SEED = flags.DEFINE_integer("seed", 0, "seed of data, training and evaluation")
+
+flags.register_validator("stages", lambda v: all(s in STAGES for s in v), f"--stages must be from {STAGES}")
+for _name in ("train_steps", "pretrain_steps", "data_episodes_per_task", "eval_episodes_per_task"):
+  flags.register_validator(_name, lambda v: v is None or v >= 1, f"--{_name} must be >= 1")
+
+
+def _marker(root: str, stage: str) -> str:
+  return os.path.join(root, ".done", stage)
+
+
+def _mark(root: str, stage: str) -> None:
+  from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
+  write_json(_marker(root, stage), {"stage": stage, "finished": time.time()})
+
+
+def _launch(stage: str, module: str, args: dict, root: str) -> None:
+  """Runs `python -m experiments.MODULE --k=v ...`; a failure stops the job naming the stage."""
+  cmd = [sys.executable, "-m", f"experiments.{module}"] + [
+      f"--{k}={v}" for k, v in args.items() if v is not None]
+  logging.info("stage %s: %s", stage, " ".join(cmd[1:]))
+  t0 = time.perf_counter()
+  log_path = os.path.join(root, "logs", f"{stage}.log")
+  os.makedirs(os.path.dirname(log_path), exist_ok=True)
+  with open(log_path, "ab") as log:
+    rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
+  if rc != 0:
+    with open(log_path, "rb") as f:
+      tail = f.read()[-1500:].decode(errors="replace")
+    raise SystemExit(f"run: stage {stage} failed (exit {rc}); log {log_path}:\n{tail}")
+  logging.info("stage %s done in %.0f s", stage, time.perf_counter() - t0)
+
+
+def plan(root: str, s: dict, seed: int) -> list[tuple[str, str, dict, str | None]]:
+  """(stage, launcher module, flags, result path or None) for every step of the job."""
+  data, pre = os.path.join(root, "data"), os.path.join(root, "pretrain")
+  steps = [("data", "gen_data", dict(suite=s["suite"], episodes_per_task=s["data_episodes"], out=data,
+                                     seed=seed, image_size=s.get("image_size")), None),
+           ("pretrain", "pretrain", dict(preset=s["preset"], data=data, workdir=pre,
+                                         steps=s["pretrain_steps"], seed=seed), None)]
+  for objective in ("vanilla", "staircase"):
+    steps.append((f"train_{objective}", "train", dict(
+        preset=s["preset"], schedule=objective, data=data, workdir=os.path.join(root, f"train-{objective}"),
+        steps=s["train_steps"], batch_size=s["batch_size"], pretrained=pre, seed=seed), None))
+  for name, schedule, kw in EVALS:
+    workdir = os.path.join(root, "train-vanilla" if schedule == "vanilla" else "train-staircase")
+    out = os.path.join(root, "results", f"{name}.json")
+    steps.append((f"eval_{name}", "eval", dict(
+        workdir=workdir, schedule=schedule, episodes_per_task=s["eval_episodes"], suite=s["suite"],
+        seed=seed, out=out, batch_size=s["eval_batch"], bench_calls=s["bench_calls"], **kw), out))
+  steps.append(("report", "report", dict(results=os.path.join(root, "results"),
+                                         out=os.path.join(root, "report")), None))
+  return steps
+
+
+def main(argv):
+  del argv
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  root = _ROOT.value
+  s = dict(SCALES[_SCALE.value])
+  for key, flag in (("preset", _PRESET), ("suite", _SUITE), ("train_steps", _TRAIN_STEPS),
+                    ("pretrain_steps", _PRETRAIN_STEPS), ("data_episodes", _DATA_EPISODES),
+                    ("eval_episodes", _EVAL_EPISODES)):
+    if flag.value is not None:
+      s[key] = flag.value
+  os.makedirs(root, exist_ok=True)
+  t0 = time.perf_counter()
+  for stage, module, args, out in plan(root, s, _SEED.value):
+    group = "eval" if stage.startswith("eval_") else stage
+    if group not in _STAGES.value:
+      continue
+    done = results.is_complete(out) if out else os.path.exists(_marker(root, stage))
+    if done and stage != "report":
+      logging.info("stage %s: complete, skipped", stage)
+      continue
+    _launch(stage, module, args, root)
+    if out is None:
+      _mark(root, stage)
+    logging.info("elapsed %.0f s", time.perf_counter() - t0)
+  report_md = os.path.join(root, "report", "report.md")
+  if os.path.exists(report_md):
+    with open(report_md) as f:
+      text = f.read()
+    start = text.find("## Main comparison")
+    end = text.find("## ", start + 3)
+    print(text[start:end if end > 0 else None].strip())
+  print(f"main job finished in {time.perf_counter() - t0:.0f} s; report in {os.path.join(root, 'report')}")
+
+
+if __name__ == "__main__":
+  app.run(main)
