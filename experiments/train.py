@@ -1,0 +1,104 @@
+r"""Trains an S-WAM with the streaming (staircase) or the vanilla objective.
+
+  python -m experiments.train --preset=small --schedule=staircase --data=runs/data \
+      --workdir=runs/train-staircase --steps=2000
+
+Writes W/config.json, W/norm.json, W/metrics.jsonl, W/flops.json, W/best.json and W/checkpoints/
+(orbax). Re-running the same command resumes from the newest checkpoint.
+"""
+
+from __future__ import annotations
+
+from sjax import runtime  # sets XLA_FLAGS before jax is imported
+
+from absl import app, flags, logging
+
+from sjax import config as config_lib
+from sjax.train import losses
+from sjax.train import loop
+from sjax.train import state as state_lib
+
+_D = state_lib.TrainConfig()
+FLAGS = flags.FLAGS
+flags.DEFINE_string("preset", "small", f"Model preset, one of {config_lib.PRESET_NAMES}.")
+flags.DEFINE_enum("schedule", "staircase", list(losses.OBJECTIVES),
+                  "Training objective: the streaming staircase (paper Eq. 3) or vanilla flow matching.")
+flags.DEFINE_string("data", None, "Dataset directory written by experiments.gen_data.")
+flags.DEFINE_string("workdir", None, "Run directory (created, or resumed when it exists).")
+flags.DEFINE_integer("steps", _D.steps, "Total optimiser steps.")
+flags.DEFINE_integer("batch_size", _D.batch_size, "Global batch (divisible by the device count).")
+flags.DEFINE_float("lr", _D.lr, "Peak learning rate after warm-up.")
+flags.DEFINE_float("lr_min", _D.lr_min, "Floor of the cosine decay.")
+flags.DEFINE_integer("warmup_steps", _D.warmup_steps, "Linear warm-up steps.")
+flags.DEFINE_integer("decay_steps", None, "Cosine horizon (default: --steps).")
+flags.DEFINE_float("weight_decay", _D.weight_decay, "AdamW decoupled weight decay.")
+flags.DEFINE_float("ema_decay", _D.ema_decay, "EMA decay (with a (1+t)/(10+t) warm-up).")
+flags.DEFINE_integer("seed", _D.seed, "Seed of the initialisation, the batches and the noise.")
+flags.DEFINE_string("pretrained", None, "A workdir of experiments.pretrain (encoder, predictor, q).")
+flags.DEFINE_integer("eval_every", 100, "Steps between validation passes (EMA weights) and saves.")
+flags.DEFINE_integer("save_every", 100, "Steps between plain checkpoint saves.")
+flags.DEFINE_integer("log_every", 10, "Steps between progress lines / metrics rows.")
+flags.DEFINE_integer("val_batches", 2, "Validation batches per pass.")
+flags.DEFINE_multi_string("override", [], "ModelConfig override FIELD=VALUE (repeatable), e.g. H=75.")
+
+flags.mark_flags_as_required(["data", "workdir"])
+for _name in ("steps", "batch_size", "eval_every", "save_every", "log_every", "val_batches"):
+  flags.register_validator(_name, lambda v: v is not None and v >= 1,
+                           message=f"--{_name} must be an integer >= 1")
+flags.register_validator("warmup_steps", lambda v: v >= 0, message="--warmup_steps must be >= 0")
+flags.register_validator("lr", lambda v: v > 0, message="--lr must be > 0")
+flags.register_validator("ema_decay", lambda v: 0 <= v < 1, message="--ema_decay must be in [0, 1)")
+
+
+def _check_preset(name: str) -> bool:
+  if name not in config_lib.PRESET_NAMES:
+    raise flags.ValidationError(f"unknown --preset={name!r}; choose from {config_lib.PRESET_NAMES}"
+                                f"{config_lib.did_you_mean(name, config_lib.PRESET_NAMES)}")
+  return True
+
+
+flags.register_validator("preset", _check_preset)
+
+
+def parse_overrides(items: list[str]) -> dict:
+  """FIELD=VALUE strings -> typed ModelConfig overrides (types from the dataclass defaults)."""
+  import dataclasses  # pylint: disable=g-import-not-at-top
+  fields = {f.name: f for f in dataclasses.fields(config_lib.ModelConfig)}
+  out = {}
+  for item in items:
+    name, sep, value = item.partition("=")
+    if not sep or name not in fields:
+      raise app.UsageError(f"--override={item!r}: expected FIELD=VALUE with FIELD a ModelConfig "
+                           f"field{config_lib.did_you_mean(name, list(fields))}")
+    default = getattr(config_lib.PRESETS[0], name)
+    out[name] = type(default)(value) if not isinstance(default, bool) else value == "true"
+  return out
+
+
+def quiet_orbax() -> None:
+  """Keeps orbax's per-save INFO chatter out of the progress log (warnings still show)."""
+  import logging as py_logging  # pylint: disable=g-import-not-at-top
+  logging.get_absl_handler().addFilter(
+      lambda r: "orbax" not in r.pathname or r.levelno >= py_logging.WARNING)
+
+
+def main(argv):
+  del argv
+  runtime.enable_compilation_cache()
+  quiet_orbax()
+  run = loop.RunConfig(preset=FLAGS.preset, objective=FLAGS.schedule, data=FLAGS.data,
+                       workdir=FLAGS.workdir, overrides=parse_overrides(FLAGS.override),
+                       pretrained=FLAGS.pretrained, eval_every=FLAGS.eval_every,
+                       save_every=FLAGS.save_every, log_every=FLAGS.log_every,
+                       val_batches=FLAGS.val_batches)
+  train = state_lib.TrainConfig(steps=FLAGS.steps, batch_size=FLAGS.batch_size, lr=FLAGS.lr,
+                                lr_min=min(FLAGS.lr_min, FLAGS.lr), warmup_steps=FLAGS.warmup_steps,
+                                decay_steps=FLAGS.decay_steps, weight_decay=FLAGS.weight_decay,
+                                ema_decay=FLAGS.ema_decay, seed=FLAGS.seed)
+  rows = loop.run_training(run, train)
+  if rows:
+    logging.info("final: %s", rows[-1])
+
+
+if __name__ == "__main__":
+  app.run(main)

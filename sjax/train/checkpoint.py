@@ -1,0 +1,177 @@
+"""Checkpoints of a training workdir (orbax) and the restore path used by evaluation.
+
+W/checkpoints/ is one orbax CheckpointManager. Each step directory holds the items
+  params, ema, opt_state   (StandardSave pytrees)
+  meta                     (JSON: step, objective, norm, and the validation metric when evaluated)
+Orbax writes a step to a temporary directory and renames it when complete, so a SIGKILL at any
+moment leaves only whole checkpoints. Preservation keeps the newest `keep` steps plus the best one
+on the validation metric (lower is better); W/best.json marks the best step (atomic write).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from envs import dataset as dataset_lib
+from sjax import config as config_lib
+from sjax.train import data as data_lib
+
+VAL_METRIC = "val_readout_mse"
+
+
+class CheckpointError(ValueError):
+  """A workdir or checkpoint is missing, corrupt or incompatible; the message names the path."""
+
+
+def checkpoint_dir(workdir: str) -> str:
+  return os.path.join(os.path.abspath(workdir), "checkpoints")
+
+
+def config_path(workdir: str) -> str:
+  return os.path.join(workdir, "config.json")
+
+
+def best_path(workdir: str) -> str:
+  return os.path.join(workdir, "best.json")
+
+
+def make_manager(workdir: str, *, keep: int = 2, read_only: bool = False) -> ocp.CheckpointManager:
+  """The workdir's manager: keeps the newest `keep` steps and the best on VAL_METRIC."""
+  policy = ocp.checkpoint_managers.AnyPreservationPolicy([
+      ocp.checkpoint_managers.LatestN(n=keep),
+      ocp.checkpoint_managers.BestN(get_metric_fn=lambda m: m[VAL_METRIC], reverse=True, n=1,
+                                    keep_checkpoints_without_metrics=False),
+  ])
+  options = ocp.CheckpointManagerOptions(
+      preservation_policy=policy, enable_async_checkpointing=False, read_only=read_only,
+      save_interval_steps=0 if read_only else 1,
+      create=not read_only)
+  return ocp.CheckpointManager(checkpoint_dir(workdir), options=options)
+
+
+def save(manager: ocp.CheckpointManager, workdir: str, step: int, state, meta: dict[str, Any],
+         val: float | None = None) -> None:
+  """Saves the train state at `step` (blocking); with a validation value, updates best.json."""
+  metrics = None if val is None else {VAL_METRIC: float(val)}
+  meta = dict(meta, step=int(step), **({} if val is None else {VAL_METRIC: float(val)}))
+  manager.save(int(step), args=ocp.args.Composite(
+      params=ocp.args.StandardSave(state.params), ema=ocp.args.StandardSave(state.ema),
+      opt_state=ocp.args.StandardSave(state.opt_state), meta=ocp.args.JsonSave(meta)),
+      metrics=metrics, force=True)
+  manager.wait_until_finished()
+  if val is not None:
+    best = best_step(manager)
+    dataset_lib.write_json(best_path(workdir), {"step": best[0], "metric": VAL_METRIC,
+                                                "value": best[1]})
+
+
+def read_meta(manager: ocp.CheckpointManager, step: int) -> dict[str, Any]:
+  path = os.path.join(str(manager.directory), str(step))
+  try:
+    return manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+  except Exception as err:  # orbax raises many types for a damaged directory
+    raise CheckpointError(f"checkpoint {path} is corrupt: {type(err).__name__}") from None
+
+
+def best_step(manager: ocp.CheckpointManager) -> tuple[int, float] | None:
+  """(step, value) of the kept checkpoint with the lowest VAL_METRIC (latest on ties), or None.
+
+  Read from the checkpoints themselves, so it stays right even if a kill hit between a save and
+  the best.json update.
+  """
+  best = None
+  for step in sorted(manager.all_steps()):
+    val = read_meta(manager, step).get(VAL_METRIC)
+    if val is not None and (best is None or val <= best[1]):
+      best = (int(step), float(val))
+  return best
+
+
+def restore_state(manager: ocp.CheckpointManager, step: int, abstract_state) -> tuple[Any, dict]:
+  """(state, meta) at `step`, restored into the structure/shardings of abstract_state."""
+  path = os.path.join(str(manager.directory), str(step))
+  try:
+    out = manager.restore(step, args=ocp.args.Composite(
+        params=ocp.args.StandardRestore(abstract_state.params),
+        ema=ocp.args.StandardRestore(abstract_state.ema),
+        opt_state=ocp.args.StandardRestore(abstract_state.opt_state),
+        meta=ocp.args.JsonRestore()))
+  except Exception as err:  # orbax raises many types for a damaged directory
+    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible: {type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else ''}") from None
+  state = abstract_state.replace(step=np.int32(step), params=out.params, ema=out.ema,
+                                 opt_state=out.opt_state)
+  return state, out.meta
+
+
+class Restored(NamedTuple):
+  """What evaluation needs from a workdir (INTERFACES.md section 3)."""
+  config: config_lib.ModelConfig
+  params: Any  # EMA weights, the full host params pytree
+  norm: dict[str, np.ndarray]  # mean, std: f32 (A,)
+  objective: str
+  step: int
+
+
+def read_config(workdir: str) -> dict[str, Any]:
+  path = config_path(workdir)
+  if not os.path.isdir(workdir):
+    raise CheckpointError(f"workdir {workdir!r} does not exist")
+  if not os.path.exists(path):
+    raise CheckpointError(f"{path} is missing: {workdir!r} is not a training workdir")
+  try:
+    with open(path) as f:
+      return json.load(f)
+  except (json.JSONDecodeError, UnicodeDecodeError) as err:
+    raise CheckpointError(f"{path} is not valid JSON: {err}") from None
+
+
+def model_config_from(cfg_json: dict[str, Any]) -> config_lib.ModelConfig:
+  model = cfg_json["model"]
+  return config_lib.get_preset(model["preset"], **model.get("overrides", {}))
+
+
+def restore_for_eval(workdir: str, which: str = "best") -> Restored:
+  """The EMA params of the best (or latest) checkpoint of a training workdir.
+
+  Args:
+    workdir: a directory written by experiments.train.
+    which: "best" (the step marked in W/best.json, falling back to latest when no evaluation ran)
+      or "latest".
+  Raises:
+    CheckpointError naming the path when the workdir, its config or its checkpoints are missing
+    or corrupt.
+  """
+  if which not in ("best", "latest"):
+    raise ValueError(f"restore_for_eval: which={which!r} must be 'best' or 'latest'")
+  cfg_json = read_config(workdir)
+  cfg = model_config_from(cfg_json)
+  if not os.path.isdir(checkpoint_dir(workdir)):
+    raise CheckpointError(f"{checkpoint_dir(workdir)} is missing: no checkpoint was saved")
+  manager = make_manager(workdir, read_only=True)
+  steps = manager.all_steps()
+  if not steps:
+    raise CheckpointError(f"{checkpoint_dir(workdir)} holds no complete checkpoint")
+  step = max(steps)
+  if which == "best":
+    best = best_step(manager)
+    step = best[0] if best is not None else step
+  path = os.path.join(checkpoint_dir(workdir), str(step))
+  try:
+    out = manager.restore(step, args=ocp.args.Composite(
+        ema=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()))
+  except Exception as err:  # orbax raises many types for a damaged directory
+    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible: {type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else ''}") from None
+  norm = data_lib.Norm.from_json(out.meta["norm"])
+  # Restored without a target, so any host's pytree comes back as saved (numpy leaves, host-side).
+  params = jax.tree.map(np.asarray, out.ema)
+  return Restored(config=cfg, params=params, norm={"mean": norm.mean, "std": norm.std},
+                  objective=cfg_json["objective"], step=int(step))
