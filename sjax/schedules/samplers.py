@@ -1,0 +1,261 @@
+"""Vanilla, staircase and gated schedules over the host protocol, all with one step shape.
+
+  schedule = make_schedule(name, host, cfg, n_steps=10, h_exec=None, threshold=inf, min_commit=4)
+  carry = schedule.init(params, obs, tokens, key)            # no model call: the first step plans
+  carry, actions (B, emit, A), info = schedule.step(params, carry, obs)
+
+Each step call takes the newest observation and emits `emit` actions:
+  vanilla    plans (backbone + n_steps Euler steps over the whole chunk) on the first call of a
+             chunk and then serves the executed prefix of h_exec actions, `emit` per call:
+             emit = G when G divides h_exec (replanning every h_exec / G calls), else emit =
+             h_exec (one call per chunk). Observations of the serving calls are not read.
+  staircase  Algorithm 1: the backbone once per chunk; at boundary j re-encode o_j, refresh
+             f_hat_j = g(h_j, z) with (e, z) fixed, one expert pass, emit sub-chunk j of the
+             readout x + (1 - tau) v, then x += v / K, tau += 1 / K. emit = G. h_exec (a multiple
+             of G, default H) ends the chunk after h_exec / G sub-chunks.
+  gated      staircase, plus delta_j = MSE(f_hat_{j-1}, h_j) for j >= 1: the chunk ends after
+             sub-chunk j when delta_j > threshold and at least min_commit sub-chunks were executed.
+
+The step is batched and must not be vmapped: the replan is a lax.cond on jnp.any(need_plan) whose
+branch then selects per episode, so in a compiled loop the backbone runs only on planning calls.
+`tokens` is an int32 (B, L) array or a precomputed `Prefix` when the host's plan is swapped for
+plan_cached (the prompt-cache rung of sjax.bench). Keys: a single key is folded with the example
+index, so example i's noise does not depend on the batch size; a (B, 2) batch of keys is used as is.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sjax.config import ModelConfig, did_you_mean
+from sjax.models.hosts import Host, check_obs
+from sjax.schedules import flow
+
+SCHEDULES = ("vanilla", "staircase", "gated")
+
+
+class Schedule(NamedTuple):
+  """init(params, obs, tokens, key) -> carry; step(params, carry, obs) -> (carry, actions, info)."""
+  name: str
+  init: Callable[..., Any]
+  step: Callable[..., Any]
+  emit: int             # actions per step call
+  calls_per_chunk: int  # step calls between planned chunks (the gate may end a chunk earlier)
+  h_exec: int           # actions executed per chunk
+
+
+@flax.struct.dataclass
+class VanillaCarry:
+  """tokens (B, L) or Prefix; key uint32 (B, 2); buffer f32 (B, H, A) the denoised chunk;
+  count int32 (B,) calls served from the buffer (0 = plan on the next call)."""
+  tokens: Any
+  key: jax.Array
+  buffer: jax.Array
+  count: jax.Array
+
+
+@flax.struct.dataclass
+class StaircaseCarry:
+  """tokens (B, L) or Prefix; key uint32 (B, 2); e (B, N_e, d_e), z (B, d_z) fixed per chunk;
+  x f32 (B, H, A) the buffer at flow time tau (B,); j int32 (B,) the next boundary (0 = plan);
+  f_prev (B, N_h, d_h) the previous boundary's f_hat, for delta_j."""
+  tokens: Any
+  key: jax.Array
+  e: jax.Array
+  z: jax.Array
+  x: jax.Array
+  tau: jax.Array
+  j: jax.Array
+  f_prev: jax.Array
+
+
+def example_keys(key: jax.Array, batch: int) -> jax.Array:
+  """A key (raw (2,) or typed scalar) -> raw uint32 (B, 2): fold_in(key, i) for example i."""
+  if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+    key = jax.random.key_data(key)
+  key = jnp.asarray(key, jnp.uint32)
+  if key.shape == (batch, 2):
+    return key
+  if key.shape != (2,):
+    raise ValueError(f"key must be one PRNG key (2,) or a batch ({batch}, 2), got {key.shape}")
+  return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(batch))
+
+
+def chunk_noise(keys: jax.Array, H: int, A: int) -> tuple[jax.Array, jax.Array]:
+  """Per-example keys (B, 2) -> (next keys (B, 2), eps f32 (B, H, A))."""
+  def one(k):
+    k, sub = jax.random.split(k)
+    return k, jax.random.normal(sub, (H, A), jnp.float32)
+  return jax.vmap(one)(keys)
+
+
+def _select(pred: jax.Array, new, old):
+  """Per-example select between two carries (pred (B,))."""
+  def sel(a, b):
+    return jnp.where(jnp.reshape(pred, pred.shape + (1,) * (a.ndim - 1)), a, b)
+  return jax.tree.map(sel, new, old)
+
+
+def _slice(full: jax.Array, start: jax.Array, size: int) -> jax.Array:
+  """full (B, H, A), start int32 (B,) -> (B, size, A)."""
+  return jax.vmap(lambda a, s: jax.lax.dynamic_slice_in_dim(a, s, size, 0))(full, start)
+
+
+def _check_tokens(cfg: ModelConfig, tokens, batch: int) -> None:
+  if isinstance(tokens, (jax.Array, np.ndarray)):
+    if tokens.ndim != 2 or tokens.shape[0] != batch or tokens.shape[1] > cfg.max_tokens:
+      raise ValueError(f"tokens must be int (B={batch}, L<={cfg.max_tokens}), got {tuple(tokens.shape)}")
+
+
+def _plan_shapes(host: Host, params, obs, tokens):
+  return jax.eval_shape(lambda: (host.plan(params, obs, tokens), host.encode(params, obs)))
+
+
+def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int) -> Schedule:
+  emit = cfg.G if h_exec % cfg.G == 0 else h_exec
+  calls = h_exec // emit
+  grid = flow.tau_grid(n_steps)
+
+  def init(params, obs, tokens, key):
+    check_obs(cfg, obs)
+    b = obs["proprio"].shape[0]
+    _check_tokens(cfg, tokens, b)
+    return VanillaCarry(tokens=tokens, key=example_keys(key, b),
+                        buffer=jnp.zeros((b, cfg.H, cfg.action_dim), jnp.float32),
+                        count=jnp.zeros((b,), jnp.int32))
+
+  def denoise(params, obs, tokens, eps):
+    e, z = host.plan(params, obs, tokens)
+    h = host.encode(params, obs)
+    f_hat = host.predict(params, h, z)
+    def body(x, tau):
+      v = host.velocity(params, x, jnp.full(x.shape[:1], tau), h, f_hat, e)
+      return flow.euler_step(x, v, 1.0 / n_steps), None
+    return jax.lax.scan(body, eps, grid)[0]
+
+  def step(params, carry, obs):
+    need = carry.count == 0
+    def replan(c):
+      keys, eps = chunk_noise(c.key, cfg.H, cfg.action_dim)
+      return _select(need, c.replace(key=keys, buffer=denoise(params, obs, c.tokens, eps)), c)
+    carry = jax.lax.cond(jnp.any(need), replan, lambda c: c, carry)
+    actions = _slice(carry.buffer, carry.count * emit, emit)
+    info = {"did_plan": need, "expert_calls": jnp.where(need, n_steps, 0).astype(jnp.int32),
+            "delta": jnp.zeros(need.shape, jnp.float32)}
+    return carry.replace(count=(carry.count + 1) % calls), actions, info
+
+  return Schedule("vanilla", init, step, emit, calls, h_exec)
+
+
+def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, threshold: float,
+                    min_commit: int) -> Schedule:
+  K, G = cfg.K, cfg.G
+  n_sub = h_exec // G
+
+  def init(params, obs, tokens, key):
+    check_obs(cfg, obs)
+    b = obs["proprio"].shape[0]
+    _check_tokens(cfg, tokens, b)
+    (e, z), h = _plan_shapes(host, params, obs, tokens)
+    zeros = lambda s: jnp.zeros(s.shape, jnp.float32)
+    return StaircaseCarry(tokens=tokens, key=example_keys(key, b), e=zeros(e), z=zeros(z),
+                          x=jnp.zeros((b, cfg.H, cfg.action_dim), jnp.float32),
+                          tau=jnp.zeros((b,), jnp.float32), j=jnp.zeros((b,), jnp.int32),
+                          f_prev=zeros(h))
+
+  def step(params, carry, obs):
+    need = carry.j == 0
+    def replan(c):
+      e, z = host.plan(params, obs, c.tokens)
+      keys, eps = chunk_noise(c.key, cfg.H, cfg.action_dim)
+      fresh = c.replace(key=keys, e=e, z=z, x=eps, tau=jnp.zeros_like(c.tau))
+      return _select(need, fresh, c)
+    carry = jax.lax.cond(jnp.any(need), replan, lambda c: c, carry)
+    h = host.encode(params, obs)                       # refresh: h_j = E(o_j)
+    f_hat = host.predict(params, h, carry.z)           # f_hat_j = g(h_j, z), z and e fixed
+    v = host.velocity(params, carry.x, carry.tau, h, f_hat, carry.e)  # one expert pass
+    actions = _slice(flow.readout(carry.x, v, carry.tau), carry.j * G, G)
+    delta = jnp.where(carry.j >= 1, jnp.mean(jnp.square(carry.f_prev - h), axis=(1, 2)), 0.0)
+    j_next = carry.j + 1
+    end = j_next >= n_sub
+    if gated:
+      end = end | ((delta > threshold) & (j_next >= min_commit))
+    carry = carry.replace(x=flow.euler_step(carry.x, v, 1.0 / K), tau=carry.tau + 1.0 / K,
+                          j=jnp.where(end, 0, j_next), f_prev=f_hat)
+    info = {"did_plan": need, "expert_calls": jnp.ones(need.shape, jnp.int32), "delta": delta}
+    return carry, actions, info
+
+  return Schedule("gated" if gated else "staircase", init, step, G, n_sub, h_exec)
+
+
+def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
+                  h_exec: int | None = None, threshold: float = math.inf,
+                  min_commit: int = 4) -> Schedule:
+  """A schedule over `host`; settings are checked here, before anything is traced.
+
+  Args:
+    name: "vanilla" | "staircase" | "gated".
+    n_steps: vanilla Euler steps per chunk.
+    h_exec: actions executed per chunk (1..H; default H). Staircase/gated need a multiple of G.
+    threshold: gate threshold on delta_j (inf: never ends early; see threshold_from_deltas).
+    min_commit: sub-chunks the gate always executes before it may end a chunk (1..K).
+  """
+  if name not in SCHEDULES:
+    raise ValueError(f"unknown schedule {name!r}; choose from {SCHEDULES}{did_you_mean(name, SCHEDULES)}")
+  if cfg.K * cfg.G != cfg.H:
+    raise ValueError(f"schedule {name}: K * G must equal H, got K={cfg.K}, G={cfg.G}, H={cfg.H}")
+  h_exec = cfg.H if h_exec is None else int(h_exec)
+  if not 1 <= h_exec <= cfg.H:
+    raise ValueError(f"h_exec={h_exec} must be in [1, H={cfg.H}]")
+  if name == "vanilla":
+    if n_steps < 1:
+      raise ValueError(f"n_steps={n_steps} must be >= 1")
+    return _make_vanilla(host, cfg, int(n_steps), h_exec)
+  if h_exec % cfg.G:
+    raise ValueError(f"{name}: h_exec={h_exec} must be a multiple of G={cfg.G}")
+  if name == "gated" and not 1 <= min_commit <= cfg.K:
+    raise ValueError(f"min_commit={min_commit} must be in [1, K={cfg.K}]")
+  if math.isnan(threshold):
+    raise ValueError("threshold must not be NaN")
+  return _make_staircase(host, cfg, h_exec, name == "gated", float(threshold), int(min_commit))
+
+
+def run_chunk(schedule: Schedule, params, obs_seq: dict, tokens, key):
+  """Open loop over one chunk: calls_per_chunk step calls in one lax.scan.
+
+  obs_seq: {"images": (B, n, C, R, R, 3), "proprio": (B, n, P)} with n = schedule.calls_per_chunk
+  (observation i is the one read by call i). Returns (actions (B, n * emit, A), info with each
+  entry (B, n)). For the gated schedule the chunk may replan inside these n calls.
+  """
+  n = schedule.calls_per_chunk
+  lead = {k: v.shape[:2] for k, v in obs_seq.items()}
+  if any(s[1] != n for s in lead.values()):
+    raise ValueError(f"run_chunk: obs_seq needs {n} observations on axis 1 for {schedule.name}, got {lead}")
+  carry = schedule.init(params, jax.tree.map(lambda a: a[:, 0], obs_seq), tokens, key)
+  def body(c, o):
+    c, a, info = schedule.step(params, c, o)
+    return c, (a, info)
+  _, (acts, info) = jax.lax.scan(body, carry, jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), obs_seq))
+  b = acts.shape[1]
+  return (jnp.moveaxis(acts, 0, 1).reshape(b, n * schedule.emit, -1),
+          jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), info))
+
+
+def threshold_from_deltas(deltas, percentile: float = 90.0) -> float:
+  """Gate threshold = the given percentile of delta_j measured on validation data.
+
+  deltas: any array of delta_j values (j >= 1 only; non-finite entries are dropped).
+  """
+  d = np.asarray(deltas, np.float64).ravel()
+  d = d[np.isfinite(d)]
+  if d.size == 0:
+    raise ValueError("threshold_from_deltas: no finite deltas given")
+  if not 0.0 <= percentile <= 100.0:
+    raise ValueError(f"percentile={percentile} must be in [0, 100]")
+  return float(np.percentile(d, percentile))

@@ -1,0 +1,228 @@
+"""Schedules against an analytic fake host (exactness, counting, gating) and the tiny real host."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sjax import config, models, schedules
+from sjax.models.hosts import Host
+from sjax.schedules import flow
+
+B, A = 3, 7
+
+
+def _cfg(**kw):
+  return dataclasses.replace(config.get_preset("tiny"), **kw)
+
+
+def fake_host(cfg, counter=None, nonlinear=False):
+  """Exact velocity for the target params["A"] (+ an observation offset); counts calls if asked."""
+  def tick(name):
+    def cb(_):
+      counter[name] += 1
+    return cb
+
+  def plan(params, obs, tokens):
+    if counter is not None:
+      jax.debug.callback(tick("plan"), obs["proprio"])
+    return jnp.zeros((obs["proprio"].shape[0], 1, 1)), obs["proprio"][:, :2]
+
+  def encode(params, obs):
+    return obs["proprio"][:, None, :]
+
+  def predict(params, h, z):
+    return 2.0 * h + z.sum(-1)[:, None, None]
+
+  def velocity(params, x, tau, h, f_hat, e):
+    if counter is not None:
+      jax.debug.callback(tick("velocity"), x)
+    target = params["A"] + h.mean((1, 2))[:, None, None]
+    if nonlinear:
+      return jnp.sin(x) * (1.0 + tau[:, None, None]) + target
+    return (target - x) / (1.0 - tau)[:, None, None]
+
+  zero = lambda *a: jnp.zeros((a[-1].shape[0], cfg.d_z))
+  return Host("fake", cfg, None, plan, encode, predict, velocity, zero, None, None, False)
+
+
+def _obs_seq(key, n, b=B, cfg=None):
+  cfg = cfg or _cfg()
+  k1, k2 = jax.random.split(key)
+  return {"images": jax.random.randint(k1, (b, n, cfg.num_cameras, cfg.image_size, cfg.image_size, 3),
+                                       0, 255).astype(jnp.uint8),
+          "proprio": jax.random.normal(k2, (b, n, cfg.proprio_dim))}
+
+
+def _params(cfg, b=B, seed=0):
+  return {"A": jax.random.normal(jax.random.PRNGKey(seed), (b, cfg.H, A))}
+
+
+TOKENS = jnp.ones((B, 4), jnp.int32)
+
+
+def test_readout_is_exact_under_analytic_field_at_every_boundary():
+  cfg = _cfg()
+  sched = schedules.make_schedule("staircase", fake_host(cfg), cfg)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(1), cfg.K)
+  acts, _ = jax.jit(lambda p, o: schedules.run_chunk(sched, p, o, TOKENS, jax.random.PRNGKey(2)))(params, obs)
+  offset = obs["proprio"].mean(-1)  # (B, K): the target shift seen at boundary j
+  want = params["A"] + jnp.repeat(offset, cfg.G, axis=1)[..., None]
+  np.testing.assert_allclose(acts, want, atol=1e-5)
+
+
+def test_staircase_with_one_boundary_equals_vanilla_with_one_step():
+  cfg = _cfg(K=1, G=50)
+  host = fake_host(cfg, nonlinear=True)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(3), 1)
+  key = jax.random.PRNGKey(4)
+  st = schedules.make_schedule("staircase", host, cfg)
+  va = schedules.make_schedule("vanilla", host, cfg, n_steps=1, h_exec=50)
+  a_st, _ = schedules.run_chunk(st, params, obs, TOKENS, key)
+  obs_v = jax.tree.map(lambda a: a[:, :1], obs)
+  a_va, _ = schedules.run_chunk(va._replace(emit=50, calls_per_chunk=1), params, obs_v, TOKENS, key)
+  np.testing.assert_allclose(a_st, a_va, atol=1e-5)
+
+
+def test_vanilla_equals_hand_written_euler_loop():
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(5), 5)
+  key = jax.random.PRNGKey(6)
+  sched = schedules.make_schedule("vanilla", host, cfg, n_steps=7, h_exec=50)
+  acts, info = schedules.run_chunk(sched, params, obs, TOKENS, key)
+  keys = schedules.example_keys(key, B)
+  _, x = schedules.chunk_noise(keys, cfg.H, A)
+  x, h = np.asarray(x), np.asarray(obs["proprio"][:, 0]).mean(-1)[:, None, None]
+  for i in range(7):
+    x = x + (np.sin(x) * (1.0 + i / 7) + np.asarray(params["A"]) + h) / 7
+  np.testing.assert_allclose(acts, x, atol=1e-4)
+  assert info["did_plan"].tolist() == [[True] + [False] * 4] * B
+
+
+def test_backbone_runs_once_per_chunk_and_expert_K_times_when_jitted():
+  cfg = _cfg()
+  counter = {"plan": 0, "velocity": 0}
+  host = fake_host(cfg, counter)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(7), 3 * cfg.K)
+  for name, kw, plans, vel in (("staircase", {}, 3, 3 * cfg.K),
+                               ("vanilla", dict(n_steps=10, h_exec=50), 3, 30),
+                               ("vanilla", dict(n_steps=4, h_exec=10), 15, 60)):
+    sched = schedules.make_schedule(name, host, cfg, **kw)
+    n = 3 * cfg.K  # three staircase chunks' worth of calls
+    def loop(p, o):
+      c = sched.init(p, jax.tree.map(lambda a: a[:, 0], o), TOKENS, jax.random.PRNGKey(0))
+      def body(c, oi):
+        c, a, info = sched.step(p, c, oi)
+        return c, info
+      return jax.lax.scan(body, c, jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), o))[1]
+    counter.update(plan=0, velocity=0)
+    info = jax.block_until_ready(jax.jit(loop)(params, obs))
+    jax.effects_barrier()
+    assert counter == {"plan": plans, "velocity": vel}, (name, kw, counter)
+    assert int(info["did_plan"][:, 0].sum()) == plans
+    assert int(info["expert_calls"][:, 0].sum()) == vel
+
+
+def test_tau_grid_is_j_over_K_and_all_positions_share_tau():
+  cfg = _cfg()
+  sched = schedules.make_schedule("staircase", fake_host(cfg), cfg)
+  obs = _obs_seq(jax.random.PRNGKey(8), 1)
+  o0 = jax.tree.map(lambda a: a[:, 0], obs)
+  params = _params(cfg)
+  carry = sched.init(params, o0, TOKENS, jax.random.PRNGKey(0))
+  step = jax.jit(sched.step)
+  taus = []
+  for _ in range(cfg.K + 1):
+    carry, _, _ = step(params, carry, o0)
+    taus.append(np.asarray(carry.tau))
+  want = [(j + 1) / cfg.K if j < cfg.K - 1 else 1.0 for j in range(cfg.K)] + [1.0 / cfg.K]
+  np.testing.assert_allclose(np.stack(taus), np.repeat(np.array(want)[:, None], B, 1), atol=1e-6)
+  np.testing.assert_allclose(flow.tau_grid(5), np.arange(5) / 5)
+
+
+def test_delta_is_the_chain_mse_of_previous_prediction_and_new_features():
+  cfg = _cfg()
+  host = fake_host(cfg)
+  sched = schedules.make_schedule("gated", host, cfg)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(9), cfg.K)
+  _, info = schedules.run_chunk(sched, params, obs, TOKENS, jax.random.PRNGKey(0))
+  h = obs["proprio"]  # (B, K, P): h_j = proprio_j
+  z = obs["proprio"][:, 0, :2].sum(-1)[:, None, None]  # z fixed at plan time
+  f_prev = 2.0 * h[:, :-1] + z
+  want = np.concatenate([np.zeros((B, 1)), np.mean((f_prev - h[:, 1:]) ** 2, -1)], axis=1)
+  np.testing.assert_allclose(info["delta"], want, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("min_commit", [1, 2, 4, 5])
+def test_gate_never_ends_a_chunk_before_the_minimum_commit(min_commit):
+  cfg = _cfg()
+  host = fake_host(cfg)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(10), 12)
+  sched = schedules.make_schedule("gated", host, cfg, threshold=-1.0, min_commit=min_commit)
+  sched = sched._replace(calls_per_chunk=12)  # run 12 calls through run_chunk's scan
+  _, info = schedules.run_chunk(sched, params, obs, TOKENS, jax.random.PRNGKey(0))
+  plans = np.flatnonzero(np.asarray(info["did_plan"][0]))
+  assert np.all(np.diff(plans) == min_commit)  # always-exceeding gate: ends exactly at the commit
+  never = schedules.make_schedule("gated", host, cfg, threshold=np.inf)._replace(calls_per_chunk=12)
+  _, info = schedules.run_chunk(never, params, obs, TOKENS, jax.random.PRNGKey(0))
+  assert np.flatnonzero(np.asarray(info["did_plan"][0])).tolist() == [0, 5, 10]
+
+
+def test_same_key_same_actions_regardless_of_batch_size():
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  obs = _obs_seq(jax.random.PRNGKey(11), cfg.K)
+  params = _params(cfg)
+  sched = schedules.make_schedule("staircase", host, cfg)
+  a3, _ = schedules.run_chunk(sched, params, obs, TOKENS, jax.random.PRNGKey(12))
+  a3b, _ = schedules.run_chunk(sched, params, obs, TOKENS, jax.random.PRNGKey(12))
+  one = jax.tree.map(lambda a: a[:1], obs)
+  a1, _ = schedules.run_chunk(sched, {"A": params["A"][:1]}, one, TOKENS[:1], jax.random.PRNGKey(12))
+  np.testing.assert_array_equal(a3, a3b)
+  np.testing.assert_allclose(a1, a3[:1], atol=1e-6)
+  a_other, _ = schedules.run_chunk(sched, params, obs, TOKENS, jax.random.PRNGKey(13))
+  assert not np.allclose(a_other, a3)
+
+
+def test_long_chunks_H75_K5_G15_work():
+  cfg = _cfg(H=75, K=5, G=15)
+  sched = schedules.make_schedule("staircase", fake_host(cfg), cfg)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(14), 5)
+  acts, _ = schedules.run_chunk(sched, params, obs, TOKENS, jax.random.PRNGKey(0))
+  assert acts.shape == (B, 75, A) and sched.emit == 15
+  want = params["A"] + jnp.repeat(obs["proprio"].mean(-1), 15, axis=1)[..., None]
+  np.testing.assert_allclose(acts, want, atol=1e-5)
+
+
+def test_vanilla_emission_rule():
+  cfg = _cfg()
+  host = fake_host(cfg)
+  for h_exec, emit, calls in ((50, 10, 5), (10, 10, 1), (25, 25, 1), (7, 7, 1)):
+    s = schedules.make_schedule("vanilla", host, cfg, h_exec=h_exec)
+    assert (s.emit, s.calls_per_chunk, s.h_exec) == (emit, calls, h_exec)
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(name="stair"), "did you mean 'staircase'"),
+    (dict(name="vanilla", h_exec=0), "h_exec=0"),
+    (dict(name="vanilla", h_exec=51), "h_exec=51"),
+    (dict(name="staircase", h_exec=15), "multiple of G"),
+    (dict(name="gated", min_commit=6), "min_commit=6"),
+    (dict(name="vanilla", n_steps=0), "n_steps=0"),
+])
+def test_bad_schedule_settings_raise_clear_errors(kw, match):
+  cfg = _cfg()
+  name = kw.pop("name")
+  with pytest.raises(ValueError, match=match):
+    schedules.make_schedule(name, fake_host(cfg), cfg, **kw)
+
+
+def test_threshold_from_deltas_is_the_percentile():
+  d = np.arange(101, dtype=np.float32)
+  assert schedules.threshold_from_deltas(d, 90) == pytest.approx(90.0)
+  assert schedules.threshold_from_deltas(np.array([1.0, np.nan, 3.0]), 50) == pytest.approx(2.0)
+  with pytest.raises(ValueError, match="no finite"):
+    schedules.threshold_from_deltas(np.array([np.nan]))
