@@ -16,6 +16,7 @@ lax.cond, see notes/INTERFACES.md). Instructions are tokenised on the host, once
 Schedules (`make_policy(..., schedule)`):
   vanilla    n_steps Euler steps from noise, then executes h_exec actions (1 <= h_exec <= H) and replans
   staircase  executes the whole chunk H = K x G, G actions per call, replanning once per K calls
+             (h_exec, a multiple of G, may end each chunk earlier: fixed commitment)
   gated      staircase that replans early when delta_j > threshold after min_commit sub-chunks;
              threshold=-inf is "commit-X" (always replan after exactly min_commit = X sub-chunks)
 """
@@ -43,6 +44,7 @@ class Policy(NamedTuple):
   settings: dict[str, Any]  # schedule settings, stored in result files
   needs_state: bool = False  # True for the scripted expert: it reads the env State, not pixels
   init_plans: bool = False  # True when init already runs the backbone once (counted by the rollout)
+  has_delta: bool = False  # info["delta"] is the gate signal delta_j (defined on non-planning calls)
 
 
 class PolicyError(ValueError):
@@ -70,15 +72,17 @@ def check_schedule(cfg, schedule: str, *, h_exec: int | None, n_steps: int, thre
       raise PolicyError(f"--h_exec={h_exec} does not fit the checkpoint's chunk H={cfg.H} "
                         f"(vanilla needs 1 <= h_exec <= H)")
     return h_exec
-  if h_exec is not None and h_exec != cfg.H:
-    raise PolicyError(f"--h_exec={h_exec}: the {schedule} schedule executes the whole chunk "
-                      f"H=K*G={cfg.K}*{cfg.G}={cfg.H} of this checkpoint (pass --h_exec={cfg.H} or omit it)")
+  h_exec = cfg.H if h_exec is None else h_exec
+  if h_exec is not None and (h_exec % cfg.G or not cfg.G <= h_exec <= cfg.H):
+    raise PolicyError(f"--h_exec={h_exec} does not fit the checkpoint: the {schedule} schedule executes "
+                      f"whole sub-chunks of G={cfg.G} up to H=K*G={cfg.K}*{cfg.G}={cfg.H} "
+                      f"(omit --h_exec for the full chunk)")
   if schedule == "gated":
     if not 1 <= min_commit <= cfg.K:
       raise PolicyError(f"--min_commit={min_commit} must be in [1, K={cfg.K}] for this checkpoint")
     if math.isnan(threshold):
       raise PolicyError("--threshold is NaN")
-  return None
+  return h_exec
 
 
 def check_params(cfg, params) -> None:
@@ -131,9 +135,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     raise PolicyError(f"norm stats have shapes mean{mean.shape} std{std.shape}, expected "
                       f"({cfg.action_dim},) for the checkpoint's action_dim")
   host = models.make_host(cfg)
-  kw = dict(n_steps=n_steps)
-  if schedule == "vanilla":
-    kw["h_exec"] = h_exec
+  kw = dict(n_steps=n_steps, h_exec=h_exec)
   if schedule == "gated":
     kw.update(threshold=threshold, min_commit=min_commit)
   sched = schedules.make_schedule(schedule, host, cfg, **kw)
@@ -151,13 +153,13 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     carry, actions, info = sched.step(params, carry, obs)
     return carry, actions.astype(jnp.float32) * std_j + mean_j, info
 
-  settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec if schedule == "vanilla" else cfg.H,
+  settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
               "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
               "threshold": None if schedule != "gated" else float(threshold),
               "min_commit": min_commit if schedule == "gated" else None}
   return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
                 tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
-                settings=settings, init_plans=bool(getattr(sched, "init_plans", False)))
+                settings=settings, has_delta=schedule != "vanilla")
 
 
 def expert_policy(env) -> Policy:

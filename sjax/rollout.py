@@ -97,7 +97,9 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
       state, _ = jax.lax.scan(env_step, state, jnp.swapaxes(actions, 0, 1))
       backbone = backbone + (info["did_plan"] & active).astype(jnp.int32)
       experts = experts + jnp.where(active, info["expert_calls"], 0)
-      trace = trace.at[:, i].set(jnp.where(active, info["delta"].astype(jnp.float32), jnp.nan))
+      # delta_j exists only between boundaries of one chunk (j >= 1): planning calls have none.
+      valid = active & ~info["did_plan"] if policy.has_delta else jnp.zeros_like(active)
+      trace = trace.at[:, i].set(jnp.where(valid, info["delta"].astype(jnp.float32), jnp.nan))
       return i + 1, state, carry, backbone, experts, trace
 
     def cond(loop):
@@ -145,8 +147,8 @@ def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_ste
     perturbation: (family, level) from envs.perturb.FAMILIES, sampled per episode, or None.
   Returns:
     numpy dict: success bool (N,), steps int32 (N,), unstable bool (N,), backbone_calls int32 (N,),
-    expert_calls int32 (N,), delta f32 (N, calls) (NaN where the episode had ended or the schedule
-    has no gate signal), task_id int32 (N,), plus "wall_s" (seconds of the compiled run, excluding
+    expert_calls int32 (N,), delta f32 (N, calls) (delta_j of each call; NaN on planning calls, after
+    the episode ended, and for policies without a gate signal), task_id int32 (N,), plus "wall_s" (seconds of the compiled run, excluding
     compilation) and "compile_s".
   """
   task_ids = np.asarray(task_ids, np.int32)

@@ -132,7 +132,8 @@ def _chunk_policy(emit, plan_every):
             "delta": jnp.full((b,), 0.5)}
     return {"i": carry["i"] + 1, "b": carry["b"]}, a, info
   return policy_lib.Policy(init=init, step=step, emit=emit, name="chunk",
-                           tokenize=lambda t: np.zeros((len(t), 1), np.int32), settings={})
+                           tokenize=lambda t: np.zeros((len(t), 1), np.int32), settings={},
+                           has_delta=True)
 
 
 def test_counters_latching_and_instability(env):
@@ -145,7 +146,9 @@ def test_counters_latching_and_instability(env):
   np.testing.assert_array_equal(out["steps"], 30)
   np.testing.assert_array_equal(out["backbone_calls"], 3)
   np.testing.assert_array_equal(out["expert_calls"], 6)
-  assert out["delta"].shape == (n, 6) and np.all(out["delta"] == 0.5)
+  # delta_j is only defined between boundaries: NaN on the planning calls 0, 2, 4.
+  assert out["delta"].shape == (n, 6)
+  assert np.isnan(out["delta"][:, ::2]).all() and np.all(out["delta"][:, 1::2] == 0.5)
   # NaN actions: unstable at the first step, done, never a success, no further calls counted.
   out = rollout_lib.rollout(env, pol, {"speed": jnp.float32(np.nan)}, np.zeros(n, np.int32), keys)
   assert out["unstable"].all() and not out["success"].any()

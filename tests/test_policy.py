@@ -1,0 +1,101 @@
+"""Policies from the real model and schedules: un-normalisation, schedule/checkpoint checks, counters."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sjax import config as config_lib
+from sjax import models
+from sjax import policy as policy_lib
+from sjax import rollout as rollout_lib
+from tests.test_rollout import _fake_env
+
+
+@pytest.fixture(scope="module")
+def tiny():
+  cfg = config_lib.get_preset("tiny")
+  params = models.make_host(cfg).init(jax.random.key(0))
+  norm = {"mean": np.linspace(-1, 1, 7).astype(np.float32), "std": np.full(7, 0.5, np.float32)}
+  return cfg, params, norm
+
+
+@pytest.fixture(scope="module")
+def pixel_env(tiny):
+  cfg = tiny[0]
+  env = _fake_env(max_steps=100)
+  base = env.observe
+  env.observe = lambda s, perturb=None: {
+      "images": jnp.broadcast_to(base(s)["images"][:1, :1, :1], (cfg.num_cameras, cfg.image_size,
+                                                                   cfg.image_size, 3)),
+      "proprio": s.proprio}
+  env.cameras, env.image_size = ("third", "wrist"), cfg.image_size
+  return env
+
+
+def test_schedule_that_does_not_fit_the_checkpoint_fails_with_one_line_naming_the_flag(tiny):
+  cfg = tiny[0]
+  for schedule, h_exec in (("vanilla", 60), ("vanilla", 0), ("staircase", 25), ("gated", 60)):
+    with pytest.raises(policy_lib.PolicyError, match=f"--h_exec={h_exec}") as err:
+      policy_lib.check_schedule(cfg, schedule, h_exec=h_exec, n_steps=10, threshold=1.0, min_commit=4)
+    assert "\n" not in str(err.value)
+  with pytest.raises(policy_lib.PolicyError, match="--min_commit=9"):
+    policy_lib.check_schedule(cfg, "gated", h_exec=None, n_steps=10, threshold=1.0, min_commit=9)
+  with pytest.raises(policy_lib.PolicyError, match="did you mean 'staircase'"):
+    policy_lib.check_schedule(cfg, "staircse", h_exec=None, n_steps=10, threshold=1.0, min_commit=4)
+
+
+def test_checkpoint_from_another_preset_fails_with_one_line(tiny):
+  cfg, _, norm = tiny
+  small = config_lib.get_preset("small")
+  other = jax.eval_shape(models.make_host(small).init, jax.random.key(0))  # shapes only: no compute
+  with pytest.raises(policy_lib.PolicyError, match="do not match preset 'tiny'") as err:
+    policy_lib.make_policy((cfg, other, norm), "staircase")
+  assert "\n" not in str(err.value)
+
+
+def _obs(cfg, b, seed):
+  rng = np.random.default_rng(seed)
+  return {"images": rng.integers(0, 255, (b, cfg.num_cameras, cfg.image_size, cfg.image_size, 3),
+                                 dtype=np.uint8),
+          "proprio": rng.normal(size=(b, 7)).astype(np.float32)}
+
+
+def test_policy_actions_are_unnormalised_with_the_checkpoints_norm_stats(tiny):
+  cfg, params, norm = tiny
+  unit = {"mean": np.zeros(7, np.float32), "std": np.ones(7, np.float32)}
+  obs, tokens = _obs(cfg, 2, 0), np.ones((2, cfg.max_tokens), np.int32)
+  keys = jax.random.split(jax.random.key(1), 2)
+  got = []
+  for n in (norm, unit):
+    pol = policy_lib.make_policy((cfg, params, n), "staircase")
+    carry = pol.init(params, obs, tokens, keys)
+    got.append(np.asarray(jax.jit(pol.step)(params, carry, obs)[1]))
+  np.testing.assert_allclose(got[0], got[1] * norm["std"] + norm["mean"], rtol=1e-5, atol=1e-5)
+  assert got[0].shape == (2, cfg.G, 7)
+
+
+def _expected_plans(steps, emit, calls_per_chunk):
+  calls = -(-steps // emit)
+  return -(-calls // calls_per_chunk)
+
+
+@pytest.mark.parametrize("schedule,h_exec,calls_per_chunk", [("staircase", None, 5), ("vanilla", 10, 1)])
+def test_backbone_runs_once_per_chunk_in_the_closed_loop(tiny, pixel_env, schedule, h_exec,
+                                                         calls_per_chunk):
+  """Staircase: one backbone call per K = 5 boundaries (50 steps); vanilla(10): one per 10 steps."""
+  cfg, params, norm = tiny
+  pol = policy_lib.make_policy((cfg, params, norm), schedule, h_exec=h_exec)
+  assert pol.emit == cfg.G
+  n = 3
+  tokens = pol.tokenize(["go right"] * n)
+  out = rollout_lib.rollout(pixel_env, pol, params, np.zeros(n, np.int32),
+                            jax.random.split(jax.random.key(2), n), tokens=tokens)
+  expected = [_expected_plans(int(s), pol.emit, calls_per_chunk) for s in out["steps"]]
+  np.testing.assert_array_equal(out["backbone_calls"], expected)
+  np.testing.assert_array_equal(out["expert_calls"], -(-out["steps"] // pol.emit) * (
+      1 if schedule == "staircase" else 0) + (out["backbone_calls"] * 10 if schedule == "vanilla" else 0))
+  if schedule == "staircase":
+    full = out["steps"] == pixel_env.max_steps
+    assert np.all(out["backbone_calls"][full] == 2)
+    assert np.isfinite(out["delta"]).sum() == np.sum(-(-out["steps"] // pol.emit) - out["backbone_calls"])
