@@ -75,7 +75,7 @@ def default_params(
     m: mujoco.MjModel,
     cameras: Sequence[int | str],
     *,
-    light_intensity: float = 0.75,
+    light_intensity: float = 0.7,
     ambient: float = 0.3,
     background: Sequence[float] = (0.55, 0.65, 0.8),
 ) -> RenderParams:
@@ -155,7 +155,17 @@ def _local_normal(geom_type: jax.Array, size: jax.Array, p: jax.Array) -> jax.Ar
   )
 
 
-def _check_args(mx: mjx.Model, params: RenderParams, cameras, image_size) -> None:
+def _cast(ray, shared, batched, chunk):
+  """ray(shared, b) for every row b of batched (P, 3), vmapped, or in lax.map chunks of `chunk`."""
+  one = lambda b: ray(shared, b)
+  if chunk is None or chunk >= batched.shape[0]:
+    return jax.vmap(one)(batched)
+  return jax.lax.map(one, batched, batch_size=chunk)
+
+
+def _check_args(mx: mjx.Model, params: RenderParams, cameras, image_size, pixel_chunk) -> None:
+  if pixel_chunk is not None and (not isinstance(pixel_chunk, (int, np.integer)) or pixel_chunk <= 0):
+    raise ValueError(f"pixel_chunk: expected None or a positive int, got {pixel_chunk!r}")
   if not isinstance(image_size, (int, np.integer)) or isinstance(image_size, bool) or image_size <= 0:
     raise ValueError(f"image_size: expected a positive int, got {image_size!r}")
   if not isinstance(cameras, tuple) or not cameras:
@@ -180,6 +190,7 @@ def render(
     image_size: int,
     shadows: bool = False,
     geomgroup: tuple[int, ...] = VISIBLE_GROUPS,
+    pixel_chunk: int | None = None,
 ) -> jax.Array:
   """Renders C square RGB images of one (unbatched) state; vmap for a batch of (data, params).
 
@@ -192,11 +203,14 @@ def render(
     image_size: static R, pixels per side.
     shadows: static; cast one hard shadow ray per lit pixel (about doubles the cost).
     geomgroup: static geom-group mask passed to mjx.ray (default: groups 0-2, like MuJoCo's viewer).
+    pixel_chunk: static; trace pixels in chunks of this many per camera (lax.map) instead of all at
+      once. Every ray tests every visible geom, so the working set is pixels x geoms; chunking keeps
+      it in cache on a CPU. None (all at once) suits a GPU.
 
   Returns:
     uint8 (C, R, R, 3).
   """
-  _check_args(mx, params, cameras, image_size)
+  _check_args(mx, params, cameras, image_size, pixel_chunk)
   cam_idx = np.asarray(cameras)
   light = _normalise(params.light_dir)
   ray = lambda pnt, vec: mjx.ray(mx, data, pnt, vec, geomgroup=geomgroup)
@@ -212,7 +226,7 @@ def render(
 
   # The origin is shared by a camera's pixels, so vmap leaves it unbatched: mjx.ray then maps it
   # into every geom frame once per camera instead of once per pixel.
-  dist, geom = jax.vmap(jax.vmap(ray, in_axes=(None, 0)))(cam_pos, dirs)  # (C, P)
+  dist, geom = jax.vmap(lambda o, v: _cast(ray, o, v, pixel_chunk))(cam_pos, dirs)  # (C, P)
   hit = geom >= 0
   gid = jnp.maximum(geom, 0)
   point = cam_pos[:, None] + jnp.maximum(dist, 0.0)[..., None] * dirs  # (C, P, 3) world
@@ -227,7 +241,7 @@ def render(
   diffuse = jnp.maximum(normal @ -light, 0.0)  # (C, P)
   if shadows:
     origin = point + _SHADOW_BIAS * normal
-    _, blocker = jax.vmap(jax.vmap(ray, in_axes=(0, None)), in_axes=(0, None))(origin, -light)
+    _, blocker = jax.vmap(lambda o: _cast(lambda p, v: ray(v, p), -light, o, pixel_chunk))(origin)
     diffuse = jnp.where(blocker >= 0, 0.0, diffuse)
   shade = params.ambient + params.light_intensity * diffuse
   colour = params.geom_rgba[gid, :3] * shade[..., None]
@@ -271,7 +285,7 @@ def benchmark(
     sizes: Sequence[int] = (16, 32, 64),
     batches: Sequence[int] = (1, 16),
     shadows: Sequence[bool] = (False, True),
-    repeats: int = 5,
+    repeats: int = 10,
 ) -> list[dict]:
   """Times jit(vmap(render)) over a batch of identical states on the default device.
 

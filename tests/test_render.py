@@ -200,6 +200,12 @@ def test_shadow_darkens_the_table_behind_the_box_to_ambient(scene):
   assert (shaded.astype(int) <= lit.astype(int)).all()
 
 
+def test_bad_pixel_chunk_is_rejected_naming_the_argument(scene):
+  with pytest.raises(ValueError, match="pixel_chunk"):
+    rd.render(scene["mx"], scene["data"], scene["params"], cameras=scene["cams"], image_size=R,
+              pixel_chunk=0)
+
+
 @pytest.mark.parametrize("size", [0, -3, 2.5, True])
 def test_bad_image_size_is_rejected_naming_the_argument(scene, size):
   with pytest.raises(ValueError, match="image_size"):
@@ -216,3 +222,10 @@ def test_unknown_camera_is_rejected_naming_the_argument(scene):
 def test_params_for_another_camera_count_are_rejected(scene):
   with pytest.raises(AssertionError, match="cam_pos"):
     rd.render(scene["mx"], scene["data"], scene["params"], cameras=(0,), image_size=R)
+
+
+def test_chunked_tracing_gives_the_same_image_as_tracing_all_pixels_at_once(scene):
+  # 100 does not divide R * R = 576, so the remainder path is covered too.
+  draw = jax.jit(functools.partial(rd.render, scene["mx"], cameras=scene["cams"], image_size=R,
+                                   pixel_chunk=100))
+  np.testing.assert_array_equal(np.asarray(draw(scene["data"], scene["params"])), scene["image"])
