@@ -250,6 +250,41 @@ def render(
   return pixels.reshape(len(cameras), image_size, image_size, 3)
 
 
+
+def _require_warp() -> None:
+  from mujoco.mjx import warp as mjx_warp  # pylint: disable=g-import-not-at-top
+
+  if not mjx_warp.WARP_INSTALLED:
+    raise RuntimeError("render_warp: warp-lang is not importable here; it needs warp-lang on a CUDA "
+                       "GPU and an MJX model/data made with impl='warp'. Use envs.render.render instead.")
+
+
+def warp_context(m: mujoco.MjModel, cameras: Sequence[int | str], *, image_size: int, batch: int,
+                 shadows: bool = False):
+  """Render context for `render_warp`: MJX's warp batch renderer for exactly `batch` worlds.
+
+  Not a RenderParams renderer: it draws the model's own camera poses, colours and lights (warp keeps
+  per-world buffers outside JAX, so it neither vmaps nor takes per-episode perturbations).
+  """
+  _require_warp()
+  if not isinstance(image_size, (int, np.integer)) or image_size <= 0:
+    raise ValueError(f"image_size: expected a positive int, got {image_size!r}")
+  cams = camera_ids(m, cameras)
+  return mjx.create_render_context(
+      m, nworld=batch, cam_res=(image_size, image_size), render_rgb=True, render_depth=False,
+      use_shadows=shadows, cam_active=[i in cams for i in range(m.ncam)])
+
+
+def render_warp(mx: mjx.Model, data: mjx.Data, ctx, *, cameras: tuple[int, ...]) -> jax.Array:
+  """Second backend: (mx, data) with impl='warp', batched over the context's worlds.
+
+  Returns uint8 (B, C, R, R, 3) for camera ids `cameras` (all active in `ctx`).
+  """
+  _require_warp()
+  rgb, _, _ = mjx.render(mx, data, ctx)
+  images = jnp.stack([mjx.get_rgb(ctx, cam, rgb) for cam in cameras], axis=-4)
+  return jnp.round(jnp.clip(images, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+
 # A stand-in tabletop for `benchmark` when no model is given: floor, table, five objects, a
 # three-geom gripper carrying the wrist camera; about the geom count of one suite's scene.
 _BENCH_XML = """

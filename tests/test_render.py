@@ -229,3 +229,12 @@ def test_chunked_tracing_gives_the_same_image_as_tracing_all_pixels_at_once(scen
   draw = jax.jit(functools.partial(rd.render, scene["mx"], cameras=scene["cams"], image_size=R,
                                    pixel_chunk=100))
   np.testing.assert_array_equal(np.asarray(draw(scene["data"], scene["params"])), scene["image"])
+
+
+def test_warp_backend_without_warp_says_so(scene):
+  pytest.importorskip("mujoco.mjx.warp")
+  from mujoco.mjx import warp as mjx_warp
+  if mjx_warp.WARP_INSTALLED:
+    pytest.skip("warp-lang is installed here")
+  with pytest.raises(RuntimeError, match="warp-lang is not importable"):
+    rd.warp_context(scene["m"], ("third",), image_size=R, batch=1)
