@@ -321,6 +321,7 @@ def benchmark(
     batches: Sequence[int] = (1, 16),
     shadows: Sequence[bool] = (False, True),
     repeats: int = 10,
+    pixel_chunk: int | None = None,
 ) -> list[dict]:
   """Times jit(vmap(render)) over a batch of identical states on the default device.
 
@@ -339,7 +340,7 @@ def benchmark(
         tile = lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x))
         batched = (jax.tree.map(tile, data), jax.tree.map(tile, params))
         fn = jax.jit(jax.vmap(lambda d, p: render(mx, d, p, cameras=cams, image_size=size,
-                                                  shadows=shadow)))
+                                                  shadows=shadow, pixel_chunk=pixel_chunk)))
         start = time.perf_counter()
         compiled = fn.lower(*batched).compile()
         compile_s = time.perf_counter() - start
