@@ -1,0 +1,245 @@
+"""The Env API (after mujoco_playground's MjxEnv): pure, unbatched reset / step / observe; callers vmap.
+
+Action (7,): delta end-effector position (3, times POS_SCALE m), delta rotation (3, axis-angle times
+ROT_SCALE rad; the gripper is top-down, so only the z (yaw) component acts), gripper command (1,
+-1 open .. +1 closed). Everything is clipped to [-1, 1] first. Proprio (7,): hand position (3), hand
+rotation as axis-angle (3, (0, 0, yaw)), gripper opening (1, 1 open .. 0 closed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from envs import perturb as perturb_lib
+from envs import render as render_lib
+from envs import scene as scene_lib
+from envs import tasks as tasks_lib
+
+CONTROL_HZ = 20.0
+POS_SCALE = 0.02  # m per control step at |action| = 1 (0.4 m/s)
+ROT_SCALE = 0.15  # rad per control step
+_KIND = {k: i for i, k in enumerate(tasks_lib.KINDS)}
+
+
+@struct.dataclass
+class State:
+  """One episode's state; every field unbatched (vmap adds a leading B)."""
+  data: mjx.Data
+  proprio: jax.Array  # f32 (7,)
+  reward: jax.Array  # f32 []
+  done: jax.Array  # bool []
+  success: jax.Array  # bool [] latched
+  unstable: jax.Array  # bool [] NaN physics: done, never success
+  t: jax.Array  # int32 [] control steps taken
+  task_id: jax.Array  # int32 []
+  rng: jax.Array  # key
+  metrics: dict[str, jax.Array]
+  info: dict[str, Any]  # stage_done bool (2,), perturb Perturb
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Env:
+  """A task suite in one MJX scene. Build with `envs.make`."""
+  suite: str
+  dynamic: bool
+  image_size: int
+  max_steps: int
+  tasks: tuple[tasks_lib.TaskSpec, ...]
+  spec: tasks_lib.SuiteSpec
+  model: mujoco.MjModel
+  mx: mjx.Model
+  substeps: int
+  tables: dict[str, np.ndarray]
+  render_defaults: render_lib.RenderParams
+  control_hz: float = CONTROL_HZ
+  action_dim: int = 7
+  proprio_dim: int = 7
+  cameras: tuple[str, ...] = ("third", "wrist")
+
+  # -- reset ----------------------------------------------------------------------------------------
+  def reset(self, key: jax.Array, task_id, perturb: perturb_lib.Perturb | None = None) -> State:
+    """A new episode of task `task_id` (int32 []); `perturb` (unbatched Perturb) defaults to identity."""
+    p = perturb_lib.identity() if perturb is None else perturb
+    chex.assert_shape(p.robot_init, (4,), custom_message="perturb.robot_init: pass one unbatched Perturb")
+    tb = self.tables
+    k_obj, k_yaw, k_hand, k_turn, k_rng = jax.random.split(key, 5)
+    qpos = jnp.asarray(self.model.qpos0, jnp.float32)
+    hand = jnp.asarray(scene_lib.HAND_HOME + (0.0,)) + p.robot_init
+    hand = hand + jax.random.uniform(k_hand, (4,), minval=-1, maxval=1) * jnp.array([0.02, 0.02, 0.01, 0.1])
+    qpos = qpos.at[tb["hand_qadr"][:4]].set(hand)
+    qpos = qpos.at[tb["hand_qadr"][4:]].set(scene_lib.FINGER_OPEN)
+    n = tb["obj_qadr"].shape[0]
+    half = 0.015 + p.layout_scale
+    xy = jnp.asarray(tb["obj_xy"]) + jax.random.uniform(k_obj, (n, 2), minval=-1, maxval=1) * half
+    yaw = jax.random.uniform(k_yaw, (n,), minval=-0.3, maxval=0.3)
+    quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], -1)
+    pose = jnp.concatenate([xy, jnp.asarray(tb["obj_rest"])[:, None] + 0.002, quat], -1)  # (n, 7)
+    qpos = qpos.at[tb["obj_qadr"][:, None] + jnp.arange(7)].set(pose)
+    ctrl = jnp.zeros(self.model.nu).at[:4].set(hand).at[4:6].set(scene_lib.FINGER_OPEN)
+    if self.dynamic:
+      qpos = qpos.at[tb["turntable_qadr"]].set(jax.random.uniform(k_turn, (), maxval=2 * jnp.pi))
+      ctrl = ctrl.at[6].set(scene_lib.TURNTABLE_OMEGA)
+    data = mjx.make_data(self.mx).replace(qpos=qpos, ctrl=ctrl)
+    data = mjx.forward(self.mx, data)
+    task_id = jnp.asarray(task_id, jnp.int32)
+    zero = jnp.float32(0.0)
+    return State(data=data, proprio=self._proprio(data), reward=zero, done=jnp.bool_(False),
+                 success=jnp.bool_(False), unstable=jnp.bool_(False), t=jnp.int32(0), task_id=task_id,
+                 rng=k_rng, metrics={"success": zero, "unstable": zero, "stages_done": zero},
+                 info={"stage_done": jnp.zeros(2, bool), "perturb": p})
+
+  # -- step -----------------------------------------------------------------------------------------
+  def step(self, state: State, action: jax.Array) -> State:
+    """One 20 Hz control step (physics only). action f32 (7,). A no-op once state.done."""
+    action = jnp.asarray(action)
+    if action.shape != (self.action_dim,):
+      raise ValueError(f"action: expected shape ({self.action_dim},) per episode, got {action.shape} "
+                       "(vmap env.step over a batch)")
+    a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+    d = state.data
+    target = d.ctrl[:4] + jnp.concatenate([a[:3] * POS_SCALE, a[5:6] * ROT_SCALE])
+    lo, hi = self.mx.actuator_ctrlrange[:4, 0], self.mx.actuator_ctrlrange[:4, 1]
+    ctrl = d.ctrl.at[:4].set(jnp.clip(target, lo, hi))
+    ctrl = ctrl.at[4:6].set(scene_lib.FINGER_OPEN * (1.0 - a[6]) / 2.0)
+    d = d.replace(ctrl=ctrl)
+    d = jax.lax.fori_loop(0, self.substeps, lambda _, x: mjx.step(self.mx, x), d)
+    unstable = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
+    d = jax.tree.map(lambda new, old: jnp.where(unstable, old, new), d, state.data)
+    stage_done = state.info["stage_done"] | self.stage_success(d, state.task_id)
+    success = jnp.all(stage_done) & ~unstable
+    t = state.t + 1
+    done = success | unstable | (t >= self.max_steps)
+    new = state.replace(
+        data=d, proprio=self._proprio(d), reward=success.astype(jnp.float32), done=done,
+        success=success, unstable=unstable, t=t,
+        metrics={"success": success.astype(jnp.float32), "unstable": unstable.astype(jnp.float32),
+                 "stages_done": jnp.sum(stage_done).astype(jnp.float32)},
+        info={**state.info, "stage_done": stage_done})
+    return jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
+
+  # -- success --------------------------------------------------------------------------------------
+  def stage_success(self, data: mjx.Data, task_id) -> jax.Array:
+    """bool (2,): whether each stage's predicate holds on `data` (unused stages hold trivially)."""
+    tb = self.tables
+    kinds = jnp.asarray(tb["stage_kind"])[task_id]
+    objs = jnp.asarray(tb["stage_obj"])[task_id]
+    tgts = jnp.asarray(tb["stage_target"])[task_id]
+    return jax.vmap(lambda k, o, g: self._predicate(data, k, o, g))(kinds, objs, tgts)
+
+  def _predicate(self, data, kind, obj, target):
+    tb = self.tables
+    pos = data.xpos[jnp.asarray(tb["obj_body"])[obj]]
+    rest = jnp.asarray(tb["obj_rest"])[obj]
+    goal = data.xpos[jnp.asarray(tb["fix_body"])[target]]
+    dxy = jnp.linalg.norm(pos[:2] - goal[:2])
+    radius = jnp.asarray(tb["fix_radius"])[target]
+    resting = (pos[2] < goal[2] + rest + 0.015) & (pos[2] > goal[2] + rest - 0.02)
+    place = (dxy < 0.8 * radius) & resting
+    push = dxy < 0.035
+    drawer = data.qpos[tb["drawer_qadr"]] > 0.1 if tb["drawer_qadr"] >= 0 else jnp.bool_(False)
+    lift = pos[2] > rest + 0.08
+    return jnp.select([kind == _KIND["place"], kind == _KIND["push"], kind == _KIND["drawer"],
+                       kind == _KIND["lift"]], [place, push, drawer, lift], jnp.bool_(True))
+
+  # -- observe --------------------------------------------------------------------------------------
+  def _proprio(self, data: mjx.Data) -> jax.Array:
+    q = data.qpos[self.tables["hand_qadr"]]
+    opening = (q[4] + q[5]) / (2 * scene_lib.FINGER_OPEN)
+    return jnp.concatenate([q[:3], jnp.zeros(2), q[3:4], opening[None]]).astype(jnp.float32)
+
+  def render_params(self, p: perturb_lib.Perturb) -> render_lib.RenderParams:
+    """The renderer's parameters under perturbation p (camera, light, background fields)."""
+    base = self.render_defaults
+    rgba = base.geom_rgba
+    for gid, rgb in ((self.tables["table_geom"], p.table_rgb), (self.tables["floor_geom"], p.floor_rgb)):
+      rgba = rgba.at[gid, :3].set((1 - p.background_mix) * rgba[gid, :3] + p.background_mix * rgb)
+    light = base.light_dir + p.light_dir
+    return base.replace(cam_pos=base.cam_pos + p.cam_pos, cam_rot=base.cam_rot + p.cam_rot,
+                        light_dir=light / jnp.maximum(jnp.linalg.norm(light), 1e-6),
+                        light_intensity=base.light_intensity * p.light_scale,
+                        ambient=base.ambient * p.ambient_scale, geom_rgba=rgba)
+
+  def observe(self, state: State, perturb: perturb_lib.Perturb | None = None) -> dict[str, jax.Array]:
+    """{"images": uint8 (C, R, R, 3), "proprio": f32 (7,)} of one state (renders: the costly part).
+
+    perturb defaults to the one the episode was reset with; sensor noise is seeded by (rng, t).
+    """
+    p = state.info["perturb"] if perturb is None else perturb
+    images = render_lib.render(self.mx, state.data, self.render_params(p), cameras=self.tables["cam_ids"],
+                               image_size=self.image_size)
+    k_img, k_pro = jax.random.split(jax.random.fold_in(state.rng, state.t))
+    noisy = images.astype(jnp.float32) + p.image_noise * jax.random.normal(k_img, images.shape)
+    images = jnp.where(p.image_noise > 0, jnp.clip(jnp.round(noisy), 0, 255), images).astype(jnp.uint8)
+    proprio = state.proprio + p.proprio_noise * jax.random.normal(k_pro, (self.proprio_dim,))
+    return {"images": images, "proprio": proprio}
+
+
+def _tables(m: mujoco.MjModel, spec: tasks_lib.SuiteSpec, dynamic: bool) -> dict[str, Any]:
+  """Integer/float index tables so that task data is indexed by a traced task_id."""
+  body = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
+  jnt = lambda n: int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)])
+  geom = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
+  obj_names = [o.name for o in spec.objects]
+  fix_names = [f.name for f in spec.fixtures]
+  kind = np.zeros((len(spec.tasks), 2), np.int32)
+  obj = np.zeros_like(kind)
+  tgt = np.zeros_like(kind)
+  for i, task in enumerate(spec.tasks):
+    for j, (k, o, g) in enumerate(task.stages):
+      kind[i, j] = _KIND[k]
+      obj[i, j] = obj_names.index(o) if o else 0
+      tgt[i, j] = fix_names.index(g) if g else 0
+  has_drawer = any(f.kind == "drawer" for f in spec.fixtures)
+  return {
+      "hand_qadr": np.array([jnt(j) for j in scene_lib.HAND_JOINTS], np.int32),
+      "obj_qadr": np.array([jnt(n) for n in obj_names], np.int32),
+      "obj_body": np.array([body(n) for n in obj_names], np.int32),
+      "obj_xy": np.array([o.xy for o in spec.objects], np.float32),
+      "obj_rest": np.array([o.rest_z for o in spec.objects], np.float32),
+      "obj_half_width": np.array([min(o.size[0], o.size[1]) if o.shape == "box" else o.size[0]
+                                  for o in spec.objects], np.float32),
+      "obj_yaw_period": np.array([np.pi / 2 if o.shape == "box" and o.size[0] == o.size[1] else np.pi
+                                  for o in spec.objects], np.float32),
+      "fix_body": np.array([body(n) for n in fix_names], np.int32),
+      "fix_radius": np.array([scene_lib.CONTAINER_RADIUS.get(f.kind, 0.05) for f in spec.fixtures], np.float32),
+      "stage_kind": kind, "stage_obj": obj, "stage_target": tgt,
+      "drawer_qadr": jnt("drawer") if has_drawer else -1,
+      "handle_geom": geom("handle") if has_drawer else -1,
+      "turntable_qadr": jnt("turntable") if dynamic else -1,
+      "table_geom": geom("table"), "floor_geom": geom("floor"),
+      "cam_ids": render_lib.camera_ids(m, ("third", "wrist")),
+  }
+
+
+def make(suite: str, *, dynamic: bool = False, image_size: int = 32, **overrides) -> Env:
+  """Builds suite `suite` (envs.SUITES). overrides: max_steps (int), substeps (int, default 10).
+
+  dynamic=True puts the suite's targets on a turntable at 22.5 deg/s; only tasks with
+  `TaskSpec.dynamic_ok` have a moving target then. Unknown suite/override: ValueError naming it.
+  """
+  spec = tasks_lib.get_suite(suite)
+  unknown = sorted(set(overrides) - {"max_steps", "substeps"})
+  if unknown:
+    raise ValueError(f"envs.make: unknown override(s) {unknown}; known: max_steps, substeps")
+  if not isinstance(image_size, int) or image_size <= 0:
+    raise ValueError(f"image_size: expected a positive int, got {image_size!r}")
+  max_steps = int(overrides.get("max_steps", spec.max_steps))
+  substeps = int(overrides.get("substeps", round(1.0 / (CONTROL_HZ * scene_lib.TIMESTEP))))
+  if max_steps < 1 or substeps < 1:
+    raise ValueError(f"max_steps and substeps must be >= 1, got {max_steps}, {substeps}")
+  scene = scene_lib.SceneSpec(spec.objects, spec.fixtures, spec.turntable_xy, dynamic)
+  m = mujoco.MjModel.from_xml_string(scene_lib.build_xml(scene))
+  mx = mjx.put_model(m, impl="jax")
+  tables = _tables(m, spec, dynamic)
+  return Env(suite=suite, dynamic=dynamic, image_size=image_size, max_steps=max_steps, tasks=spec.tasks,
+             spec=spec, model=m, mx=mx, substeps=substeps, tables=tables,
+             render_defaults=render_lib.default_params(m, ("third", "wrist")))

@@ -1,0 +1,164 @@
+"""Scripted experts: a small state machine per stage kind, pure JAX, unbatched (vmap it).
+
+place / lift: approach above the object, descend, close, lift, move above the target, lower, open,
+retreat. push: go behind the object on the line to the marker, lower the closed gripper, push along
+that line (re-aimed every step). drawer: above the handle, descend, close, pull, open, retreat.
+Targets are read from the current state every step, so a turntable's moving bowl is tracked (with a
+lead from the target's last displacement). Seeded noise on the transit motion and the grasp height
+makes demonstrations differ. Actions drive the commanded end-effector target (`data.ctrl`), so the
+script is exact in the env's own action units.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from envs import core
+from envs import tasks as tasks_lib
+
+_K = {k: i for i, k in enumerate(tasks_lib.KINDS)}
+TRAVEL_Z = 0.15
+NOISE = 0.15  # std of the action noise during transit, in action units
+
+
+class Expert(NamedTuple):
+  init: Any  # (key, State) -> expert_state
+  act: Any  # (expert_state, State) -> (expert_state, action f32 (7,))
+
+
+def _wrap(angle, period):
+  return (angle + period / 2) % period - period / 2
+
+
+def make(env: core.Env, *, noise: float = NOISE) -> Expert:
+  """The expert for every task of `env`. Pure, unbatched functions; vmap over episodes."""
+  tb = {k: jnp.asarray(v) for k, v in env.tables.items() if k != "cam_ids"}
+  has_drawer = env.tables["drawer_qadr"] >= 0
+
+  def init(key, state: core.State) -> dict[str, jax.Array]:
+    """Expert state: stage, phase, count int32 []; rng key; grasp-height jitter; last target xy."""
+    k_rng, k_z = jax.random.split(key)
+    return {"stage": jnp.int32(0), "phase": jnp.int32(0), "count": jnp.int32(0), "rng": k_rng,
+            "z_jitter": jax.random.uniform(k_z, (), minval=-0.004, maxval=0.004),
+            "last_target": jnp.zeros(2)}
+
+  def act(es, state: core.State):
+    d = state.data
+    stage = jnp.minimum(es["stage"], 1)
+    kind = tb["stage_kind"][state.task_id, stage]
+    kind = jnp.where(es["stage"] > 1, _K["none"], kind)
+    obj = tb["stage_obj"][state.task_id, stage]
+    tgt = tb["stage_target"][state.task_id, stage]
+    hand = d.qpos[tb["hand_qadr"][:4]]
+    cmd = d.ctrl[:4]
+    phase, count = es["phase"], es["count"]
+
+    obj_pos = d.xpos[tb["obj_body"][obj]]
+    q = d.xquat[tb["obj_body"][obj]]
+    obj_yaw = 2 * jnp.arctan2(q[3], q[0])
+    period = tb["obj_yaw_period"][obj]
+    grasp_yaw = _wrap(obj_yaw, period)
+    is_block = period > 2  # long blocks: close across the narrow x side
+    grasp_yaw = jnp.where(is_block, _wrap(obj_yaw + jnp.pi / 2, jnp.pi), grasp_yaw)
+    rest = tb["obj_rest"][obj]
+    tgt_pos = d.xpos[tb["fix_body"][tgt]]
+    moved = jnp.where(jnp.any(es["last_target"] != 0), tgt_pos[:2] - es["last_target"], 0.0)
+    lead_xy = tgt_pos[:2] + 6.0 * moved  # a few steps ahead of a target on the turntable
+    grasp_z = jnp.maximum(obj_pos[2], 0.018) + es["z_jitter"]
+
+    # place / lift phases: 0 approach, 1 descend, 2 close, 3 lift, 4 move, 5 lower, 6 open, 7 retreat
+    place_goals = jnp.stack([
+        jnp.array([obj_pos[0], obj_pos[1], TRAVEL_Z]), jnp.array([obj_pos[0], obj_pos[1], grasp_z]),
+        jnp.array([hand[0], hand[1], grasp_z]), jnp.array([hand[0], hand[1], TRAVEL_Z]),
+        jnp.array([lead_xy[0], lead_xy[1], TRAVEL_Z]),
+        jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),
+        jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),
+        jnp.array([hand[0], hand[1], TRAVEL_Z])])
+    place_grip = jnp.array([-1, -1, 1, 1, 1, 1, -1, -1.0])
+    # push phases: 0 above the pre-push point, 1 lower, 2 push
+    to_goal = tgt_pos[:2] - obj_pos[:2]
+    direction = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
+    behind = obj_pos[:2] - direction * 0.07
+    contact = obj_pos[:2] - direction * 0.02
+    push_goals = jnp.stack([
+        jnp.array([behind[0], behind[1], 0.1]), jnp.array([behind[0], behind[1], 0.02]),
+        jnp.array([contact[0], contact[1], 0.02])] + [jnp.array([hand[0], hand[1], 0.02])] * 5)
+    # drawer phases: 0 above handle, 1 descend, 2 close, 3 pull, 4 open, 5 retreat
+    handle = d.geom_xpos[env.tables["handle_geom"]] if has_drawer else jnp.zeros(3)
+    drawer_goals = jnp.stack([
+        jnp.array([handle[0], handle[1], TRAVEL_Z]), handle, handle,
+        jnp.array([handle[0], handle[1] - 0.05, handle[2]]), jnp.array([hand[0], hand[1], hand[2]]),
+        jnp.array([hand[0], hand[1], TRAVEL_Z])] + [jnp.array([hand[0], hand[1], TRAVEL_Z])] * 2)
+    drawer_grip = jnp.array([-1, -1, 1, 1, -1, -1, -1, -1.0])
+
+    p = jnp.minimum(phase, 7)
+    goal = jnp.select([kind == _K["place"], kind == _K["lift"], kind == _K["push"], kind == _K["drawer"]],
+                      [place_goals[p], place_goals[jnp.minimum(p, 3)], push_goals[p], drawer_goals[p]],
+                      jnp.array([hand[0], hand[1], TRAVEL_Z]))
+    grip = jnp.select([kind == _K["place"], kind == _K["lift"], kind == _K["push"], kind == _K["drawer"]],
+                      [place_grip[p], place_grip[jnp.minimum(p, 3)], jnp.float32(1.0), drawer_grip[p]],
+                      jnp.float32(-1.0))
+    yaw_goal = jnp.where(kind == _K["drawer"], 0.0, jnp.where(kind == _K["push"], hand[3], grasp_yaw))
+    yaw_goal = jnp.where((kind == _K["place"]) & (p >= 3), cmd[3], yaw_goal)  # hold yaw while carrying
+
+    err = jnp.linalg.norm(goal - hand[:3])
+    xy_err = jnp.linalg.norm(goal[:2] - hand[:2])
+    yaw_ok = jnp.abs(_wrap(yaw_goal - hand[3], 2 * jnp.pi)) < 0.08
+    drawer_q = d.qpos[env.tables["drawer_qadr"]] if has_drawer else jnp.float32(0.0)
+    wait = count >= jnp.where(p == 2, 8, 5)
+    advance_place = jnp.select(
+        [p == 0, p == 1, p == 2, p == 3, p == 4, p == 5, p == 6, p == 7],
+        [(xy_err < 0.008) & yaw_ok, err < 0.006, wait, hand[2] > TRAVEL_Z - 0.02, xy_err < 0.01, err < 0.01,
+         wait, hand[2] > TRAVEL_Z - 0.03], False)
+    advance_lift = advance_place & (p < 3)
+    advance_push = jnp.select([p == 0, p == 1], [xy_err < 0.01, err < 0.008], False)
+    advance_drawer = jnp.select(
+        [p == 0, p == 1, p == 2, p == 3, p == 4, p == 5],
+        [xy_err < 0.008, err < 0.006, wait, drawer_q > 0.13, wait, hand[2] > TRAVEL_Z - 0.03], False)
+    advance = jnp.select([kind == _K["place"], kind == _K["lift"], kind == _K["push"], kind == _K["drawer"]],
+                         [advance_place, advance_lift, advance_push, advance_drawer], False)
+    last_phase = jnp.where(kind == _K["drawer"], 5, 7)
+    stage_over = advance & (p == last_phase)
+
+    rng, k_noise = jax.random.split(es["rng"])
+    transit = ((kind == _K["place"]) & ((p == 0) | (p == 4))) | ((kind == _K["drawer"]) & (p == 0))
+    delta = (goal - cmd[:3]) / core.POS_SCALE
+    delta = delta + transit * noise * jax.random.normal(k_noise, (3,)) * jnp.clip(xy_err / 0.05, 0, 1)
+    a_pos = jnp.clip(delta, -1.0, 1.0)
+    a_yaw = jnp.clip(_wrap(yaw_goal - cmd[3], 2 * jnp.pi) / core.ROT_SCALE, -1.0, 1.0)
+    action = jnp.concatenate([a_pos, jnp.zeros(2), a_yaw[None], jnp.atleast_1d(grip)]).astype(jnp.float32)
+
+    new_phase = jnp.where(stage_over, 0, jnp.where(advance, phase + 1, phase))
+    new_es = {"stage": es["stage"] + stage_over.astype(jnp.int32), "phase": new_phase,
+              "count": jnp.where(advance, 0, count + 1), "rng": rng, "z_jitter": es["z_jitter"],
+              "last_target": tgt_pos[:2]}
+    return new_es, action
+
+  return Expert(init=init, act=act)
+
+
+def rollout(env: core.Env, expert: Expert, key: jax.Array, task_id, num_steps: int | None = None):
+  """One unbatched expert episode as a lax.scan; vmap over (key, task_id) for a batch.
+
+  Returns (final State, per-step dict: proprio (T, 7), actions (T, 7), states (T, nq) before each
+  action, done (T,) after each action).
+  """
+  num_steps = env.max_steps if num_steps is None else num_steps
+  k_env, k_exp = jax.random.split(key)
+  state = env.reset(k_env, task_id)
+  es = init_ = expert.init(k_exp, state)
+  del init_
+
+  def body(carry, _):
+    st, e = carry
+    e, a = expert.act(e, st)
+    out = {"proprio": st.proprio, "actions": a, "states": st.data.qpos}
+    st = env.step(st, a)
+    out["done"] = st.done
+    return (st, e), out
+
+  (state, _), traj = jax.lax.scan(body, (state, es), None, length=num_steps)
+  return state, traj
