@@ -27,7 +27,8 @@ from absl import app, flags, logging
 SPLIT_TAGS = {"test": 0x7E57_5EED, "validation": 0x0A11_DA7E}
 GATE_PERCENTILES = ("none", "p50", "p70", "p80", "p90", "p95")
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "training workdir (experiments.train) to evaluate")
+_WORKDIR = flags.DEFINE_string("workdir", None, "training workdir (experiments.train) to evaluate; "
+                               "init:PRESET evaluates an untrained PRESET (to measure throughput)")
 _SCHEDULE = flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"],
                               "inference schedule")
 _H_EXEC = flags.DEFINE_integer("h_exec", None, "vanilla: actions executed per chunk (default H); "
@@ -41,7 +42,7 @@ _MIN_COMMIT = flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks executed 
 _EPISODES = flags.DEFINE_integer("episodes_per_task", 50, "episodes per task (the paper: 50)")
 _SUITE = flags.DEFINE_string("suite", None, "task suite (default: the suite of the training data)")
 _PERTURBATION = flags.DEFINE_string("perturbation", None, "perturbation family (envs.perturb.FAMILIES)")
-_LEVEL = flags.DEFINE_float("level", 0.5, "perturbation level in [0, 1]")
+_LEVEL = flags.DEFINE_integer("level", 2, "perturbation level, 1..3 (0 is the identity)")
 _DYNAMIC = flags.DEFINE_boolean("dynamic", False, "turntable (dynamic) variants of the tasks")
 _SEED = flags.DEFINE_integer("seed", 0, "evaluation seed")
 _SPLIT = flags.DEFINE_enum("split", "test", list(SPLIT_TAGS), "seed split (see module docstring)")
@@ -55,7 +56,7 @@ _LABEL = flags.DEFINE_string("label", None, "row label in the report (default: f
 _OUT = flags.DEFINE_string("out", None, "result JSON path")
 
 flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
-flags.register_validator("level", lambda v: 0.0 <= v <= 1.0, "--level must be in [0, 1]")
+flags.register_validator("level", lambda v: 0 <= v <= 3, "--level must be in 0..3")
 flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
 flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
 flags.register_validator("bench_calls", lambda v: v >= 1, "--bench_calls must be >= 1")
@@ -74,6 +75,8 @@ def default_suite(workdir: str) -> str:
   """The suite of the dataset the workdir was trained on (W/config.json's data dir)."""
   from envs import dataset  # pylint: disable=g-import-not-at-top
   from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
+  if workdir.startswith("init:"):
+    raise EvalError(f"--workdir={workdir} has no training data: pass --suite")
   cfg = checkpoint.read_config(workdir)
   data = cfg.get("data") or cfg.get("train", {}).get("data")
   if not data:
@@ -90,10 +93,20 @@ def get_env(suite: str, dynamic: bool, image_size: int):
 
 
 def get_restored(workdir: str, which: str = "best"):
+  """restore_for_eval, memoised; "init:PRESET" is an untrained PRESET (for throughput only)."""
   from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
-  key = (os.path.abspath(workdir), which)
+  key = (workdir if workdir.startswith("init:") else os.path.abspath(workdir), which)
   if key not in _RESTORED:
-    _RESTORED[key] = checkpoint.restore_for_eval(workdir, which)
+    if workdir.startswith("init:"):
+      import jax  # pylint: disable=g-import-not-at-top
+      import numpy as np  # pylint: disable=g-import-not-at-top
+      from sjax import config as config_lib, models  # pylint: disable=g-import-not-at-top
+      cfg = config_lib.get_preset(workdir[len("init:"):])
+      params = jax.jit(models.make_host(cfg).init)(jax.random.key(0))
+      norm = {"mean": np.zeros(cfg.action_dim, np.float32), "std": np.ones(cfg.action_dim, np.float32)}
+      _RESTORED[key] = checkpoint.Restored(config=cfg, params=params, norm=norm, objective="init", step=0)
+    else:
+      _RESTORED[key] = checkpoint.restore_for_eval(workdir, which)
   return _RESTORED[key]
 
 
@@ -129,7 +142,7 @@ def check_inputs(cfg, env, perturbation: str | None, preset: str | None) -> None
 
 
 def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, split: str,
-                 perturbation: str | None, level: float, batch_size: int, max_steps: int):
+                 perturbation: str | None, level: int, batch_size: int, max_steps: int):
   """Runs episodes_per_task episodes of every task; returns the concatenated rollout outputs."""
   import numpy as np  # pylint: disable=g-import-not-at-top
   import envs.perturb  # pylint: disable=g-import-not-at-top
@@ -145,7 +158,7 @@ def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, spli
     physical = None
   else:
     tokens = policy.tokenize([t.instruction for t in env.tasks])[task_ids]
-    physical = (perturbation, float(level)) if perturbation else None
+    physical = (perturbation, int(level)) if perturbation else None
   batch = batch_size or n
   parts = []
   for start in range(0, n, batch):  # batches of episodes, not time steps: one compiled program
@@ -179,7 +192,7 @@ def calibrate_threshold(workdir: str, which: str, env, percentile: str, *, episo
   restored = get_restored(workdir, which)
   probe = get_policy(workdir, which, "gated", threshold=math.inf, min_commit=min_commit)
   out = run_episodes(env, probe, restored.params, episodes_per_task=episodes_per_task, seed=seed,
-                     split="validation", perturbation=None, level=0.0, batch_size=batch_size,
+                     split="validation", perturbation=None, level=0, batch_size=batch_size,
                      max_steps=max_steps)
   deltas = out["delta"][np.isfinite(out["delta"])]
   if deltas.size == 0:
@@ -200,7 +213,7 @@ def speed(restored, schedule: str, settings: dict[str, Any], calls: int) -> dict
 def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps: int = 10,
              threshold: float = math.inf, gate_percentile: str = "none", min_commit: int = 4,
              episodes_per_task: int = 50, suite: str | None = None, perturbation: str | None = None,
-             level: float = 0.5, dynamic: bool = False, seed: int = 0, split: str = "test",
+             level: int = 2, dynamic: bool = False, seed: int = 0, split: str = "test",
              batch_size: int = 0, max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
              preset: str | None = None, which: str = "best", label: str | None = None) -> dict[str, Any]:
   """Evaluates one (workdir, schedule, perturbation) setting; returns the result dict (not written)."""
@@ -235,7 +248,7 @@ def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps:
                      split=split, perturbation=perturbation, level=level, batch_size=batch_size,
                      max_steps=max_steps)
   spd = speed(restored, schedule, kw, bench_calls) if bench else {}
-  config = dict(policy.settings, workdir=os.path.abspath(workdir), checkpoint_step=restored.step,
+  config = dict(policy.settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir), checkpoint_step=restored.step,
                 objective=restored.objective, suite=suite, dynamic=dynamic, perturbation=perturbation,
                 level=level if perturbation else None, seed=seed, split=split,
                 episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,

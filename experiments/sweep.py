@@ -44,7 +44,7 @@ _GROUPS = flags.DEFINE_list("groups", ["vanilla", "staircase", "gate"], f"groups
 _OUT = flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
 _EPISODES = flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
 _SUITE = flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
-_LEVEL = flags.DEFINE_float("level", 0.5, "perturbation level for the perturbations group")
+_LEVEL = flags.DEFINE_integer("level", 2, "perturbation level (1..3) for the perturbations group")
 _SEED = flags.DEFINE_integer("seed", 0, "evaluation seed")
 _BATCH = flags.DEFINE_integer("batch_size", 0, "episodes per compiled rollout call (0: all)")
 _MAX_STEPS = flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
@@ -63,7 +63,7 @@ def _pairs(entries):
 
 
 def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
-              level: float = 0.5, h_max: int = 50) -> list[tuple[str, dict]]:
+              level: int = 2, h_max: int = 50) -> list[tuple[str, dict]]:
   """The sweep as (result name, eval.evaluate kwargs) pairs, in a stable order."""
   three = (("staircase", dict(workdir=workdir, schedule="staircase")),
            ("vanilla10", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(10, h_max))),

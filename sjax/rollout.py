@@ -50,6 +50,9 @@ def _select(stop, old, new):
 def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] | None):
   """The jitted closed loop for one env/policy (shapes specialise at the first call)."""
   calls = math.ceil(max_steps / policy.emit)
+  # The env's step is a no-op after done (success, instability, its own limit); only a shorter limit
+  # of ours needs the extra per-leaf select.
+  freeze = max_steps < int(getattr(env, "max_steps", max_steps))
   if perturbation is not None:
     import envs.perturb  # pylint: disable=g-import-not-at-top
     family, level = perturbation
@@ -85,6 +88,8 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
 
     def env_step(s, action):
       nxt = jax.vmap(env.step)(s, action)
+      if not freeze:
+        return nxt, None
       # Freeze episodes that ended (success latched, limit reached): the env's step is a no-op after
       # done, and this also holds them at the step limit, which the env may not count as done.
       stop = ended(s)

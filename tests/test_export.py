@@ -91,3 +91,41 @@ def test_exported_pure_step_matches_in_process_calls_without_sjax(tmp_path):
 def test_load_names_missing_files(tmp_path):
   with pytest.raises(ValueError, match="lacks"):
     export.load(str(tmp_path))
+
+
+def test_exported_staircase_policy_matches_the_in_process_policy(tmp_path):
+  """The real tiny policy (staircase, un-normalised) through export and a sjax-free loader."""
+  from sjax import config as config_lib
+  from sjax import models
+  from sjax import policy as policy_lib
+  cfg = config_lib.get_preset("tiny")
+  params = models.make_host(cfg).init(jax.random.key(0))
+  norm = {"mean": np.full(7, 0.1, np.float32), "std": np.full(7, 2.0, np.float32)}
+  pol = policy_lib.make_policy((cfg, params, norm), "staircase")
+  b = 2
+  rng = np.random.default_rng(1)
+  images = rng.integers(0, 255, (b, cfg.num_cameras, cfg.image_size, cfg.image_size, 3), dtype=np.uint8)
+  proprio = rng.normal(size=(b, 7)).astype(np.float32)
+  tokens = pol.tokenize(["pick up the red block"] * b)
+  keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(5), b)))
+
+  def init(p, images, proprio, tokens, keys):
+    return pol.init(p, {"images": images, "proprio": proprio}, tokens, keys)
+
+  def step(p, carry, images, proprio):
+    return pol.step(p, carry, {"images": images, "proprio": proprio})
+
+  export.export_pair(init, step, params, {"images": images, "proprio": proprio, "tokens": tokens,
+                                          "keys": keys},
+                     {"images": images, "proprio": proprio}, str(tmp_path / "exp"))
+  carry = jax.jit(init)(params, images, proprio, tokens, keys)
+  step_j = jax.jit(step)
+  expected = []
+  for _ in range(3):  # crosses from the planning call into two refresh calls
+    carry, a, _ = step_j(params, carry, images, proprio)
+    expected.append(np.asarray(a))
+  got = run_loader(tmp_path / "exp", {"init_images": images, "init_proprio": proprio,
+                                      "init_tokens": tokens, "init_keys": keys,
+                                      "step_images": images, "step_proprio": proprio}, tmp_path)
+  assert got.shape == (3, b, cfg.G, 7)
+  np.testing.assert_allclose(got, np.stack(expected), rtol=1e-4, atol=1e-5)
