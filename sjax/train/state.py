@@ -134,7 +134,7 @@ def make_train_step(host, objective: str, cfg: TrainConfig, tx: optax.GradientTr
     params = optax.apply_updates(state.params, updates)
     d = ema_decay_at(state.step, cfg.ema_decay)
     ema = optax.incremental_update(params, state.ema, step_size=1.0 - d)
-    metrics = dict(metrics, grad_norm=optax.global_norm(grads), lr=lr_schedule(cfg)(state.step))
+    metrics = dict(metrics, grad_norm=optax.tree.norm(grads), lr=lr_schedule(cfg)(state.step))
     return TrainState(step=state.step + 1, params=params, ema=ema, opt_state=opt_state), metrics
 
   rep, bat = replicated(mesh), batch_sharding(mesh)
