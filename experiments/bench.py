@@ -1,0 +1,63 @@
+"""Speed benchmark after the paper's protocol: batch 1, warm-up, >= 200 timed chunks, p50.
+
+  python -m experiments.bench --preset=lawam-2.3b --schedules=vanilla10,vanilla50,staircase,gated \
+      --out=bench.json [--warmup=20 --iters=200 --rungs=eager,fused,cached]
+
+Writes {preset, params, dtype, device, schedules: {spec: {latency_ms_p50, actions_per_second,
+ttfa_ms, device, rungs: {rung: {...}}}}}; the top-level numbers of a schedule are its last rung's.
+"""
+
+import json
+import os
+import tempfile
+
+from absl import app, flags, logging
+
+from sjax import runtime  # noqa: F401  (XLA flags before jax)
+from sjax import bench, config
+
+FLAGS = flags.FLAGS
+flags.DEFINE_enum("preset", "tiny", list(config.PRESET_NAMES), "Model preset to time.")
+flags.DEFINE_list("schedules", ["vanilla10", "vanilla50", "staircase", "gated"],
+                  "Schedules: vanillaN (N = H_exec, 10 Euler steps), staircase, gated.")
+flags.DEFINE_list("rungs", list(bench.RUNGS), "Ladder rungs to time, in order (eager, fused, cached).")
+flags.DEFINE_integer("warmup", 20, "Warm-up chunks (not timed).", lower_bound=0)
+flags.DEFINE_integer("iters", 200, "Timed chunks per schedule and rung.", lower_bound=1)
+flags.DEFINE_integer("seed", 0, "Seed of the random weights and inputs.")
+flags.DEFINE_string("out", None, "Output JSON file.", required=True)
+
+
+def _valid_specs(specs):
+  for s in specs:
+    bench.parse_schedule(s)
+  return True
+
+
+flags.register_validator("schedules", _valid_specs, "each entry: vanillaN, staircase or gated")
+flags.register_validator("rungs", lambda r: bool(r) and set(r) <= set(bench.RUNGS),
+                         f"rungs must be a non-empty subset of {bench.RUNGS}")
+
+
+def main(argv):
+  del argv
+  runtime.enable_compilation_cache()
+  cfg = config.get_preset(FLAGS.preset)
+  for s in FLAGS.schedules:
+    h_exec = bench.parse_schedule(s)[1].get("h_exec", cfg.H)
+    if h_exec > cfg.H:
+      raise app.UsageError(f"--schedules: {s} executes {h_exec} > H={cfg.H} actions")
+  result = bench.run_bench(cfg, FLAGS.schedules, tuple(FLAGS.rungs), FLAGS.warmup, FLAGS.iters,
+                           FLAGS.seed)
+  d = os.path.dirname(os.path.abspath(FLAGS.out))
+  os.makedirs(d, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
+  with os.fdopen(fd, "w") as f:
+    json.dump(result, f, indent=1)
+  os.replace(tmp, FLAGS.out)
+  for spec, r in result["schedules"].items():
+    logging.info("%s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%s)", spec, r["latency_ms_p50"],
+                 r["actions_per_second"], r["ttfa_ms"], r["device"])
+
+
+if __name__ == "__main__":
+  app.run(main)

@@ -1,0 +1,183 @@
+"""The paper's speed protocol (appendix "Speed-Measurement Protocol") and an optimisation ladder.
+
+Batch 1; 20 warm-up chunks, then >= 200 timed chunks; block_until_ready before and after every
+timed call; p50. A chunk is every step call between two plans (calls_per_chunk of them), each
+blocking, since the controller needs each call's actions before it can act:
+  latency      the sum of a chunk's call times (observation in -> all H_exec actions out)
+  act/s        H_exec / p50 latency
+  TTFA         the first call of a chunk (staircase: backbone + first refresh + one expert pass +
+               readout; vanilla: the whole denoising, its first `emit` actions being ready then)
+Ladder rungs (the same actions on every rung; tests check it on the tiny preset):
+  eager    every stage (plan, encode, predict, velocity, noise) its own jit, Python loop over
+           boundaries / Euler steps: the analogue of an eager PyTorch host
+  fused    one jit per step call (sjax.schedules)
+  cached   fused, with the instruction prefix of the backbone computed once per instruction
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import logging
+
+from sjax.config import ModelConfig, count_params
+from sjax.models import Host, Tokenizer, make_host
+from sjax.schedules import chunk_noise, example_keys, flow, make_schedule
+
+RUNGS = ("eager", "fused", "cached")
+_SPEC = re.compile(r"^(vanilla)(\d+)$|^(staircase|gated)$")
+
+
+def parse_schedule(spec: str) -> tuple[str, dict]:
+  """'vanilla10' -> ('vanilla', {h_exec: 10, n_steps: 10}); 'staircase' / 'gated' -> (name, {})."""
+  m = _SPEC.match(spec)
+  if not m:
+    raise ValueError(f"bad schedule spec {spec!r}: use vanillaN (N = H_exec), staircase or gated")
+  if m.group(1):
+    return "vanilla", {"h_exec": int(m.group(2)), "n_steps": 10}
+  return m.group(3), {}
+
+
+def dummy_inputs(cfg: ModelConfig, key: jax.Array, batch: int = 1):
+  """Random uint8 images, proprio and an instruction's tokens at cfg's shapes."""
+  k1, k2 = jax.random.split(key)
+  obs = {"images": jax.random.randint(k1, (batch, cfg.num_cameras, cfg.image_size, cfg.image_size, 3),
+                                      0, 256).astype(jnp.uint8),
+         "proprio": jax.random.normal(k2, (batch, cfg.proprio_dim))}
+  tokens = jnp.asarray(Tokenizer(cfg.vocab_size, cfg.max_tokens).encode(
+      ["pick up the red block and place it on the plate"] * batch))
+  return obs, tokens
+
+
+def _timed(fn, *args):
+  jax.block_until_ready(args)
+  t0 = time.perf_counter()
+  out = jax.block_until_ready(fn(*args))
+  return out, time.perf_counter() - t0
+
+
+def make_chunk_runner(rung: str, host: Host, cfg: ModelConfig, name: str, **kw) -> Callable:
+  """A function (params, obs, tokens, key) -> (actions (B, H_exec, A), per-call seconds list).
+
+  Every call of the chunk reads `obs` (the bench holds the observation fixed).
+  """
+  if rung not in RUNGS:
+    raise ValueError(f"unknown rung {rung!r}; choose from {RUNGS}")
+  if rung == "eager":
+    return _eager_runner(host, cfg, name, **kw)
+  if rung == "cached":
+    prefix_fn = jax.jit(host.prefix)
+    host = host._replace(plan=host.plan_cached)
+  sched = make_schedule(name, host, cfg, **kw)
+  init, step = jax.jit(sched.init), jax.jit(sched.step)
+  cache = {}
+
+  def run(params, obs, tokens, key):
+    if rung == "cached":  # once per instruction, outside the timed region
+      if id(tokens) not in cache:
+        cache.clear()
+        cache[id(tokens)] = jax.block_until_ready(prefix_fn(params, tokens))
+      tokens = cache[id(tokens)]
+    carry = jax.block_until_ready(init(params, obs, tokens, key))
+    acts, times = [], []
+    for _ in range(sched.calls_per_chunk):
+      (carry, a, _), dt = _timed(step, params, carry, obs)
+      acts.append(a)
+      times.append(dt)
+    return jnp.concatenate(acts, axis=1), times
+
+  return run
+
+
+def _eager_runner(host: Host, cfg: ModelConfig, name: str, **kw) -> Callable:
+  sched = make_schedule(name, host, cfg, **kw)  # validates the settings
+  plan, encode, predict, velocity = (jax.jit(f) for f in (host.plan, host.encode, host.predict,
+                                                          host.velocity))
+  noise = jax.jit(lambda k: chunk_noise(k, cfg.H, cfg.action_dim)[1])
+  keys_of = jax.jit(lambda k, b: example_keys(k, b), static_argnums=1)
+  read, euler = jax.jit(flow.readout), jax.jit(flow.euler_step)
+
+  def run(params, obs, tokens, key):
+    b = obs["proprio"].shape[0]
+    keys = jax.block_until_ready(keys_of(key, b))
+    t0 = time.perf_counter()
+    x = noise(keys)
+    e, z = plan(params, obs, tokens)
+    tau = jnp.zeros((b,), jnp.float32)
+    acts, times = [], []
+    if name == "vanilla":
+      n = kw.get("n_steps", 10)
+      h = encode(params, obs)
+      f_hat = predict(params, h, z)
+      for i in range(n):
+        x = euler(x, velocity(params, x, tau + i / n, h, f_hat, e), 1.0 / n)
+      for c in range(sched.calls_per_chunk):
+        a = jax.block_until_ready(x[:, c * sched.emit:(c + 1) * sched.emit])
+        times.append(time.perf_counter() - t0)
+        acts.append(a)
+        t0 = time.perf_counter()
+      return jnp.concatenate(acts, 1), times
+    for j in range(sched.calls_per_chunk):
+      h = encode(params, obs)
+      f_hat = predict(params, h, z)
+      v = velocity(params, x, tau, h, f_hat, e)
+      a = jax.block_until_ready(read(x, v, tau)[:, j * cfg.G:(j + 1) * cfg.G])
+      times.append(time.perf_counter() - t0)
+      acts.append(a)
+      t0 = time.perf_counter()
+      x, tau = euler(x, v, 1.0 / cfg.K), tau + 1.0 / cfg.K
+    return jnp.concatenate(acts, 1), times
+
+  return run
+
+
+def measure(run: Callable, params, obs, tokens, key, h_exec: int, warmup: int = 20,
+            iters: int = 200) -> dict[str, float]:
+  """The protocol over one chunk runner: p50 chunk latency, act/s, p50 TTFA."""
+  for _ in range(warmup):
+    run(params, obs, tokens, key)
+  lat, first = [], []
+  for i in range(iters):
+    _, times = run(params, obs, tokens, key)
+    lat.append(sum(times))
+    first.append(times[0])
+    if (i + 1) % max(1, iters // 4) == 0:
+      logging.info("  %d/%d timed chunks, p50 so far %.3f ms", i + 1, iters, 1e3 * np.median(lat))
+  p50 = float(np.median(lat))
+  return {"latency_ms_p50": 1e3 * p50, "actions_per_second": h_exec / p50,
+          "ttfa_ms": 1e3 * float(np.median(first))}
+
+
+def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS, warmup: int = 20,
+              iters: int = 200, seed: int = 0, params: Any = None) -> dict:
+  """Benchmarks each schedule spec on every rung; top-level numbers are from the last rung.
+
+  Params are random (speed does not depend on their values) and cast to the compute dtype, as an
+  inference deployment would store them.
+  """
+  parsed = [(s, *parse_schedule(s)) for s in specs]
+  host = make_host(cfg)
+  if params is None:
+    params = jax.jit(host.init)(jax.random.PRNGKey(seed))
+    params = jax.tree.map(lambda a: a.astype(jnp.dtype(cfg.dtype)), params)
+  obs, tokens = dummy_inputs(cfg, jax.random.PRNGKey(seed + 1))
+  key = jax.random.PRNGKey(seed + 2)
+  device = jax.devices()[0].device_kind
+  out = {"preset": cfg.name, "host": cfg.host, "params": count_params(cfg), "dtype": cfg.dtype,
+         "device": device, "warmup": warmup, "iters": iters, "H": cfg.H, "K": cfg.K, "G": cfg.G,
+         "schedules": {}}
+  for spec, name, kw in parsed:
+    h_exec = kw.get("h_exec", cfg.H)
+    entry = {"rungs": {}}
+    for rung in rungs:
+      logging.info("bench %s %s rung=%s", cfg.name, spec, rung)
+      run = make_chunk_runner(rung, host, cfg, name, **kw)
+      entry["rungs"][rung] = measure(run, params, obs, tokens, key, h_exec, warmup, iters)
+    entry.update(entry["rungs"][rungs[-1]], device=device, h_exec=h_exec, schedule=name)
+    out["schedules"][spec] = entry
+  return out
