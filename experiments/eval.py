@@ -24,42 +24,47 @@ from typing import Any
 
 from absl import app, flags, logging
 
+FLAGS = flags.FLAGS
+
 SPLIT_TAGS = {"test": 0x7E57_5EED, "validation": 0x0A11_DA7E}
 GATE_PERCENTILES = ("none", "p50", "p70", "p80", "p90", "p95")
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "training workdir (experiments.train) to evaluate; "
-                               "init:PRESET evaluates an untrained PRESET (to measure throughput)")
-_SCHEDULE = flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"],
-                              "inference schedule")
-_H_EXEC = flags.DEFINE_integer("h_exec", None, "vanilla: actions executed per chunk (default H); "
-                               "staircase/gated: must equal H or be omitted")
-_N_STEPS = flags.DEFINE_integer("n_steps", 10, "vanilla: Euler steps per chunk")
-_THRESHOLD = flags.DEFINE_float("threshold", math.inf, "gated: replan when delta_j exceeds this "
-                                "(-inf: commit-X with X = --min_commit); see --gate_percentile")
-_GATE_PERCENTILE = flags.DEFINE_enum("gate_percentile", "none", GATE_PERCENTILES,
-                                     "gated: threshold = this percentile of validation deltas")
-_MIN_COMMIT = flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks executed before the gate may fire")
-_EPISODES = flags.DEFINE_integer("episodes_per_task", 50, "episodes per task (the paper: 50)")
-_SUITE = flags.DEFINE_string("suite", None, "task suite (default: the suite of the training data)")
-_PERTURBATION = flags.DEFINE_string("perturbation", None, "perturbation family (envs.perturb.FAMILIES)")
-_LEVEL = flags.DEFINE_integer("level", 2, "perturbation level, 1..3 (0 is the identity)")
-_DYNAMIC = flags.DEFINE_boolean("dynamic", False, "turntable (dynamic) variants of the tasks")
-_SEED = flags.DEFINE_integer("seed", 0, "evaluation seed")
-_SPLIT = flags.DEFINE_enum("split", "test", list(SPLIT_TAGS), "seed split (see module docstring)")
-_BATCH = flags.DEFINE_integer("batch_size", 0, "episodes per compiled rollout call (0: all at once)")
-_MAX_STEPS = flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the task suite's)")
-_BENCH = flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA (speed protocol)")
-_BENCH_CALLS = flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
-_PRESET = flags.DEFINE_string("preset", None, "if set, fail unless the checkpoint is of this preset")
-_WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
-_LABEL = flags.DEFINE_string("label", None, "row label in the report (default: from the schedule)")
-_OUT = flags.DEFINE_string("out", None, "result JSON path")
 
-flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
-flags.register_validator("level", lambda v: 0 <= v <= 3, "--level must be in 0..3")
-flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
-flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
-flags.register_validator("bench_calls", lambda v: v >= 1, "--bench_calls must be >= 1")
+def define_flags() -> None:
+  """Defines the launcher's flags (only when run as a program, so importing defines none)."""
+  flags.DEFINE_string("workdir", None, "training workdir (experiments.train) to evaluate; "
+                      "init:PRESET evaluates an untrained PRESET (to measure throughput)")
+  flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"],
+                    "inference schedule")
+  flags.DEFINE_integer("h_exec", None, "vanilla: actions executed per chunk (default H); "
+                       "staircase/gated: must equal H or be omitted")
+  flags.DEFINE_integer("n_steps", 10, "vanilla: Euler steps per chunk")
+  flags.DEFINE_float("threshold", math.inf, "gated: replan when delta_j exceeds this "
+                     "(-inf: commit-X with X = --min_commit); see --gate_percentile")
+  flags.DEFINE_enum("gate_percentile", "none", GATE_PERCENTILES,
+                    "gated: threshold = this percentile of validation deltas")
+  flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks executed before the gate may fire")
+  flags.DEFINE_integer("episodes_per_task", 50, "episodes per task (the paper: 50)")
+  flags.DEFINE_string("suite", None, "task suite (default: the suite of the training data)")
+  flags.DEFINE_string("perturbation", None, "perturbation family (envs.perturb.FAMILIES)")
+  flags.DEFINE_integer("level", 2, "perturbation level, 1..3 (0 is the identity)")
+  flags.DEFINE_boolean("dynamic", False, "turntable (dynamic) variants of the tasks")
+  flags.DEFINE_integer("seed", 0, "evaluation seed")
+  flags.DEFINE_enum("split", "test", list(SPLIT_TAGS), "seed split (see module docstring)")
+  flags.DEFINE_integer("batch_size", 0, "episodes per compiled rollout call (0: all at once)")
+  flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the task suite's)")
+  flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA (speed protocol)")
+  flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
+  flags.DEFINE_string("preset", None, "if set, fail unless the checkpoint is of this preset")
+  flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+  flags.DEFINE_string("label", None, "row label in the report (default: from the schedule)")
+  flags.DEFINE_string("out", None, "result JSON path")
+
+  flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+  flags.register_validator("level", lambda v: 0 <= v <= 3, "--level must be in 0..3")
+  flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
+  flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
+  flags.register_validator("bench_calls", lambda v: v >= 1, "--bench_calls must be >= 1")
 
 
 class EvalError(ValueError):
@@ -200,14 +205,17 @@ def calibrate_threshold(workdir: str, which: str, env, percentile: str, *, episo
   return float(np.percentile(deltas, float(percentile[1:])))
 
 
-def speed(restored, schedule: str, settings: dict[str, Any], calls: int) -> dict[str, Any]:
-  """The bench's speed protocol (batch 1, warm-up, p50) for this schedule, or {} if unavailable."""
-  try:
-    from sjax import bench  # pylint: disable=g-import-not-at-top
-  except ImportError:
-    logging.warning("sjax.bench is not available: act/s and TTFA left empty")
-    return {}
-  return dict(bench.measure_policy(restored, schedule, settings, calls=calls))
+def speed(restored, schedule: str, kw: dict[str, Any], calls: int) -> dict[str, Any]:
+  """The bench's speed protocol (sjax.bench: batch 1, warm-up, p50, fused rung) for this policy."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from sjax import bench, models  # pylint: disable=g-import-not-at-top
+  cfg = restored.config
+  run = bench.make_chunk_runner("fused", models.make_host(cfg), cfg, schedule, **kw)
+  obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(1))
+  h_exec = kw.get("h_exec") or cfg.H
+  out = bench.measure(run, restored.params, obs, tokens, jax.random.PRNGKey(2), h_exec,
+                      warmup=min(20, calls), iters=calls)
+  return dict(out, device=jax.devices()[0].device_kind, rung="fused", iters=calls)
 
 
 def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps: int = 10,
@@ -248,6 +256,9 @@ def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps:
                      split=split, perturbation=perturbation, level=level, batch_size=batch_size,
                      max_steps=max_steps)
   spd = speed(restored, schedule, kw, bench_calls) if bench else {}
+  if spd:
+    logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
+                 spd["device"])
   config = dict(policy.settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir), checkpoint_step=restored.step,
                 objective=restored.objective, suite=suite, dynamic=dynamic, perturbation=perturbation,
                 level=level if perturbation else None, seed=seed, split=split,
@@ -267,27 +278,28 @@ def _finite(x: float):
 
 def main(argv):
   del argv
-  if not _WORKDIR.value or not _OUT.value:
+  if not FLAGS.workdir or not FLAGS.out:
     raise app.UsageError("--workdir and --out are required")
   t0 = time.perf_counter()
   try:
-    result = evaluate(workdir=_WORKDIR.value, schedule=_SCHEDULE.value, h_exec=_H_EXEC.value,
-                      n_steps=_N_STEPS.value, threshold=_THRESHOLD.value,
-                      gate_percentile=_GATE_PERCENTILE.value, min_commit=_MIN_COMMIT.value,
-                      episodes_per_task=_EPISODES.value, suite=_SUITE.value,
-                      perturbation=_PERTURBATION.value, level=_LEVEL.value, dynamic=_DYNAMIC.value,
-                      seed=_SEED.value, split=_SPLIT.value, batch_size=_BATCH.value,
-                      max_steps=_MAX_STEPS.value, bench=_BENCH.value, bench_calls=_BENCH_CALLS.value,
-                      preset=_PRESET.value, which=_WHICH.value, label=_LABEL.value)
+    result = evaluate(workdir=FLAGS.workdir, schedule=FLAGS.schedule, h_exec=FLAGS.h_exec,
+                      n_steps=FLAGS.n_steps, threshold=FLAGS.threshold,
+                      gate_percentile=FLAGS.gate_percentile, min_commit=FLAGS.min_commit,
+                      episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
+                      perturbation=FLAGS.perturbation, level=FLAGS.level, dynamic=FLAGS.dynamic,
+                      seed=FLAGS.seed, split=FLAGS.split, batch_size=FLAGS.batch_size,
+                      max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
+                      preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label)
   except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
     raise SystemExit(f"eval: {err}") from None
   from sjax import results  # pylint: disable=g-import-not-at-top
-  results.write(_OUT.value, result)
+  results.write(FLAGS.out, result)
   logging.info("mean SR %.3f over %d episodes, %.0f env steps/s, %.1f s in all -> %s",
                result["mean_sr"], result["episodes"], result["throughput"]["env_steps_per_second"],
-               time.perf_counter() - t0, _OUT.value)
-  print(f"mean_sr={result['mean_sr']:.4f} episodes={result['episodes']} out={_OUT.value}")
+               time.perf_counter() - t0, FLAGS.out)
+  print(f"mean_sr={result['mean_sr']:.4f} episodes={result['episodes']} out={FLAGS.out}")
 
 
 if __name__ == "__main__":
+  define_flags()
   app.run(main)

@@ -29,33 +29,38 @@ import time
 
 from absl import app, flags, logging
 
+FLAGS = flags.FLAGS
+
 GROUPS = ("vanilla", "staircase", "kg", "gate", "perturbations", "dynamic", "hosts")
 VANILLA_H_EXEC = (1, 5, 10, 20, 30, 50)
 GATE_PERCENTILES = ("p50", "p70", "p80", "p90", "p95")
 COMMITS = (3, 4, 5)
 FAMILIES = ("camera", "robot_init", "language", "light", "background", "noise", "layout")
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "the staircase (streaming-objective) checkpoint")
-_VANILLA_WORKDIR = flags.DEFINE_string("vanilla_workdir", None,
-                                       "the vanilla-objective checkpoint (default: --workdir)")
-_WORKDIRS = flags.DEFINE_list("workdirs", [], "NAME=W checkpoints for the K x G group, one per chunking")
-_HOST_WORKDIRS = flags.DEFINE_list("host_workdirs", [], "HOST=W checkpoints for the hosts group")
-_GROUPS = flags.DEFINE_list("groups", ["vanilla", "staircase", "gate"], f"groups to run, from {GROUPS}")
-_OUT = flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
-_EPISODES = flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
-_SUITE = flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
-_LEVEL = flags.DEFINE_integer("level", 2, "perturbation level (1..3) for the perturbations group")
-_SEED = flags.DEFINE_integer("seed", 0, "evaluation seed")
-_BATCH = flags.DEFINE_integer("batch_size", 0, "episodes per compiled rollout call (0: all)")
-_MAX_STEPS = flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
-_BENCH = flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA to every result")
-_BENCH_CALLS = flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
 
-flags.register_validator("groups", lambda v: all(g in GROUPS for g in v), f"--groups must be from {GROUPS}")
-flags.register_validator("workdirs", lambda v: all("=" in x for x in v), "--workdirs entries are NAME=W")
-flags.register_validator("host_workdirs", lambda v: all("=" in x for x in v),
-                         "--host_workdirs entries are HOST=W")
-flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+def define_flags() -> None:
+  """Defines the launcher's flags (only when run as a program, so importing defines none)."""
+  flags.DEFINE_string("workdir", None, "the staircase (streaming-objective) checkpoint")
+  flags.DEFINE_string("vanilla_workdir", None,
+                      "the vanilla-objective checkpoint (default: --workdir)")
+  flags.DEFINE_list("workdirs", [], "NAME=W checkpoints for the K x G group, one per chunking")
+  flags.DEFINE_list("host_workdirs", [], "HOST=W checkpoints for the hosts group")
+  flags.DEFINE_list("groups", ["vanilla", "staircase", "gate"], f"groups to run, from {GROUPS}")
+  flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
+  flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
+  flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
+  flags.DEFINE_integer("level", 2, "perturbation level (1..3) for the perturbations group")
+  flags.DEFINE_integer("seed", 0, "evaluation seed")
+  flags.DEFINE_integer("batch_size", 0, "episodes per compiled rollout call (0: all)")
+  flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
+  flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA to every result")
+  flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
+
+  flags.register_validator("groups", lambda v: all(g in GROUPS for g in v), f"--groups must be from {GROUPS}")
+  flags.register_validator("workdirs", lambda v: all("=" in x for x in v), "--workdirs entries are NAME=W")
+  flags.register_validator("host_workdirs", lambda v: all("=" in x for x in v),
+                           "--host_workdirs entries are HOST=W")
+  flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
 
 
 def _pairs(entries):
@@ -118,19 +123,19 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
 
 def main(argv):
   del argv
-  if not _WORKDIR.value or not _OUT.value:
+  if not FLAGS.workdir or not FLAGS.out:
     raise app.UsageError("--workdir and --out are required")
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
   try:
-    h_max = eval_lib.get_restored(_VANILLA_WORKDIR.value or _WORKDIR.value).config.H
+    h_max = eval_lib.get_restored(FLAGS.vanilla_workdir or FLAGS.workdir).config.H
   except ValueError as err:
     raise SystemExit(f"sweep: {err}") from None
-  jobs = plan_jobs(workdir=_WORKDIR.value, vanilla_workdir=_VANILLA_WORKDIR.value or _WORKDIR.value,
-                   groups=_GROUPS.value, workdirs=_pairs(_WORKDIRS.value),
-                   host_workdirs=_pairs(_HOST_WORKDIRS.value), level=_LEVEL.value, h_max=h_max)
-  status = run_sweep(jobs, _OUT.value, episodes_per_task=_EPISODES.value, suite=_SUITE.value,
-                     seed=_SEED.value, batch_size=_BATCH.value, max_steps=_MAX_STEPS.value,
-                     bench=_BENCH.value, bench_calls=_BENCH_CALLS.value)
+  jobs = plan_jobs(workdir=FLAGS.workdir, vanilla_workdir=FLAGS.vanilla_workdir or FLAGS.workdir,
+                   groups=FLAGS.groups, workdirs=_pairs(FLAGS.workdirs),
+                   host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max)
+  status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
+                     seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,
+                     bench=FLAGS.bench, bench_calls=FLAGS.bench_calls)
   for name, s in status.items():
     print(f"{name}: {s}")
   if any(s.startswith("error") for s in status.values()):
@@ -138,4 +143,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+  define_flags()
   app.run(main)

@@ -25,6 +25,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from sjax.policy import Policy
 
 
+PERTURB_FOLD = 0x9E77  # fold_in tag of an episode key that gives its perturbation key
+
+
 def _mesh() -> Mesh:
   return Mesh(np.asarray(jax.devices()), ("batch",))
 
@@ -71,8 +74,11 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
 
   def run(params, task_ids, keys, tokens):
     b = task_ids.shape[0]
-    split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
-    reset_keys, policy_keys, perturb_keys = split[:, 0], split[:, 1], split[:, 2]
+    # (reset, policy) = split(key) as in envs.expert.rollout, so an expert wrapped as a policy replays
+    # the expert's own episodes; the perturbation key is a separate fold.
+    split = jax.vmap(lambda k: jax.random.split(k, 2))(keys)
+    reset_keys, policy_keys = split[:, 0], split[:, 1]
+    perturb_keys = jax.vmap(lambda k: jax.random.fold_in(k, PERTURB_FOLD))(keys)
     perturb = None if sample is None else jax.vmap(sample)(perturb_keys)
     if perturb is None:
       state = jax.vmap(env.reset)(reset_keys, task_ids)
@@ -144,8 +150,9 @@ def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_ste
     policy: a sjax.policy.Policy (batched; not vmapped here).
     params: the policy's params (replicated over devices).
     task_ids: int (N,) task index of each episode.
-    keys: (N,) typed PRNG keys or uint32 (N, 2): one per episode; each is split into reset, policy
-      and perturbation keys, so an episode's outcome does not depend on N or on the device count.
+    keys: (N,) typed PRNG keys or uint32 (N, 2): one per episode: (reset key, policy key) =
+      jax.random.split(key) like envs.expert.rollout, perturbation key = fold_in(key, PERTURB_FOLD);
+      so an episode's outcome does not depend on N or on the device count.
     tokens: int32 (N, L) per-episode instruction tokens (policy.tokenize of each episode's
       instruction); None for policies that ignore them.
     max_steps: the step limit (default env.max_steps).

@@ -82,7 +82,7 @@ def expert(env):
 def _expert_reference(env, task_ids, keys):
   """The expert's own rollout, written independently: a Python-free scan over every step."""
   def one(task_id, key):
-    reset_key, policy_key, _ = jax.random.split(key, 3)
+    reset_key, policy_key = jax.random.split(key)
     s = env.reset(reset_key, task_id)
     es = _expert_init(policy_key, s)
 

@@ -1,0 +1,87 @@
+"""experiments.eval end to end on a fake env: the result file's contract and one-line input errors."""
+
+import json
+import math
+import types
+
+import jax
+import numpy as np
+import pytest
+
+from experiments import eval as eval_lib
+from experiments import sweep as sweep_lib
+
+from sjax import results
+from tests.test_policy import tiny, pixel_env  # noqa: F401  (module fixtures)
+
+
+def test_unknown_perturbation_and_wrong_preset_fail_with_one_line(tiny, pixel_env):  # noqa: F811
+  cfg = tiny[0]
+  with pytest.raises(eval_lib.EvalError, match="did you mean 'camera'") as err:
+    eval_lib.check_inputs(cfg, pixel_env, "camra", None)
+  assert "\n" not in str(err.value)
+  with pytest.raises(eval_lib.EvalError, match="preset 'tiny'"):
+    eval_lib.check_inputs(cfg, pixel_env, None, "small")
+  small_env = types.SimpleNamespace(image_size=32, cameras=("third", "wrist"))
+  with pytest.raises(eval_lib.EvalError, match="32px"):
+    eval_lib.check_inputs(cfg, small_env, None, None)
+
+
+def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_path):  # noqa: F811
+  cfg, params, norm = tiny
+  eval_lib._RESTORED[("init:tiny", "best")] = types.SimpleNamespace(
+      config=cfg, params=params, norm=norm, objective="init", step=0)
+  eval_lib._ENVS[("fake", False, cfg.image_size)] = pixel_env
+  r = eval_lib.evaluate(workdir="init:tiny", schedule="staircase", episodes_per_task=2, suite="fake",
+                        bench=True, bench_calls=3, max_steps=30)
+  path = str(tmp_path / "r.json")
+  results.write(path, r)
+  loaded = json.load(open(path))
+  for field in results.REQUIRED_FIELDS:
+    assert field in loaded, field
+  assert loaded["episodes"] == 4 and set(loaded["per_task"]) == {"right", "up_left"}
+  assert loaded["actions_per_second"] > 0 and loaded["ttfa_ms"] > 0
+  assert loaded["throughput"]["env_steps_per_second"] > 0
+  assert loaded["config"]["split"] == "test" and loaded["config"]["K"] == cfg.K
+  # 30 steps at G = 10: 3 calls, one plan; the staircase backbone runs once per episode.
+  assert loaded["counters"]["backbone_calls"] == pytest.approx(1.0)
+  assert loaded["counters"]["actions_per_backbone_call"] == pytest.approx(30.0)
+
+
+def test_evaluation_seeds_are_disjoint_between_splits_and_stable():
+  test = np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "test", 50)))
+  val = np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "validation", 50)))
+  train_like = np.asarray(jax.random.key_data(jax.vmap(
+      lambda i: jax.random.fold_in(jax.random.key(0), i))(np.arange(50))))
+  rows = lambda a: {tuple(r) for r in a}
+  assert not rows(test) & rows(val) and not rows(test) & rows(train_like)
+  np.testing.assert_array_equal(test, np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "test", 50))))
+
+
+def test_sweep_plans_every_group_and_skips_infeasible_horizons():
+  jobs = dict(sweep_lib.plan_jobs(workdir="S", vanilla_workdir="V", groups=sweep_lib.GROUPS,
+                                  workdirs=[("K3G10", "A")], host_workdirs=[("pi05", "P")], h_max=30))
+  assert [j for j in jobs if j.startswith("vanilla_h")] == ["vanilla_h1", "vanilla_h5", "vanilla_h10",
+                                                           "vanilla_h20", "vanilla_h30"]
+  assert jobs["gated_commit3"]["threshold"] == -math.inf and jobs["gated_commit3"]["min_commit"] == 3
+  assert {f"gated_p{p}" for p in (50, 70, 80, 90, 95)} <= set(jobs)
+  assert sum(j.startswith("pert_") for j in jobs) == 7 * 3
+  assert jobs["staircase_K3G10"]["workdir"] == "A" and jobs["host_pi05_staircase"]["workdir"] == "P"
+  assert jobs["dynamic_vanilla10"]["dynamic"] is True
+
+
+def test_sweep_resumes_by_skipping_complete_results(tmp_path, monkeypatch):
+  calls = []
+
+  def fake_evaluate(**kw):
+    calls.append(kw["schedule"])
+    return results.summarize(["a"], ["s"], np.zeros(2, np.int32), np.ones(2, bool), np.ones(2), np.ones(2),
+                             np.ones(2), np.zeros(2, bool), None, config=kw)
+  monkeypatch.setattr(eval_lib, "evaluate", fake_evaluate)
+  jobs = [("vanilla_h10", dict(workdir="V", schedule="vanilla", h_exec=10)),
+          ("staircase", dict(workdir="S", schedule="staircase"))]
+  (tmp_path / "staircase.json").write_text("{truncated")  # a partial file is redone
+  assert sweep_lib.run_sweep(jobs, str(tmp_path)) == {"vanilla_h10": "done", "staircase": "done"}
+  assert sweep_lib.run_sweep(jobs, str(tmp_path)) == {"vanilla_h10": "skipped", "staircase": "skipped"}
+  assert calls == ["vanilla", "staircase"]
+
