@@ -8,8 +8,9 @@ The result file follows sjax/results.py (per_task, per_suite, mean_sr with Wilso
 the bench's act/s and TTFA, closed-loop throughput: env steps/s and episodes/s).
 
 Seeds. Episode i of an evaluation uses key fold_in(fold_in(key(seed), SPLIT_TAGS[split]), i). The
-split tags are large constants that experiments.gen_data never folds in (it keys its episodes from
-key(seed) directly), so evaluation episodes are disjoint from the training data's. Two splits:
+split tags are large constants; experiments.gen_data keys shard s's episodes with
+split(fold_in(key(seed), s), n) for small shard indices s, so evaluation episodes are disjoint from
+the training data's. Two splits:
   validation  for tuning (the gate threshold is the p-th percentile of delta_j on validation
               episodes: --gate_percentile=p80), never reported;
   test        held-out episodes for every reported number (the default).
@@ -46,6 +47,7 @@ def define_flags() -> None:
   flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks executed before the gate may fire")
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task (the paper: 50)")
   flags.DEFINE_string("suite", None, "task suite (default: the suite of the training data)")
+  flags.DEFINE_list("tasks", None, "task names to evaluate (default: the training data's tasks)")
   flags.DEFINE_string("perturbation", None, "perturbation family (envs.perturb.FAMILIES)")
   flags.DEFINE_integer("level", 2, "perturbation level, 1..3 (0 is the identity)")
   flags.DEFINE_boolean("dynamic", False, "turntable (dynamic) variants of the tasks")
@@ -76,8 +78,8 @@ _RESTORED: dict[tuple, Any] = {}
 _POLICIES: dict[tuple, Any] = {}
 
 
-def default_suite(workdir: str) -> str:
-  """The suite of the dataset the workdir was trained on (W/config.json's data dir)."""
+def training_tasks(workdir: str) -> tuple[str, tuple[str, ...]]:
+  """(suite, task names) of the dataset the workdir was trained on (W/config.json's data dir)."""
   from envs import dataset  # pylint: disable=g-import-not-at-top
   from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
   if workdir.startswith("init:"):
@@ -86,7 +88,12 @@ def default_suite(workdir: str) -> str:
   data = cfg.get("data") or cfg.get("train", {}).get("data")
   if not data:
     raise EvalError(f"{workdir}/config.json names no training data: pass --suite")
-  return dataset.load_meta(data).suite
+  meta = dataset.load_meta(data)
+  return meta.suite, tuple(t["name"] for t in meta.tasks)
+
+
+def default_suite(workdir: str) -> str:
+  return training_tasks(workdir)[0]
 
 
 def get_env(suite: str, dynamic: bool, image_size: int):
@@ -146,14 +153,27 @@ def check_inputs(cfg, env, perturbation: str | None, preset: str | None) -> None
                     f"{cfg.image_size}px, the env renders {len(env.cameras)} at {env.image_size}px")
 
 
+def task_indices(env, names) -> list[int]:
+  """Indices of the named tasks in env (all tasks for None); unknown names fail in one line."""
+  from sjax.config import did_you_mean  # pylint: disable=g-import-not-at-top
+  all_names = [t.name for t in env.tasks]
+  if not names:
+    return list(range(len(all_names)))
+  for n in names:
+    if n not in all_names:
+      raise EvalError(f"--tasks: unknown task {n!r} in this suite{did_you_mean(n, all_names)}")
+  return [all_names.index(n) for n in names]
+
+
 def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, split: str,
-                 perturbation: str | None, level: int, batch_size: int, max_steps: int):
-  """Runs episodes_per_task episodes of every task; returns the concatenated rollout outputs."""
+                 perturbation: str | None, level: int, batch_size: int, max_steps: int,
+                 tasks=None):
+  """Runs episodes_per_task episodes of every task (or of the task indices `tasks`)."""
   import numpy as np  # pylint: disable=g-import-not-at-top
   import envs.perturb  # pylint: disable=g-import-not-at-top
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
-  n_tasks = len(env.tasks)
-  task_ids = np.repeat(np.arange(n_tasks, dtype=np.int32), episodes_per_task)
+  ids = np.asarray(task_indices(env, None) if tasks is None else tasks, np.int32)
+  task_ids = np.repeat(ids, episodes_per_task)
   n = task_ids.shape[0]
   keys = episode_keys(seed, split, n)
   if perturbation == "language":  # host-side: a paraphrase per episode, tokenised once each
@@ -191,14 +211,15 @@ def _cat_keys(keys, pad):
 
 
 def calibrate_threshold(workdir: str, which: str, env, percentile: str, *, episodes_per_task: int,
-                        seed: int, batch_size: int, max_steps: int, min_commit: int) -> float:
+                        seed: int, batch_size: int, max_steps: int, min_commit: int,
+                        tasks=None) -> float:
   """The gate threshold: a percentile of delta_j over validation episodes of the ungated staircase."""
   import numpy as np  # pylint: disable=g-import-not-at-top
   restored = get_restored(workdir, which)
   probe = get_policy(workdir, which, "gated", threshold=math.inf, min_commit=min_commit)
   out = run_episodes(env, probe, restored.params, episodes_per_task=episodes_per_task, seed=seed,
                      split="validation", perturbation=None, level=0, batch_size=batch_size,
-                     max_steps=max_steps)
+                     max_steps=max_steps, tasks=tasks)
   deltas = out["delta"][np.isfinite(out["delta"])]
   if deltas.size == 0:
     raise EvalError("gate calibration saw no finite delta_j on the validation episodes")
@@ -223,8 +244,13 @@ def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps:
              episodes_per_task: int = 50, suite: str | None = None, perturbation: str | None = None,
              level: int = 2, dynamic: bool = False, seed: int = 0, split: str = "test",
              batch_size: int = 0, max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
-             preset: str | None = None, which: str = "best", label: str | None = None) -> dict[str, Any]:
-  """Evaluates one (workdir, schedule, perturbation) setting; returns the result dict (not written)."""
+             preset: str | None = None, which: str = "best", label: str | None = None,
+             tasks=None) -> dict[str, Any]:
+  """Evaluates one (workdir, schedule, perturbation) setting; returns the result dict (not written).
+
+  tasks: task names to evaluate; default: the training data's tasks when evaluating its suite, else
+  every task of the suite.
+  """
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
@@ -232,15 +258,23 @@ def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps:
   cfg = restored.config
   h_exec = policy_lib.check_schedule(cfg, schedule, h_exec=h_exec, n_steps=n_steps,
                                      threshold=threshold, min_commit=min_commit)
-  suite = suite or default_suite(workdir)
+  if not workdir.startswith("init:") and (suite is None or tasks is None):
+    train_suite, train_names = training_tasks(workdir)
+    if tasks is None and suite in (None, train_suite):
+      tasks = train_names
+    suite = suite or train_suite
+  if suite is None:
+    raise EvalError("--suite is required with --workdir=init:PRESET")
   env = get_env(suite, dynamic, cfg.image_size)
   check_inputs(cfg, env, perturbation, preset)
+  ids = task_indices(env, tasks)
   gate = None
   if schedule == "gated":
     if gate_percentile != "none":
       threshold = calibrate_threshold(workdir, which, env, gate_percentile,
                                       episodes_per_task=max(1, episodes_per_task // 2), seed=seed,
-                                      batch_size=batch_size, max_steps=max_steps, min_commit=min_commit)
+                                      batch_size=batch_size, max_steps=max_steps, min_commit=min_commit,
+                                      tasks=ids)
       gate = gate_percentile
     elif threshold == -math.inf:
       gate = f"commit-{min_commit}"
@@ -250,11 +284,11 @@ def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps:
   if schedule == "gated":
     kw.update(threshold=threshold, min_commit=min_commit)
   policy = get_policy(workdir, which, schedule, **kw)
-  logging.info("evaluating %s on %s (%d tasks x %d episodes)", policy.settings, suite, len(env.tasks),
+  logging.info("evaluating %s on %s (%d tasks x %d episodes)", policy.settings, suite, len(ids),
                episodes_per_task)
   out = run_episodes(env, policy, restored.params, episodes_per_task=episodes_per_task, seed=seed,
                      split=split, perturbation=perturbation, level=level, batch_size=batch_size,
-                     max_steps=max_steps)
+                     max_steps=max_steps, tasks=ids)
   spd = speed(restored, schedule, kw, bench_calls) if bench else {}
   if spd:
     logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
@@ -289,7 +323,8 @@ def main(argv):
                       perturbation=FLAGS.perturbation, level=FLAGS.level, dynamic=FLAGS.dynamic,
                       seed=FLAGS.seed, split=FLAGS.split, batch_size=FLAGS.batch_size,
                       max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
-                      preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label)
+                      preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label,
+                      tasks=FLAGS.tasks)
   except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
     raise SystemExit(f"eval: {err}") from None
   from sjax import results  # pylint: disable=g-import-not-at-top

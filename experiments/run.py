@@ -3,7 +3,7 @@
   python -m experiments.run [--root=runs/main] [--scale=cpu|gpu] [--stages=...]
 
 Stages, each a subprocess of its own launcher (`sys.executable -m experiments.X`), in order:
-  data        gen_data: one suite, its tasks, scripted-expert demonstrations   -> ROOT/data
+  data        gen_data: one suite, a few of its tasks, scripted-expert demos   -> ROOT/data
   pretrain    frozen encoder E, latent-action model, predictor init             -> ROOT/pretrain
   train_vanilla, train_staircase   the two objectives from the same data/init   -> ROOT/train-*
   eval_*      vanilla(10), vanilla(50), staircase(50) and gated (p80 gate) on held-out test seeds
@@ -26,29 +26,38 @@ from absl import app, flags, logging
 
 SCALES = {
     # 2-core CPU: the small preset, a short run; every number is still from a real closed loop.
-    "cpu": dict(preset="small", suite="spatial", data_episodes=24, pretrain_steps=300,
-                train_steps=1500, batch_size=16, eval_episodes=10, eval_batch=0, bench_calls=50),
-    "gpu": dict(preset="base", suite="spatial", data_episodes=200, pretrain_steps=5000,
+    "cpu": dict(preset="small", suite="spatial", tasks="lift_left_cube,lift_middle_cube,lift_right_cube",
+                data_episodes=24, pretrain_steps=300, train_steps=1500, batch_size=16,
+                eval_episodes=10, eval_batch=0, bench_calls=50),
+    "gpu": dict(preset="base", suite="spatial", tasks=None, data_episodes=200, pretrain_steps=5000,
                 train_steps=30000, batch_size=128, eval_episodes=50, eval_batch=0, bench_calls=200),
 }
 STAGES = ("data", "pretrain", "train_vanilla", "train_staircase", "eval", "report")
 EVALS = (("vanilla_h10", "vanilla", dict(h_exec=10)), ("vanilla_h50", "vanilla", dict(h_exec=50)),
          ("staircase", "staircase", {}), ("gated_p80", "gated", dict(gate_percentile="p80")))
 
-_ROOT = flags.DEFINE_string("root", "runs/main", "output root of the main job")
-_SCALE = flags.DEFINE_enum("scale", "cpu", list(SCALES), "job size: cpu (2 cores, <= 45 min) or gpu")
-_STAGES = flags.DEFINE_list("stages", list(STAGES), f"stages to run, from {STAGES}")
-_PRESET = flags.DEFINE_string("preset", None, "override the scale's model preset")
-_SUITE = flags.DEFINE_string("suite", None, "override the scale's task suite")
-_TRAIN_STEPS = flags.DEFINE_integer("train_steps", None, "override the scale's training steps")
-_PRETRAIN_STEPS = flags.DEFINE_integer("pretrain_steps", None, "override the scale's pretraining steps")
-_DATA_EPISODES = flags.DEFINE_integer("data_episodes_per_task", None, "override demonstrations per task")
-_EVAL_EPISODES = flags.DEFINE_integer("eval_episodes_per_task", None, "override evaluation episodes per task")
-_SEED = flags.DEFINE_integer("seed", 0, "seed of data, training and evaluation")
+FLAGS = flags.FLAGS
+OVERRIDES = (("preset", "preset"), ("suite", "suite"), ("train_steps", "train_steps"),
+             ("pretrain_steps", "pretrain_steps"), ("data_episodes", "data_episodes_per_task"),
+             ("eval_episodes", "eval_episodes_per_task"))
 
-flags.register_validator("stages", lambda v: all(s in STAGES for s in v), f"--stages must be from {STAGES}")
-for _name in ("train_steps", "pretrain_steps", "data_episodes_per_task", "eval_episodes_per_task"):
-  flags.register_validator(_name, lambda v: v is None or v >= 1, f"--{_name} must be >= 1")
+
+def define_flags() -> None:
+  """Defines the launcher's flags (only when run as a program, so importing defines none)."""
+  flags.DEFINE_string("root", "runs/main", "output root of the main job")
+  flags.DEFINE_enum("scale", "cpu", list(SCALES), "job size: cpu (2 cores, <= 45 min) or gpu")
+  flags.DEFINE_list("stages", list(STAGES), f"stages to run, from {STAGES}")
+  flags.DEFINE_string("preset", None, "override the scale's model preset")
+  flags.DEFINE_string("suite", None, "override the scale's task suite")
+  flags.DEFINE_integer("train_steps", None, "override the scale's training steps")
+  flags.DEFINE_integer("pretrain_steps", None, "override the scale's pretraining steps")
+  flags.DEFINE_integer("data_episodes_per_task", None, "override demonstrations per task")
+  flags.DEFINE_integer("eval_episodes_per_task", None, "override evaluation episodes per task")
+  flags.DEFINE_integer("seed", 0, "seed of data, training and evaluation")
+  flags.register_validator("stages", lambda v: all(s in STAGES for s in v),
+                           f"--stages must be from {STAGES}")
+  for name in ("train_steps", "pretrain_steps", "data_episodes_per_task", "eval_episodes_per_task"):
+    flags.register_validator(name, lambda v: v is None or v >= 1, f"--{name} must be >= 1")
 
 
 def _marker(root: str, stage: str) -> str:
@@ -80,8 +89,10 @@ def _launch(stage: str, module: str, args: dict, root: str) -> None:
 def plan(root: str, s: dict, seed: int) -> list[tuple[str, str, dict, str | None]]:
   """(stage, launcher module, flags, result path or None) for every step of the job."""
   data, pre = os.path.join(root, "data"), os.path.join(root, "pretrain")
-  steps = [("data", "gen_data", dict(suite=s["suite"], episodes_per_task=s["data_episodes"], out=data,
-                                     seed=seed, image_size=s.get("image_size")), None),
+  from sjax import config as config_lib  # pylint: disable=g-import-not-at-top
+  image_size = config_lib.get_preset(s["preset"]).image_size
+  steps = [("data", "gen_data", dict(suite=s["suite"], tasks=s["tasks"], episodes_per_task=s["data_episodes"],
+                                     out=data, seed=seed, image_size=image_size), None),
            ("pretrain", "pretrain", dict(preset=s["preset"], data=data, workdir=pre,
                                          steps=s["pretrain_steps"], seed=seed), None)]
   for objective in ("vanilla", "staircase"):
@@ -92,37 +103,44 @@ def plan(root: str, s: dict, seed: int) -> list[tuple[str, str, dict, str | None
     workdir = os.path.join(root, "train-vanilla" if schedule == "vanilla" else "train-staircase")
     out = os.path.join(root, "results", f"{name}.json")
     steps.append((f"eval_{name}", "eval", dict(
-        workdir=workdir, schedule=schedule, episodes_per_task=s["eval_episodes"], suite=s["suite"],
-        seed=seed, out=out, batch_size=s["eval_batch"], bench_calls=s["bench_calls"], **kw), out))
+        workdir=workdir, schedule=schedule, episodes_per_task=s["eval_episodes"], seed=seed, out=out, batch_size=s["eval_batch"], bench_calls=s["bench_calls"], **kw), out))
   steps.append(("report", "report", dict(results=os.path.join(root, "results"),
                                          out=os.path.join(root, "report")), None))
   return steps
 
 
-def main(argv):
-  del argv
+def run_job(root: str, s: dict, stages, seed: int, launch=None) -> list[str]:
+  """Runs the stages not yet complete, in order; returns the names of the stages it launched."""
   from sjax import results  # pylint: disable=g-import-not-at-top
-  root = _ROOT.value
-  s = dict(SCALES[_SCALE.value])
-  for key, flag in (("preset", _PRESET), ("suite", _SUITE), ("train_steps", _TRAIN_STEPS),
-                    ("pretrain_steps", _PRETRAIN_STEPS), ("data_episodes", _DATA_EPISODES),
-                    ("eval_episodes", _EVAL_EPISODES)):
-    if flag.value is not None:
-      s[key] = flag.value
+  launch = launch or _launch
   os.makedirs(root, exist_ok=True)
   t0 = time.perf_counter()
-  for stage, module, args, out in plan(root, s, _SEED.value):
+  launched = []
+  for stage, module, args, out in plan(root, s, seed):
     group = "eval" if stage.startswith("eval_") else stage
-    if group not in _STAGES.value:
+    if group not in stages:
       continue
     done = results.is_complete(out) if out else os.path.exists(_marker(root, stage))
-    if done and stage != "report":
+    if done and stage != "report":  # the report is cheap and reflects every result present
       logging.info("stage %s: complete, skipped", stage)
       continue
-    _launch(stage, module, args, root)
+    launch(stage, module, args, root)
+    launched.append(stage)
     if out is None:
       _mark(root, stage)
     logging.info("elapsed %.0f s", time.perf_counter() - t0)
+  return launched
+
+
+def main(argv):
+  del argv
+  root = FLAGS.root
+  s = dict(SCALES[FLAGS.scale])
+  for key, flag in OVERRIDES:
+    if getattr(FLAGS, flag) is not None:
+      s[key] = getattr(FLAGS, flag)
+  t0 = time.perf_counter()
+  run_job(root, s, FLAGS.stages, FLAGS.seed)
   report_md = os.path.join(root, "report", "report.md")
   if os.path.exists(report_md):
     with open(report_md) as f:
@@ -134,4 +152,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+  define_flags()
   app.run(main)

@@ -51,8 +51,9 @@ def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_pat
 def test_evaluation_seeds_are_disjoint_between_splits_and_stable():
   test = np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "test", 50)))
   val = np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "validation", 50)))
-  train_like = np.asarray(jax.random.key_data(jax.vmap(
-      lambda i: jax.random.fold_in(jax.random.key(0), i))(np.arange(50))))
+  # gen_data's episodes: split(fold_in(key(seed), shard), n) for shards 0, 1, 2, ...
+  train_like = np.concatenate([np.asarray(jax.random.key_data(jax.random.split(
+      jax.random.fold_in(jax.random.key(0), shard), 50))) for shard in range(4)])
   rows = lambda a: {tuple(r) for r in a}
   assert not rows(test) & rows(val) and not rows(test) & rows(train_like)
   np.testing.assert_array_equal(test, np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "test", 50))))

@@ -1,0 +1,47 @@
+"""The main job's stage plan and its resumption (launchers replaced by a recorder)."""
+
+import os
+
+from experiments import run as run_lib
+from sjax import results
+
+
+def _fake_launch(calls):
+  def launch(stage, module, args, root):
+    calls.append((stage, module))
+    if module == "eval":  # an evaluation leaves a complete result file behind
+      import numpy as np
+      r = results.summarize(["a"], ["s"], np.zeros(1, np.int32), np.ones(1, bool), np.ones(1),
+                            np.ones(1), np.ones(1), np.zeros(1, bool), None, config=dict(args))
+      results.write(args["out"], r)
+  return launch
+
+
+def test_main_job_runs_every_stage_in_order_then_resumes_without_redoing_any(tmp_path):
+  root = str(tmp_path / "main")
+  calls = []
+  s = run_lib.SCALES["cpu"]
+  launched = run_lib.run_job(root, s, run_lib.STAGES, 0, launch=_fake_launch(calls))
+  assert [m for _, m in calls] == ["gen_data", "pretrain", "train", "train", "eval", "eval", "eval",
+                                   "eval", "report"]
+  assert launched[:4] == ["data", "pretrain", "train_vanilla", "train_staircase"]
+  calls.clear()
+  run_lib.run_job(root, s, run_lib.STAGES, 0, launch=_fake_launch(calls))
+  assert calls == [("report", "report")]  # everything else is complete
+  # A lost result is recomputed, and only it.
+  os.remove(os.path.join(root, "results", "staircase.json"))
+  calls.clear()
+  run_lib.run_job(root, s, run_lib.STAGES, 0, launch=_fake_launch(calls))
+  assert calls == [("eval_staircase", "eval"), ("report", "report")]
+
+
+def test_main_job_plan_wires_data_pretraining_and_checkpoints_together(tmp_path):
+  plan = {stage: (module, args) for stage, module, args, _ in
+          run_lib.plan(str(tmp_path), run_lib.SCALES["cpu"], 0)}
+  data = plan["data"][1]["out"]
+  assert plan["pretrain"][1]["data"] == data and plan["train_staircase"][1]["data"] == data
+  assert plan["train_vanilla"][1]["pretrained"] == plan["pretrain"][1]["workdir"]
+  assert plan["eval_vanilla_h10"][1]["workdir"] == plan["train_vanilla"][1]["workdir"]
+  assert plan["eval_staircase"][1]["workdir"] == plan["train_staircase"][1]["workdir"]
+  assert plan["eval_gated_p80"][1]["gate_percentile"] == "p80"
+  assert plan["eval_vanilla_h50"][1]["h_exec"] == 50
