@@ -14,6 +14,7 @@ from sjax import runtime  # sets XLA_FLAGS before jax is imported
 from absl import app, flags, logging
 
 from sjax import config as config_lib
+from sjax.train import cli
 from sjax.train import losses
 from sjax.train import loop
 from sjax.train import state as state_lib
@@ -50,44 +51,15 @@ flags.register_validator("lr", lambda v: v > 0, message="--lr must be > 0")
 flags.register_validator("ema_decay", lambda v: 0 <= v < 1, message="--ema_decay must be in [0, 1)")
 
 
-def _check_preset(name: str) -> bool:
-  if name not in config_lib.PRESET_NAMES:
-    raise flags.ValidationError(f"unknown --preset={name!r}; choose from {config_lib.PRESET_NAMES}"
-                                f"{config_lib.did_you_mean(name, config_lib.PRESET_NAMES)}")
-  return True
-
-
-flags.register_validator("preset", _check_preset)
-
-
-def parse_overrides(items: list[str]) -> dict:
-  """FIELD=VALUE strings -> typed ModelConfig overrides (types from the dataclass defaults)."""
-  import dataclasses  # pylint: disable=g-import-not-at-top
-  fields = {f.name: f for f in dataclasses.fields(config_lib.ModelConfig)}
-  out = {}
-  for item in items:
-    name, sep, value = item.partition("=")
-    if not sep or name not in fields:
-      raise app.UsageError(f"--override={item!r}: expected FIELD=VALUE with FIELD a ModelConfig "
-                           f"field{config_lib.did_you_mean(name, list(fields))}")
-    default = getattr(config_lib.PRESETS[0], name)
-    out[name] = type(default)(value) if not isinstance(default, bool) else value == "true"
-  return out
-
-
-def quiet_orbax() -> None:
-  """Keeps orbax's per-save INFO chatter out of the progress log (warnings still show)."""
-  import logging as py_logging  # pylint: disable=g-import-not-at-top
-  logging.get_absl_handler().addFilter(
-      lambda r: "orbax" not in r.pathname or r.levelno >= py_logging.WARNING)
+flags.register_validator("preset", cli.check_preset)
 
 
 def main(argv):
   del argv
   runtime.enable_compilation_cache()
-  quiet_orbax()
+  cli.quiet_orbax()
   run = loop.RunConfig(preset=FLAGS.preset, objective=FLAGS.schedule, data=FLAGS.data,
-                       workdir=FLAGS.workdir, overrides=parse_overrides(FLAGS.override),
+                       workdir=FLAGS.workdir, overrides=cli.parse_overrides(FLAGS.override),
                        pretrained=FLAGS.pretrained, eval_every=FLAGS.eval_every,
                        save_every=FLAGS.save_every, log_every=FLAGS.log_every,
                        val_batches=FLAGS.val_batches)

@@ -117,6 +117,11 @@ def load_pretrained(pretrained: str, cfg: config_lib.ModelConfig, params: dict[s
   """Replaces the encoder, predictor and latent subtrees of params with those of a pretrain workdir."""
   from sjax.train import pretrain  # pylint: disable=g-import-not-at-top
   loaded = pretrain.restore_pretrained(pretrained, cfg)
+  for k in pretrain.PRETRAINED_KEYS:
+    want = jax.tree.map(lambda x: x.shape, params[k])
+    got = jax.tree.map(lambda x: x.shape, loaded[k])
+    if want != got:
+      raise ckpt.CheckpointError(f"{pretrained}: pretrained '{k}' does not fit preset {cfg.name!r}")
   return dict(params, **{k: loaded[k] for k in pretrain.PRETRAINED_KEYS})
 
 
