@@ -34,9 +34,9 @@ def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int
   """Exports the policy of one workdir; returns the signature (also written to out_dir)."""
   import jax  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
   from sjax import export, policy as policy_lib  # pylint: disable=g-import-not-at-top
-  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
-  restored = checkpoint.restore_for_eval(workdir, which)
+  restored = eval_lib.get_restored(workdir, which)  # "init:PRESET" exports an untrained PRESET
   cfg = restored.config
   pol = policy_lib.make_policy(restored, schedule, **schedule_kw)
   b = batch_size
@@ -74,7 +74,9 @@ def main(argv):
     kw.update(threshold=_THRESHOLD.value, min_commit=_MIN_COMMIT.value)
   try:
     instructions = ()
-    suite = _SUITE.value if _SUITE.value is not None else eval_lib.default_suite(_WORKDIR.value)
+    suite = _SUITE.value
+    if suite is None and not _WORKDIR.value.startswith("init:"):
+      suite = eval_lib.default_suite(_WORKDIR.value)
     if suite:
       import envs  # pylint: disable=g-import-not-at-top
       instructions = [t.instruction for t in envs.make(suite).tasks]
