@@ -1,0 +1,26 @@
+"""On the real MJX env: the expert wrapped as a Policy replays the expert's own episodes exactly."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+import envs.expert
+from sjax import policy as policy_lib
+from sjax import rollout as rollout_lib
+
+
+@pytest.mark.slow
+def test_wrapped_expert_reaches_the_experts_own_success_on_the_same_seeds():
+  env = envs.make("spatial", image_size=16)
+  n = 4
+  task_ids = np.arange(n) % len(env.tasks)
+  keys = jax.random.split(jax.random.key(11), n)
+  out = rollout_lib.rollout(env, policy_lib.expert_policy(env), {}, task_ids, keys)
+  ex = envs.expert.make(env)
+  ref = jax.jit(jax.vmap(lambda k, t: envs.expert.rollout(env, ex, k, t)[0]))(keys, jnp.asarray(task_ids))
+  np.testing.assert_array_equal(out["success"], np.asarray(ref.success))
+  np.testing.assert_array_equal(out["steps"], np.asarray(ref.t))
+  assert not out["unstable"].any()
+  assert out["success"].mean() == np.asarray(ref.success).mean()
