@@ -12,7 +12,7 @@ from experiments import eval as eval_lib
 from experiments import sweep as sweep_lib
 
 from sjax import results
-from tests.test_policy import tiny, pixel_env  # noqa: F401  (module fixtures)
+from test_policy import tiny, pixel_env  # noqa: F401  (shared fixtures)
 
 
 def test_unknown_perturbation_and_wrong_preset_fail_with_one_line(tiny, pixel_env):  # noqa: F811

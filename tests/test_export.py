@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from sjax import export
+from test_policy import staircase_tiny, tiny  # noqa: F401  (shared compiled policy)
 
 LOADER = textwrap.dedent("""
     import json, pickle, sys, numpy as np
@@ -63,6 +64,10 @@ def run_loader(out_dir, inputs, tmp_path):
   np.savez(inp, **inputs)
   out = tmp_path / "actions.npy"
   env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+  # The loader shares the tests' persistent compilation cache, so a rerun skips its compiles.
+  env.update(JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir or "",
+             JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+             XLA_FLAGS=os.environ.get("XLA_FLAGS", ""))
   proc = subprocess.run([sys.executable, str(script), str(out_dir), str(inp), str(out)],
                         cwd=str(tmp_path), env=env, capture_output=True, text=True, timeout=300)
   assert proc.returncode == 0, proc.stderr[-2000:]
@@ -93,36 +98,24 @@ def test_load_names_missing_files(tmp_path):
     export.load(str(tmp_path))
 
 
-def test_exported_staircase_policy_matches_the_in_process_policy(tmp_path):
+def test_exported_staircase_policy_matches_the_in_process_policy(tmp_path, staircase_tiny):
   """The real tiny policy (staircase, un-normalised) through export and a sjax-free loader."""
-  from sjax import config as config_lib
-  from sjax import models
-  from sjax import policy as policy_lib
-  cfg = config_lib.get_preset("tiny")
-  params = models.make_host(cfg).init(jax.random.key(0))
-  norm = {"mean": np.full(7, 0.1, np.float32), "std": np.full(7, 2.0, np.float32)}
-  pol = policy_lib.make_policy((cfg, params, norm), "staircase")
+  cfg, params, pol, init, step = staircase_tiny
   b = 2
   rng = np.random.default_rng(1)
   images = rng.integers(0, 255, (b, cfg.num_cameras, cfg.image_size, cfg.image_size, 3), dtype=np.uint8)
   proprio = rng.normal(size=(b, 7)).astype(np.float32)
   tokens = pol.tokenize(["pick up the red block"] * b)
   keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(5), b)))
-
-  def init(p, images, proprio, tokens, keys):
-    return pol.init(p, {"images": images, "proprio": proprio}, tokens, keys)
-
-  def step(p, carry, images, proprio):
-    return pol.step(p, carry, {"images": images, "proprio": proprio})
-
-  export.export_pair(init, step, params, {"images": images, "proprio": proprio, "tokens": tokens,
-                                          "keys": keys},
+  obs = {"images": images, "proprio": proprio}
+  export.export_pair(lambda p, i, pr, t, k: pol.init(p, {"images": i, "proprio": pr}, t, k),
+                     lambda p, c, i, pr: pol.step(p, c, {"images": i, "proprio": pr}), params,
+                     {"images": images, "proprio": proprio, "tokens": tokens, "keys": keys},
                      {"images": images, "proprio": proprio}, str(tmp_path / "exp"))
-  carry = jax.jit(init)(params, images, proprio, tokens, keys)
-  step_j = jax.jit(step)
+  carry = init(params, obs, tokens, keys)
   expected = []
   for _ in range(3):  # crosses from the planning call into two refresh calls
-    carry, a, _ = step_j(params, carry, images, proprio)
+    carry, a, _ = step(params, carry, obs)
     expected.append(np.asarray(a))
   got = run_loader(tmp_path / "exp", {"init_images": images, "init_proprio": proprio,
                                       "init_tokens": tokens, "init_keys": keys,

@@ -1,5 +1,7 @@
 """Policies from the real model and schedules: un-normalisation, schedule/checkpoint checks, counters."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,18 +11,38 @@ from sjax import config as config_lib
 from sjax import models
 from sjax import policy as policy_lib
 from sjax import rollout as rollout_lib
-from tests.test_rollout import _fake_env
+from test_rollout import _fake_env
 
 
-@pytest.fixture(scope="module")
-def tiny():
+# Shared by test_eval.py and test_export.py (they import this module as pytest does, `test_policy`),
+# so the tiny model is built and its policy step compiled once per test session.
+@functools.cache
+def shared_tiny():
   cfg = config_lib.get_preset("tiny")
   params = models.make_host(cfg).init(jax.random.key(0))
   norm = {"mean": np.linspace(-1, 1, 7).astype(np.float32), "std": np.full(7, 0.5, np.float32)}
   return cfg, params, norm
 
 
-@pytest.fixture(scope="module")
+@functools.cache
+def shared_staircase():
+  """The tiny staircase policy with its jitted init/step."""
+  cfg, params, norm = shared_tiny()
+  pol = policy_lib.make_policy((cfg, params, norm), "staircase")
+  return cfg, params, pol, jax.jit(pol.init), jax.jit(pol.step)
+
+
+@pytest.fixture(scope="session")
+def tiny():
+  return shared_tiny()
+
+
+@pytest.fixture(scope="session")
+def staircase_tiny():
+  return shared_staircase()
+
+
+@pytest.fixture(scope="session")
 def pixel_env(tiny):
   cfg = tiny[0]
   env = _fake_env(max_steps=100)
@@ -61,18 +83,17 @@ def _obs(cfg, b, seed):
           "proprio": rng.normal(size=(b, 7)).astype(np.float32)}
 
 
-def test_policy_actions_are_unnormalised_with_the_checkpoints_norm_stats(tiny):
+def test_policy_actions_are_unnormalised_with_the_checkpoints_norm_stats(tiny, staircase_tiny):
   cfg, params, norm = tiny
+  _, _, pol, init, step = staircase_tiny
   unit = {"mean": np.zeros(7, np.float32), "std": np.ones(7, np.float32)}
+  raw = policy_lib.make_policy((cfg, params, unit), "staircase")
   obs, tokens = _obs(cfg, 2, 0), np.ones((2, cfg.max_tokens), np.int32)
   keys = jax.random.split(jax.random.key(1), 2)
-  got = []
-  for n in (norm, unit):
-    pol = policy_lib.make_policy((cfg, params, n), "staircase")
-    carry = pol.init(params, obs, tokens, keys)
-    got.append(np.asarray(jax.jit(pol.step)(params, carry, obs)[1]))
-  np.testing.assert_allclose(got[0], got[1] * norm["std"] + norm["mean"], rtol=1e-5, atol=1e-5)
-  assert got[0].shape == (2, cfg.G, 7)
+  got = np.asarray(step(params, init(params, obs, tokens, keys), obs)[1])
+  ref = np.asarray(jax.jit(raw.step)(params, raw.init(params, obs, tokens, keys), obs)[1])
+  np.testing.assert_allclose(got, ref * norm["std"] + norm["mean"], rtol=1e-5, atol=1e-5)
+  assert got.shape == (2, cfg.G, 7)
 
 
 def _expected_plans(steps, emit, calls_per_chunk):
