@@ -140,22 +140,25 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
   return Expert(init=init, act=act)
 
 
-def rollout(env: core.Env, expert: Expert, key: jax.Array, task_id, num_steps: int | None = None):
+def rollout(env: core.Env, expert: Expert, key: jax.Array, task_id, num_steps: int | None = None,
+            *, observe: bool = False, perturb=None):
   """One unbatched expert episode as a lax.scan; vmap over (key, task_id) for a batch.
 
   Returns (final State, per-step dict: proprio (T, 7), actions (T, 7), states (T, nq) before each
-  action, done (T,) after each action).
+  action, done (T,) after each action, and with observe=True images uint8 (T, C, R, R, 3)).
   """
   num_steps = env.max_steps if num_steps is None else num_steps
   k_env, k_exp = jax.random.split(key)
-  state = env.reset(k_env, task_id)
-  es = init_ = expert.init(k_exp, state)
-  del init_
+  state = env.reset(k_env, task_id, perturb)
+  es = expert.init(k_exp, state)
 
   def body(carry, _):
     st, e = carry
     e, a = expert.act(e, st)
     out = {"proprio": st.proprio, "actions": a, "states": st.data.qpos}
+    if observe:
+      obs = env.observe(st)
+      out["images"], out["proprio"] = obs["images"], obs["proprio"]
     st = env.step(st, a)
     out["done"] = st.done
     return (st, e), out

@@ -173,11 +173,11 @@ def build_xml(spec: SceneSpec) -> str:
   <flag eulerdamp="disable"/>
 </option>
 <visual><global offwidth="256" offheight="256"/></visual>
-<asset><material name="matte" rgba="1 1 1 1"/></asset>
+<asset><material name="table" rgba="0.62 0.48 0.34 1"/></asset>
 <worldbody>
   <light name="sun" directional="true" dir="0.3 0.4 -1" pos="0 0 1"/>
   <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.6" rgba="0.45 0.42 0.4 1" contype="0" conaffinity="0" group="2"/>
-  <geom name="table" type="box" size="0.45 0.38 0.02" pos="0 0 -0.02" material="matte" rgba="0.62 0.48 0.34 1" contype="0" conaffinity="0" group="1"/>
+  <geom name="table" type="box" size="0.45 0.38 0.02" pos="0 0 -0.02" material="table" contype="0" conaffinity="0" group="1"/>
   <geom name="table_collision" type="plane" size="0.45 0.38 0.1" contype="1" conaffinity="0" group="3"/>
   <camera name="third" pos="0 -0.72 0.55" xyaxes="1 0 0 0 0.6 0.8" fovy="50"/>
   <body name="hand" pos="0 0 0" gravcomp="1">
@@ -186,7 +186,7 @@ def build_xml(spec: SceneSpec) -> str:
     <joint name="hand_z" type="slide" axis="0 0 1" damping="5"/>
     <joint name="hand_yaw" type="hinge" axis="0 0 1" damping="0.05" armature="0.01"/>
     <geom name="palm" type="box" size="0.014 0.06 0.012" pos="0 0 0.04" rgba="0.3 0.3 0.35 1" mass="1.0" {_VIS}/>
-    <camera name="wrist" pos="0 -0.02 0.06" xyaxes="1 0 0 0 1 0.35" fovy="75"/>
+    <camera name="wrist" pos="0 -0.075 0.05" xyaxes="1 0 0 0 1 0.35" fovy="75"/>
     {fingers}
   </body>
   {"".join(_object_xml(o) for o in spec.objects)}

@@ -1,0 +1,145 @@
+"""Generates a demonstration dataset with the scripted experts (format: envs/dataset.py).
+
+  python -m experiments.gen_data --suite=spatial --episodes_per_task=50 --out=runs/data/spatial
+  python -m experiments.gen_data --suite=all --episodes_per_task=8 --out=DIR --preview=DIR/preview.png
+
+One jitted rollout per suite (lax.scan over steps, vmap over the episodes of one task); one shard per
+task, written atomically; a rerun resumes from the first missing shard. All episodes are kept with
+their success flag (training filters). With --suite=all, task names are prefixed by the suite, and
+episodes (and qpos states, whose width differs per suite) are zero/last-frame padded to the longest.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from absl import app, flags, logging
+
+from sjax import runtime
+
+import envs  # noqa: E402
+from envs import dataset, expert as expert_lib, tasks as tasks_lib  # noqa: E402
+
+_SUITE = flags.DEFINE_enum("suite", "spatial", list(tasks_lib.SUITES) + ["all"], "Task suite, or all.")
+_EPISODES = flags.DEFINE_integer("episodes_per_task", 8, "Expert episodes per task.", lower_bound=1)
+_OUT = flags.DEFINE_string("out", None, "Output dataset directory.", required=True)
+_SEED = flags.DEFINE_integer("seed", 0, "Seed of the episode keys.")
+_DYNAMIC = flags.DEFINE_bool("dynamic", False, "Targets on the rotating turntable.")
+_IMAGE_SIZE = flags.DEFINE_integer("image_size", 32, "Rendered image side R.", lower_bound=8)
+_PREVIEW = flags.DEFINE_string("preview", None, "Write a PNG contact sheet of first frames here.")
+_TASKS = flags.DEFINE_list("tasks", None, "Limit to these task names (suite/name with --suite=all).")
+_MAX_STEPS = flags.DEFINE_integer("max_steps", None, "Override the suites' step limit.", lower_bound=1)
+
+
+def plan(suite: str, only: list[str] | None) -> list[tuple[str, int, str]]:
+  """(suite, task index, dataset task name) for every selected task; unknown names raise ValueError."""
+  suites = tasks_lib.SUITES if suite == "all" else (suite,)
+  items = []
+  for s in suites:
+    spec = tasks_lib.get_suite(s)
+    for i, t in enumerate(spec.tasks):
+      items.append((s, i, f"{s}/{t.name}" if suite == "all" else t.name))
+  if only:
+    names = [n for _, _, n in items]
+    for name in only:
+      if name not in names:
+        raise tasks_lib._unknown("task", name, names)  # pylint: disable=protected-access
+    items = [it for it in items if it[2] in only]
+  return items
+
+
+def main(argv):
+  del argv
+  runtime.enable_compilation_cache()
+  generate(suite=_SUITE.value, episodes_per_task=_EPISODES.value, out=_OUT.value, seed=_SEED.value,
+           dynamic=_DYNAMIC.value, image_size=_IMAGE_SIZE.value, preview=_PREVIEW.value,
+           tasks=_TASKS.value, max_steps=_MAX_STEPS.value)
+
+
+def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dynamic: bool = False,
+             image_size: int = 32, preview: str | None = None, tasks: list[str] | None = None,
+             max_steps: int | None = None, _cache: dict | None = None) -> dataset.DatasetMeta:
+  """Writes (or completes) the dataset at `out`; returns its meta. Arguments mirror the flags."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+
+  items = plan(suite, tasks)
+  kw = {"max_steps": max_steps} if max_steps else {}
+  suite_envs = {s: envs.make(s, dynamic=dynamic, image_size=image_size, **kw)
+                for s in dict.fromkeys(s for s, _, _ in items)}
+  t_max = max(e.max_steps for e in suite_envs.values())
+  nq_max = max(e.model.nq for e in suite_envs.values())
+  n = episodes_per_task
+  rollouts = {} if _cache is None else _cache  # tests share compiled rollouts across calls
+  os.makedirs(out, exist_ok=True)
+  successes, first_frames, start = [], [], time.time()
+  for index, (s, task_index, name) in enumerate(items):
+    path = dataset.shard_path(out, index)
+    env = suite_envs[s]
+    if os.path.exists(path):
+      with np.load(path) as z:
+        successes.append(z["success"])
+        first_frames.append(z["images"][0, 0])
+      logging.info("shard %d (%s) exists: skipped", index, name)
+      continue
+    cache_key = (s, dynamic, image_size, env.max_steps)
+    if cache_key not in rollouts:
+      ex = expert_lib.make(env)
+      rollouts[cache_key] = jax.jit(jax.vmap(lambda k, t, env=env, ex=ex: expert_lib.rollout(env, ex, k, t, observe=True)))
+    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), index), n)
+    final, traj = rollouts[cache_key](keys, jnp.full((n,), task_index, jnp.int32))
+    traj = jax.tree.map(np.asarray, traj)
+    done = traj["done"]
+    length = np.where(done.any(1), done.argmax(1) + 1, done.shape[1]).astype(np.int32)
+    arrays = {k: traj[k] for k in ("images", "proprio", "actions", "states")}
+    arrays["states"] = arrays["states"].astype(np.float32)
+    t = arrays["actions"].shape[1]
+    steps = np.minimum(np.arange(t_max)[None], length[:, None] - 1)  # repeat the last valid frame
+    for k in arrays:
+      arrays[k] = np.take_along_axis(arrays[k], steps.reshape(steps.shape + (1,) * (arrays[k].ndim - 2)), 1)
+    if t < t_max or arrays["states"].shape[-1] < nq_max:
+      arrays["states"] = np.pad(arrays["states"], ((0, 0), (0, 0), (0, nq_max - arrays["states"].shape[-1])))
+    arrays.update(length=length, task_id=np.full((n,), index, np.int32), success=np.asarray(final.success))
+    dataset.write_shard(out, index, arrays)
+    successes.append(arrays["success"])
+    first_frames.append(arrays["images"][0, 0])
+    elapsed = time.time() - start
+    done_items = index + 1
+    logging.info("shard %d/%d %s: success %.2f, %.1f s, ETA %.0f s", done_items, len(items), name,
+                 arrays["success"].mean(), elapsed, elapsed / done_items * (len(items) - done_items))
+  any_env = next(iter(suite_envs.values()))
+  rate = float(np.concatenate(successes).mean())
+  meta = dataset.DatasetMeta(
+      suite=suite,
+      tasks=tuple({"name": name, "instruction": suite_envs[s].tasks[i].instruction} for s, i, name in items),
+      episodes=n * len(items), expert_success_rate=rate, action_dim=any_env.action_dim,
+      proprio_dim=any_env.proprio_dim, control_hz=any_env.control_hz, image_size=image_size,
+      cameras=any_env.cameras, max_steps=t_max, shards=len(items), dynamic=dynamic, seed=seed,
+      extra={"per_task_success": {name: float(sr.mean()) for (_, _, name), sr in zip(items, successes)}})
+  dataset.write_meta(out, meta)
+  logging.info("wrote %d episodes to %s, expert success %.3f", meta.episodes, out, rate)
+  if preview:
+    write_preview(preview, [name for _, _, name in items], first_frames)
+  return meta
+
+
+def write_preview(path: str, names: list[str], frames) -> None:
+  """A contact sheet: one row per task, its first frame from every camera side by side (PNG, atomic)."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from PIL import Image, ImageDraw  # pylint: disable=g-import-not-at-top
+
+  scale = max(1, 96 // frames[0].shape[1])
+  rows = []
+  for name, f in zip(names, frames):
+    row = np.concatenate(list(f), axis=1).repeat(scale, 0).repeat(scale, 1)
+    label = Image.new("RGB", (220, row.shape[0]), "white")
+    ImageDraw.Draw(label).text((4, row.shape[0] // 2 - 6), name[:34], fill="black")
+    rows.append(np.concatenate([np.asarray(label), row], axis=1))
+  sheet = Image.fromarray(np.concatenate(rows, axis=0))
+  dataset._atomic_write(path, lambda f: sheet.save(f, format="PNG"))  # pylint: disable=protected-access
+
+
+if __name__ == "__main__":
+  app.run(main)

@@ -1,0 +1,233 @@
+"""Env API, success predicates, perturbations, turntable and input errors (tiny shapes, shared jits)."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+import envs
+from envs import dataset, perturb, tasks
+
+ALL_TASKS = [(s, t.name) for s in tasks.SUITES for t in tasks.get_suite(s).tasks]
+
+
+@pytest.fixture(scope="session")
+def goal_env():
+  return envs.make("goal", image_size=16, max_steps=40)
+
+
+@pytest.fixture(scope="session")
+def goal_fns(goal_env):
+  return {"reset": jax.jit(goal_env.reset), "step": jax.jit(goal_env.step),
+          "observe": jax.jit(goal_env.observe)}
+
+
+@pytest.fixture(scope="session")
+def goal_state(goal_fns):
+  return goal_fns["reset"](jax.random.PRNGKey(0), jnp.int32(0), perturb.identity())
+
+
+def _native_data(env, edit=None):
+  """mjx.Data of the env's initial pose after `edit(m, d)`, via native MuJoCo (no jit compile)."""
+  d = mujoco.MjData(env.model)
+  if edit:
+    edit(env.model, d)
+  mujoco.mj_forward(env.model, d)
+  return mjx.put_data(env.model, d)
+
+
+def test_state_and_observation_shapes_and_dtypes(goal_env, goal_fns, goal_state):
+  s = goal_state
+  assert s.proprio.shape == (7,) and s.proprio.dtype == jnp.float32
+  assert s.done.dtype == jnp.bool_ and s.success.shape == () and s.t.dtype == jnp.int32
+  obs = goal_fns["observe"](s, perturb.identity())
+  assert obs["images"].shape == (2, 16, 16, 3) and obs["images"].dtype == jnp.uint8
+  assert obs["proprio"].shape == (7,)
+  assert len(goal_env.tasks) >= 6 and goal_env.cameras == ("third", "wrist")
+  # The table fills the middle of the third-person view: not all one colour, not background only.
+  assert len(np.unique(np.asarray(obs["images"][0]).reshape(-1, 3), axis=0)) > 3
+
+
+def test_same_key_gives_same_episode_and_different_keys_differ(goal_fns, goal_state):
+  again = goal_fns["reset"](jax.random.PRNGKey(0), jnp.int32(0), perturb.identity())
+  other = goal_fns["reset"](jax.random.PRNGKey(1), jnp.int32(0), perturb.identity())
+  np.testing.assert_array_equal(goal_state.data.qpos, again.data.qpos)
+  assert not np.allclose(goal_state.data.qpos, other.data.qpos)
+  a = jnp.array([0.5, -0.5, -1.0, 0, 0, 0.3, 1.0])
+  s1, s2 = goal_fns["step"](goal_state, a), goal_fns["step"](again, a)
+  np.testing.assert_array_equal(s1.data.qpos, s2.data.qpos)
+
+
+def test_action_moves_the_hand_in_its_direction(goal_fns, goal_state):
+  s = goal_state
+  for _ in range(3):
+    s = goal_fns["step"](s, jnp.array([1.0, 0, 0, 0, 0, 0, -1]))
+  assert s.proprio[0] - goal_state.proprio[0] > 0.03  # 3 steps at 0.02 m each, minus PD lag
+  assert abs(float(s.proprio[1] - goal_state.proprio[1])) < 0.01
+
+
+def test_step_after_done_is_a_noop(goal_fns, goal_state):
+  done = goal_state.replace(done=jnp.bool_(True))
+  after = goal_fns["step"](done, jnp.ones(7))
+  np.testing.assert_array_equal(after.data.qpos, done.data.qpos)
+  assert int(after.t) == int(done.t)
+
+
+def test_nan_physics_ends_episode_as_unstable_never_success(goal_fns, goal_state):
+  bad = goal_state.replace(data=goal_state.data.replace(qvel=goal_state.data.qvel.at[0].set(jnp.nan)))
+  after = goal_fns["step"](bad, jnp.zeros(7))
+  assert bool(after.unstable) and bool(after.done) and not bool(after.success)
+  assert float(after.metrics["unstable"]) == 1.0
+  assert np.all(np.isfinite(np.asarray(after.data.qpos)))
+
+
+@pytest.fixture(scope="session")
+def suite_envs():
+  return {s: envs.make(s) for s in tasks.SUITES}
+
+
+def _make_stage_true(env, stage):
+  """An edit(m, d) that satisfies one stage's predicate by placing objects/joints."""
+  kind, obj, target = stage
+  tb = env.tables
+
+  def edit(m, d):
+    mujoco.mj_forward(m, d)
+    if kind == "drawer":
+      d.qpos[tb["drawer_qadr"]] = 0.15
+      return
+    i = [o.name for o in env.spec.objects].index(obj)
+    adr = tb["obj_qadr"][i]
+    rest = tb["obj_rest"][i]
+    if kind == "lift":
+      d.qpos[adr + 2] = rest + 0.1
+    else:
+      j = [f.name for f in env.spec.fixtures].index(target)
+      goal = d.xpos[tb["fix_body"][j]]
+      d.qpos[adr:adr + 3] = (goal[0], goal[1], goal[2] + rest)
+  return edit
+
+
+@pytest.mark.parametrize("suite,task", ALL_TASKS)
+def test_success_predicate_on_constructed_positive_and_negative_states(suite_envs, suite, task):
+  env = suite_envs[suite]
+  spec = env.tasks[tasks.task_index(env.spec, task)]
+  tid = tasks.task_index(env.spec, task)
+  initial = np.asarray(env.stage_success(_native_data(env), tid))
+  used = len(spec.stages)
+  assert not initial[:used].any(), "a stage holds in the initial layout"
+  assert initial[used:].all(), "unused stages must hold trivially"
+  edits = [_make_stage_true(env, st) for st in spec.stages]
+  for j, edit in enumerate(edits):
+    holds = np.asarray(env.stage_success(_native_data(env, edit), tid))
+    assert holds[j], f"stage {j} {spec.stages[j]} not satisfied by its constructed state"
+  both = lambda m, d: [e(m, d) for e in edits]
+  assert np.asarray(env.stage_success(_native_data(env, both), tid)).all()
+  if spec.stages[0][0] == "place":  # hovering above the target is not placed
+    def hover(m, d):
+      edits[0](m, d)
+      d.qpos[env.tables["obj_qadr"][[o.name for o in env.spec.objects].index(spec.stages[0][1])] + 2] += 0.1
+    assert not np.asarray(env.stage_success(_native_data(env, hover), tid))[0]
+
+
+def test_every_suite_has_enough_tasks_with_instructions():
+  for s in tasks.SUITES:
+    suite = tasks.get_suite(s)
+    assert len(suite.tasks) >= 6, s
+    assert len({t.instruction for t in suite.tasks}) == len(suite.tasks), f"{s}: duplicate instructions"
+    assert sum(t.dynamic_ok for t in suite.tasks) >= 3, f"{s}: fewer than 3 dynamic tasks"
+
+
+@pytest.mark.parametrize("family", ["light", "camera", "background"])
+def test_render_perturbation_changes_pixels_not_physics(goal_fns, goal_state, family):
+  p = perturb.sample(family, jax.random.PRNGKey(3), 3)
+  base = goal_fns["observe"](goal_state, perturb.identity())
+  moved = goal_fns["observe"](goal_state, p)
+  assert np.any(np.asarray(base["images"]) != np.asarray(moved["images"]))
+  np.testing.assert_array_equal(base["proprio"], moved["proprio"])
+  reset_p = goal_fns["reset"](jax.random.PRNGKey(0), jnp.int32(0), p)
+  np.testing.assert_array_equal(reset_p.data.qpos, goal_state.data.qpos)
+
+
+def test_level_zero_is_identity_for_every_family(goal_fns, goal_state):
+  base = goal_fns["observe"](goal_state, perturb.identity())
+  for family in perturb.FAMILIES:
+    p = perturb.sample(family, jax.random.PRNGKey(5), 0)
+    obs = goal_fns["observe"](goal_state, p)
+    np.testing.assert_array_equal(obs["images"], base["images"], err_msg=family)
+    np.testing.assert_array_equal(obs["proprio"], base["proprio"], err_msg=family)
+    s = goal_fns["reset"](jax.random.PRNGKey(0), jnp.int32(0), p)
+    np.testing.assert_array_equal(s.data.qpos, goal_state.data.qpos, err_msg=family)
+
+
+def test_noise_perturbs_observations_only(goal_fns, goal_state):
+  p = perturb.sample("noise", jax.random.PRNGKey(1), 3)
+  base = goal_fns["observe"](goal_state, perturb.identity())
+  noisy = goal_fns["observe"](goal_state, p)
+  assert np.any(np.asarray(base["images"]) != np.asarray(noisy["images"]))
+  assert not np.allclose(base["proprio"], noisy["proprio"])
+  np.testing.assert_array_equal(goal_state.proprio, base["proprio"])
+
+
+@pytest.mark.parametrize("family", ["robot_init", "layout"])
+def test_reset_perturbation_moves_initial_state(goal_fns, goal_state, goal_env, family):
+  p = perturb.sample(family, jax.random.PRNGKey(2), 3)
+  s = goal_fns["reset"](jax.random.PRNGKey(0), jnp.int32(0), p)
+  hand = goal_env.tables["hand_qadr"][:4]
+  changed_hand = not np.allclose(s.data.qpos[hand], goal_state.data.qpos[hand])
+  assert changed_hand == (family == "robot_init")
+  objs = goal_env.tables["obj_qadr"]
+  changed_objs = not np.allclose(s.data.qpos[objs], goal_state.data.qpos[objs])
+  assert changed_objs == (family == "layout")
+
+
+def test_perturbations_are_vmappable_and_seeded():
+  keys = jax.random.split(jax.random.PRNGKey(0), 4)
+  batch = jax.vmap(lambda k, l: perturb.sample("camera", k, l))(keys, jnp.array([0, 1, 2, 3]))
+  assert batch.cam_pos.shape == (4, 2, 3)
+  np.testing.assert_array_equal(batch.cam_pos[0], 0.0)
+  mags = np.abs(np.asarray(batch.cam_pos)).max(axis=(1, 2))
+  assert mags[3] > mags[1] > 0
+
+
+def test_paraphrase_is_deterministic_and_level_dependent():
+  text = "pick up the red cube and place it in the bowl"
+  assert perturb.paraphrase(text, 7, 0) == text
+  assert perturb.paraphrase(text, 7, 3) == perturb.paraphrase(text, 7, 3)
+  assert len({perturb.paraphrase(text, k, 3) for k in range(10)}) > 1
+  assert len(perturb.paraphrase(text, 7, 3).split()) > len(text.split())
+
+
+def test_turntable_rotates_objects_placed_on_it():
+  env = envs.make("spatial", dynamic=True, max_steps=20)
+  step = jax.jit(env.step)
+  s = jax.jit(env.reset)(jax.random.PRNGKey(0), jnp.int32(0))
+  tx, ty = env.spec.turntable_xy
+  adr = env.tables["obj_qadr"][1]
+  qpos = s.data.qpos.at[adr:adr + 7].set(jnp.array([tx + 0.09, ty, 0.032, 1, 0, 0, 0]))
+  s = s.replace(data=mjx.forward(env.mx, s.data.replace(qpos=qpos, qvel=jnp.zeros_like(s.data.qvel))))
+  bowl0 = np.asarray(s.data.xpos[env.tables["fix_body"][0]])
+  for _ in range(20):  # 1 s
+    s = step(s, jnp.zeros(7).at[6].set(-1))
+  p = np.asarray(s.data.xpos[env.tables["obj_body"][1]])
+  angle = np.arctan2(p[1] - ty, p[0] - tx)
+  assert 0.2 < angle < 0.6, f"cube turned {angle:.2f} rad in 1 s, expected about 0.39"
+  assert np.linalg.norm(np.asarray(s.data.xpos[env.tables["fix_body"][0]]) - bowl0) > 0.01
+
+
+def test_bad_input_gives_one_line_errors_naming_it(goal_env, goal_state, tmp_path):
+  with pytest.raises(ValueError, match="unknown suite 'spatail'.*did you mean 'spatial'"):
+    envs.make("spatail")
+  with pytest.raises(ValueError, match="unknown task.*'open_drawr'.*did you mean 'open_drawer'"):
+    tasks.task_index(goal_env.spec, "open_drawr")
+  with pytest.raises(ValueError, match=r"action: expected shape \(7,\)"):
+    goal_env.step(goal_state, jnp.zeros(6))
+  with pytest.raises(ValueError, match="unknown perturbation family 'lihgt'.*did you mean 'light'"):
+    perturb.sample("lihgt", jax.random.PRNGKey(0), 1)
+  with pytest.raises(ValueError, match="unknown override"):
+    envs.make("goal", max_step=3)
+  (tmp_path / "meta.json").write_text("{not json")
+  with pytest.raises(dataset.DatasetError, match="meta.json is not valid JSON"):
+    dataset.load(str(tmp_path))

@@ -1,0 +1,72 @@
+"""gen_data end to end on the goal suite: the expert solves every task, the dataset loads, resume works."""
+
+import os
+
+import numpy as np
+import pytest
+
+from envs import dataset, tasks
+from experiments import gen_data
+
+GOAL_TASKS = [t.name for t in tasks.get_suite("goal").tasks]
+
+
+@pytest.fixture(scope="session")
+def generated(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("goal_data"))
+  cache = {}
+  meta = gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=90,
+                           preview=os.path.join(out, "preview.png"), _cache=cache)
+  return out, meta, cache
+
+
+def test_gen_data_writes_a_dataset_that_load_accepts(generated):
+  out, meta, _ = generated
+  data = dataset.load(out)
+  assert data.num_episodes == 2 * len(GOAL_TASKS) == meta.episodes
+  assert data.images.shape[1:] == (90, 2, 16, 16, 3) and data.images.dtype == np.uint8
+  assert [t["name"] for t in data.meta.tasks] == GOAL_TASKS
+  np.testing.assert_array_equal(data.task_id, np.repeat(np.arange(len(GOAL_TASKS)), 2))
+  assert os.path.getsize(os.path.join(out, "preview.png")) > 1000
+  # padding repeats the last valid frame
+  e = int(np.argmin(data.length))
+  np.testing.assert_array_equal(data.images[e, -1], data.images[e, data.length[e] - 1])
+
+
+@pytest.mark.parametrize("task", GOAL_TASKS)
+def test_expert_solves_every_goal_task(generated, task):
+  out, meta, _ = generated
+  assert meta.extra["per_task_success"][task] == 1.0, meta.extra["per_task_success"]
+
+
+def test_episodes_differ_between_seeds_of_one_task(generated):
+  data = dataset.load(generated[0])
+  np.testing.assert_raises(AssertionError, np.testing.assert_array_equal, data.actions[0], data.actions[1])
+
+
+def test_gen_data_resumes_from_the_first_missing_shard(generated):
+  out, _, cache = generated
+  before = {i: os.path.getmtime(dataset.shard_path(out, i)) for i in range(len(GOAL_TASKS))}
+  os.remove(dataset.shard_path(out, 3))
+  gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=90,
+                    _cache=cache)
+  after = {i: os.path.getmtime(dataset.shard_path(out, i)) for i in range(len(GOAL_TASKS))}
+  assert all(after[i] == before[i] for i in before if i != 3)
+  assert dataset.load(out).num_episodes == 2 * len(GOAL_TASKS)
+
+
+def test_corrupt_shard_is_named_in_the_error(generated, tmp_path):
+  out = generated[0]
+  import shutil
+  copy = str(tmp_path / "copy")
+  shutil.copytree(out, copy)
+  with open(dataset.shard_path(copy, 2), "wb") as f:
+    f.write(b"garbage")
+  with pytest.raises(dataset.DatasetError, match="shard-00002.npz is corrupt"):
+    dataset.load(copy)
+
+
+def test_unknown_task_names_are_rejected_with_a_suggestion():
+  with pytest.raises(ValueError, match="did you mean 'open_drawer'"):
+    gen_data.plan("goal", ["open_drawr"])
+  assert gen_data.plan("all", None)[0][2].startswith("spatial/")
