@@ -95,11 +95,22 @@ def chunk_noise(keys: jax.Array, H: int, A: int) -> tuple[jax.Array, jax.Array]:
   return jax.vmap(one)(keys)
 
 
+def _strong(tree):
+  """Drops weak types so both lax.cond branches agree on the carry's types."""
+  return jax.tree.map(lambda a: jax.lax.convert_element_type(a, jnp.asarray(a).dtype), tree)
+
+
 def _select(pred: jax.Array, new, old):
   """Per-example select between two carries (pred (B,))."""
   def sel(a, b):
     return jnp.where(jnp.reshape(pred, pred.shape + (1,) * (a.ndim - 1)), a, b)
   return jax.tree.map(sel, new, old)
+
+
+def _select_carry(pred: jax.Array, new, old):
+  """_select over every carry field but tokens (constant; a Prefix has the layer axis first)."""
+  merged = _select(pred, new.replace(tokens=None), old.replace(tokens=None))
+  return merged.replace(tokens=old.tokens)
 
 
 def _slice(full: jax.Array, start: jax.Array, size: int) -> jax.Array:
@@ -140,10 +151,11 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int) -> Sc
     return jax.lax.scan(body, eps, grid)[0]
 
   def step(params, carry, obs):
+    carry = _strong(carry)
     need = carry.count == 0
     def replan(c):
       keys, eps = chunk_noise(c.key, cfg.H, cfg.action_dim)
-      return _select(need, c.replace(key=keys, buffer=denoise(params, obs, c.tokens, eps)), c)
+      return _select_carry(need, c.replace(key=keys, buffer=denoise(params, obs, c.tokens, eps)), c)
     carry = jax.lax.cond(jnp.any(need), replan, lambda c: c, carry)
     actions = _slice(carry.buffer, carry.count * emit, emit)
     info = {"did_plan": need, "expert_calls": jnp.where(need, n_steps, 0).astype(jnp.int32),
@@ -170,12 +182,13 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
                           f_prev=zeros(h))
 
   def step(params, carry, obs):
+    carry = _strong(carry)
     need = carry.j == 0
     def replan(c):
       e, z = host.plan(params, obs, c.tokens)
       keys, eps = chunk_noise(c.key, cfg.H, cfg.action_dim)
       fresh = c.replace(key=keys, e=e, z=z, x=eps, tau=jnp.zeros_like(c.tau))
-      return _select(need, fresh, c)
+      return _select_carry(need, fresh, c)
     carry = jax.lax.cond(jnp.any(need), replan, lambda c: c, carry)
     h = host.encode(params, obs)                       # refresh: h_j = E(o_j)
     f_hat = host.predict(params, h, carry.z)           # f_hat_j = g(h_j, z), z and e fixed

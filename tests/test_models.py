@@ -1,0 +1,144 @@
+"""Hosts at the tiny size, presets, tokenizer, prompt-cache exactness and the bench ladder."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sjax import bench, config, models, schedules
+
+B = 2
+
+
+@pytest.fixture(scope="session")
+def tiny_inputs():
+  cfg = config.get_preset("tiny")
+  return bench.dummy_inputs(cfg, jax.random.PRNGKey(0), B)
+
+
+def _jitter(params, key, scale=0.05):
+  """Random weights away from adaLN-zero init, so every input path is live."""
+  leaves, tree = jax.tree.flatten(params)
+  keys = jax.random.split(key, len(leaves))
+  return tree.unflatten([p + scale * jax.random.normal(k, p.shape) for p, k in zip(leaves, keys)])
+
+
+@pytest.mark.parametrize("host_name", ["lawam", "pi05", "flower"])
+def test_every_host_function_has_the_protocol_shapes(host_name, tiny_inputs):
+  cfg = config.get_preset("tiny", host=host_name)
+  host = models.make_host(cfg)
+  obs, tokens = tiny_inputs
+  def all_fns(key):
+    p = host.init(key)
+    e, z = host.plan(p, obs, tokens)
+    h = host.encode(p, obs)
+    f_hat = host.predict(p, h, z)
+    v = host.velocity(p, jnp.zeros((B, cfg.H, cfg.action_dim)), jnp.zeros((B,)), h, f_hat, e)
+    zt = host.latent_target(p, jnp.stack([h] * (cfg.K + 1), 1))
+    return e, z, h, f_hat, v, zt
+  e, z, h, f_hat, v, zt = jax.eval_shape(all_fns, jax.random.PRNGKey(0))
+  assert z.shape == zt.shape == (B, cfg.d_z)
+  assert h.shape == f_hat.shape == (B, cfg.num_h_tokens, cfg.enc_width)
+  assert v.shape == (B, cfg.H, cfg.action_dim)
+  n_e = {"lawam": cfg.n_queries, "flower": cfg.num_vision_tokens + 1 + cfg.n_queries,
+         "pi05": cfg.max_tokens + cfg.num_vision_tokens + 1 + cfg.n_queries}[host_name]
+  assert e.shape == (B, n_e, cfg.d_model)
+  assert host.has_latent_teacher == (host_name != "pi05")
+
+
+@pytest.fixture(scope="session")
+def tiny_lawam(tiny_inputs):
+  cfg = config.get_preset("tiny")
+  host = models.make_host(cfg)
+  params = jax.jit(lambda k: _jitter(host.init(k), jax.random.fold_in(k, 1)))(jax.random.PRNGKey(1))
+  return cfg, host, params
+
+
+def test_cached_prefix_plan_equals_full_plan_and_text_ignores_images(tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, tokens = tiny_inputs
+  full = jax.jit(host.plan)(params, obs, tokens)
+  pre = jax.jit(host.prefix)(params, tokens)
+  cached = jax.jit(host.plan_cached)(params, obs, pre)
+  for a, b in zip(full, cached):
+    np.testing.assert_allclose(a, b, atol=1e-6)
+  other = dict(obs, images=255 - obs["images"])
+  e2, _ = jax.jit(host.plan)(params, other, tokens)
+  assert not np.allclose(e2, full[0])  # the plan does read the images
+
+
+def test_changing_observation_j_changes_sub_chunks_from_j_on_only(tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, tokens = tiny_inputs
+  sched = schedules.make_schedule("staircase", host, cfg)
+  seq = jax.tree.map(lambda a: jnp.stack([a] * cfg.K, 1), obs)
+  run = jax.jit(lambda o: schedules.run_chunk(sched, params, o, tokens, jax.random.PRNGKey(3))[0])
+  base = run(seq)
+  j = 2
+  moved = dict(seq, proprio=seq["proprio"].at[:, j].add(1.0))
+  changed = run(moved)
+  g = cfg.G
+  np.testing.assert_array_equal(base[:, :j * g], changed[:, :j * g])
+  for k in range(j, cfg.K):
+    assert not np.allclose(base[:, k * g:(k + 1) * g], changed[:, k * g:(k + 1) * g]), k
+
+
+@pytest.mark.parametrize("spec", ["staircase", "vanilla10"])
+def test_every_ladder_rung_gives_the_same_actions(spec, tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, tokens = tiny_inputs
+  name, kw = bench.parse_schedule(spec)
+  key = jax.random.PRNGKey(4)
+  outs = [bench.make_chunk_runner(r, host, cfg, name, **kw)(params, obs, tokens, key)
+          for r in bench.RUNGS]
+  for acts, times in outs[1:]:
+    assert len(times) == len(outs[0][1])
+    np.testing.assert_allclose(acts, outs[0][0], atol=1e-5)
+
+
+def test_preset_parameter_counts_are_within_ten_percent_of_nominal():
+  for p in config.PRESETS:
+    if p.nominal_params:
+      n = config.count_params(p)
+      assert abs(n - p.nominal_params) <= 0.1 * p.nominal_params, (p.name, n)
+  assert config.count_params(config.get_preset("tiny")) < 1e6
+
+
+def test_presets_default_to_paper_chunking_and_validate_K_times_G():
+  for p in config.PRESETS:
+    assert (p.H, p.K, p.G) == (50, 5, 10)
+  long = dataclasses.replace(config.get_preset("small"), H=75, K=5, G=15)
+  assert long.G == 15
+  with pytest.raises(ValueError, match="K \\* G must equal H"):
+    dataclasses.replace(config.get_preset("tiny"), H=75)
+
+
+def test_unknown_names_suggest_the_closest():
+  with pytest.raises(ValueError, match="did you mean 'lawam-2.3b'"):
+    config.get_preset("lawam-2.3")
+  with pytest.raises(ValueError, match="did you mean 'pi05'"):
+    config.get_preset("tiny", host="pi5")
+  with pytest.raises(ValueError, match="unknown ModelConfig field"):
+    config.get_preset("tiny", widht=3)
+
+
+def test_tokenizer_is_deterministic_padded_and_bos_first():
+  tok = models.Tokenizer(256, 8)
+  a = tok.encode(["Pick up the red block", "pick up the red block", "??", ""])
+  assert a.dtype == np.int32 and a.shape == (4, 8)
+  np.testing.assert_array_equal(a[0], a[1])  # case-insensitive, stable across calls
+  assert (a[:, 0] == 1).all() and a[0, 6:].tolist() == [0, 0]
+  assert a[2, 1] == 2 and a[3, 1:].sum() == 0  # unknown token; empty instruction is all pad
+  assert tok.encode(["a b c d e f g h i j"]).shape == (1, 8)  # truncated
+  assert ((a >= 0) & (a < 256)).all()
+
+
+def test_bad_observation_raises_a_one_line_error_naming_the_field(tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, _ = tiny_inputs
+  with pytest.raises(ValueError, match=r"obs\['images'\] must have shape"):
+    host.encode(params, dict(obs, images=obs["images"][:, :1]))
+  with pytest.raises(ValueError, match=r"obs\['proprio'\]"):
+    host.encode(params, dict(obs, proprio=obs["proprio"][:, :3]))
