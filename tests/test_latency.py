@@ -1,0 +1,207 @@
+"""The latency-aware closed loop: zero latency is the synchronous rollout, delays advance the world,
+and each execution mode runs exactly the actions it should, in order."""
+
+import math
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from sjax import config as config_lib
+from sjax import latency
+from sjax import models
+from sjax import policy as policy_lib
+from sjax import rollout as rollout_lib
+
+LIMIT = 40
+
+
+@struct.dataclass
+class _State:
+  pos: jax.Array
+  target: jax.Array
+  proprio: jax.Array
+  hist: jax.Array  # (LIMIT, 7) the action executed at each step
+  reward: jax.Array
+  done: jax.Array
+  success: jax.Array
+  unstable: jax.Array
+  t: jax.Array
+  task_id: jax.Array
+  rng: jax.Array
+
+
+def _moving_target_env(cfg):
+  """A 2-D point chasing a target on a circle (a turntable in miniature); logs every action."""
+  def target_at(t, task_id):
+    ang = 0.05 * t + jnp.pi * task_id
+    return 0.4 * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
+
+  def reset(key, task_id, perturb=None):
+    del perturb
+    k1, k2 = jax.random.split(key)
+    pos = jax.random.uniform(k1, (2,), minval=-0.2, maxval=0.2)
+    z = jnp.float32(0)
+    return _State(pos=pos, target=target_at(0, task_id), proprio=jnp.zeros(7).at[:2].set(pos),
+                  hist=jnp.zeros((LIMIT, 7)), reward=z, done=jnp.bool_(False), success=jnp.bool_(False),
+                  unstable=jnp.bool_(False), t=jnp.int32(0), task_id=task_id, rng=k2)
+
+  def step(s, action):
+    pos = s.pos + 0.05 * jnp.clip(action[:2], -1, 1)
+    t = s.t + 1
+    target = target_at(t, s.task_id)
+    success = s.success | (jnp.linalg.norm(pos - target) < 0.05)
+    new = s.replace(pos=pos, target=target, proprio=s.proprio.at[:2].set(pos), success=success, t=t,
+                    hist=s.hist.at[s.t].set(action), done=success | (t >= LIMIT),
+                    reward=success.astype(jnp.float32))
+    return jax.tree.map(lambda a, b: jnp.where(s.done, a, b), s, new)
+
+  def observe(s, perturb=None):
+    del perturb
+    shade = (100 + 100 * jnp.tanh(s.pos[0] - s.target[0])).astype(jnp.uint8)
+    img = jnp.full((cfg.num_cameras, cfg.image_size, cfg.image_size, 3), shade, jnp.uint8)
+    return {"images": img, "proprio": s.proprio.at[2:4].set(s.target)}
+
+  tasks = (types.SimpleNamespace(name="ccw", instruction="follow the plate"),
+           types.SimpleNamespace(name="cw", instruction="follow the cup"))
+  return types.SimpleNamespace(tasks=tasks, max_steps=LIMIT, action_dim=7, reset=reset, step=step,
+                               observe=observe, cameras=("third", "wrist"), image_size=cfg.image_size)
+
+
+@struct.dataclass
+class _Carry:
+  c: jax.Array  # (B,) chunks planned so far
+  j: jax.Array  # (B,) next boundary, as StaircaseCarry (0 = plan on the next call)
+
+
+def _tagged_policy(emit, calls_per_chunk):
+  """Emits actions tagged by (chunk, position): a[k] = (100 c + k + 1) / 1e4 in dim 2, gripper +1."""
+  def init(params, obs, tokens, keys):
+    b = obs["proprio"].shape[0]
+    return _Carry(c=jnp.zeros((b,), jnp.int32), j=jnp.zeros((b,), jnp.int32))
+
+  def step(params, carry, obs):
+    plan = carry.j == 0
+    c = carry.c + plan
+    k = carry.j[:, None] * emit + jnp.arange(emit)[None]
+    tag = (100.0 * (c[:, None] - 1) + k + 1) / 1e4
+    a = jnp.zeros(tag.shape + (7,)).at[..., 2].set(tag).at[..., 0].set(0.3).at[..., 6].set(1.0)
+    info = {"did_plan": plan, "expert_calls": jnp.ones_like(c), "delta": jnp.zeros(c.shape)}
+    return _Carry(c=c, j=(carry.j + 1) % calls_per_chunk), a, info
+
+  return policy_lib.Policy(init=init, step=step, emit=emit, name="tagged",
+                           tokenize=lambda t: np.zeros((len(t), 1), np.int32), settings={})
+
+
+def _tags(hist):
+  """Executed actions -> (chunk, position) per step, (-1, -1) for a held step."""
+  tag = np.rint(hist[..., 2] * 1e4).astype(int) - 1
+  return np.where(tag >= 0, tag // 100, -1), np.where(tag >= 0, tag % 100, -1)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+  cfg = config_lib.get_preset("tiny")
+  params = jax.jit(models.make_host(cfg).init)(jax.random.key(0))
+  norm = {"mean": np.zeros(7, np.float32), "std": np.full(7, 0.5, np.float32)}
+  return cfg, params, norm
+
+
+@pytest.fixture(scope="module")
+def env(tiny):
+  return _moving_target_env(tiny[0])
+
+
+def _keys(n, seed=3):
+  return jax.random.split(jax.random.key(seed), n)
+
+
+@pytest.mark.parametrize("schedule,h_exec", [("vanilla", 10), ("staircase", None)])
+def test_latency_none_equals_the_synchronous_rollout_bit_for_bit(tiny, env, schedule, h_exec):
+  cfg, params, norm = tiny
+  lp = latency.make_latency_policy((cfg, params, norm), schedule, latency.Delays(0, 0), n_steps=2,
+                                   h_exec=h_exec)
+  task_ids = np.asarray([0, 1, 1])
+  tokens = lp.policy.tokenize([env.tasks[t].instruction for t in task_ids])
+  want = rollout_lib.rollout(env, lp.policy, params, task_ids, _keys(3), tokens=tokens, max_steps=30)
+  got = latency.latency_rollout(env, lp, params, task_ids, _keys(3), tokens=tokens, max_steps=30)
+  for k in ("success", "steps", "unstable", "backbone_calls", "expert_calls", "delta", "task_id"):
+    np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+  assert np.all(got["delay_steps"] == 0) and np.all(got["held_steps"] == 0)
+  assert np.all(got["steps"] == 30)  # nobody succeeds by chance, so all 30 steps were compared
+
+
+def test_fixed_delay_advances_the_world_exactly_d_steps_per_call_with_the_robot_held(env):
+  d, emit = 3, 5
+  lp = latency.LatencyPolicy(_tagged_policy(emit, 1), "hold", latency.Delays(d, 0), emit, 0)
+  out = latency.latency_rollout(env, lp, {}, np.zeros(2, np.int32), _keys(2), max_steps=LIMIT)
+  calls = math.ceil(LIMIT / (d + emit))
+  t_obs = out["t_obs"][:, :calls]
+  np.testing.assert_array_equal(np.diff(t_obs, axis=1), d + emit)  # world steps per call
+  np.testing.assert_array_equal(out["held_steps"], calls * d)
+  np.testing.assert_array_equal(out["delay_steps"], calls * d)
+  np.testing.assert_array_equal(out["backbone_calls"], calls)
+
+
+def test_hold_and_pipelined_execute_every_action_once_in_order(env):
+  """Sync vanilla holds d_plan per call; the staircase holds only max(0, d_refresh - G) a boundary."""
+  G, K = 5, 3
+  for execution, delays, held_per_refresh in (("hold", latency.Delays(4, 0), 0),
+                                               ("pipelined", latency.Delays(4, 2), 0),
+                                               ("pipelined", latency.Delays(4, 7), 2)):
+    other = delays.refresh if execution == "pipelined" else 0
+    lp = latency.LatencyPolicy(_tagged_policy(G, K), execution, delays, G, other)
+    out = latency.latency_rollout(env, lp, {}, np.zeros(1, np.int32), _keys(1), max_steps=LIMIT,
+                                  with_state=True)
+    hist = out["state"].hist[0]
+    chunk, pos = _tags(hist)
+    ran = [(c, p) for c, p in zip(chunk, pos) if c >= 0]
+    expect = [(c, p) for c in range(10) for p in range(K * G)][:len(ran)]
+    assert ran == expect, execution  # no action skipped, repeated or reordered
+    held = int(np.sum(chunk < 0))
+    # Held steps do not move; the gripper keeps its last command (open until the first action).
+    t, first = np.arange(LIMIT), int(np.argmax(chunk >= 0))
+    assert np.all(hist[chunk < 0][:, :6] == 0)
+    assert np.all(hist[(chunk < 0) & (t < first), 6] == -1) and np.all(hist[(chunk < 0) & (t > first), 6] == 1)
+    bb = int(out["backbone_calls"][0])
+    if execution == "hold":  # every chunk waits d_plan (the last wait may be cut by the limit)
+      assert held == out["held_steps"][0] and 4 * (bb - 1) < held <= 4 * bb
+    else:  # the first plan waits d_plan; a later refresh waits d_refresh - G; plans overlap (4 < G)
+      refreshes = int(np.sum(out["t_obs"][0] >= 0)) - int(out["backbone_calls"][0])
+      assert held == out["held_steps"][0]
+      assert abs(held - (4 + held_per_refresh * refreshes)) <= held_per_refresh  # the last call may be cut
+
+
+def test_async_runs_positions_d_to_s_plus_d_of_every_chunk(env):
+  H, s, d = 30, 12, 4
+  lp = latency.LatencyPolicy(_tagged_policy(H, 1), "async", latency.Delays(d, 0), s, 0)
+  out = latency.latency_rollout(env, lp, {}, np.zeros(1, np.int32), _keys(1), max_steps=LIMIT,
+                                with_state=True)
+  chunk, pos = _tags(out["state"].hist[0])
+  np.testing.assert_array_equal(chunk[:d], -1)  # nothing queued yet: the robot holds
+  for t in range(d, LIMIT):  # then chunk c runs its positions [d, s + d) from time c s + d on
+    c = (t - d) // s
+    assert (chunk[t], pos[t]) == (c, d + (t - d) - c * s), t
+  np.testing.assert_array_equal(np.diff(out["t_obs"][0][out["t_obs"][0] >= 0]), s)
+  assert out["held_steps"][0] == d and out["delay_steps"][0] == d * out["backbone_calls"][0]
+
+
+def test_parse_latency_and_step_conversion():
+  assert latency.parse_latency("none") == ("none", (0.0, 0.0))
+  assert latency.parse_latency("measured") == ("measured", None)
+  assert latency.parse_latency("300") == ("ms", (300.0, 300.0))
+  assert latency.parse_latency("300/40") == ("ms", (300.0, 40.0))
+  with pytest.raises(ValueError, match="--latency='fast'"):
+    latency.parse_latency("fast")
+  assert latency.delays_from_ms(300.0, 40.0, 20.0) == latency.Delays(6, 1)
+  assert latency.delays_from_ms(26.0, 20.0, 20.0) == latency.Delays(1, 0)
+
+
+def test_rtc_that_cannot_cover_its_delay_fails_naming_the_flag(tiny):
+  with pytest.raises(policy_lib.PolicyError, match="--h_exec=48"):
+    latency.make_latency_policy(tiny, "rtc", latency.Delays(5, 0), h_exec=48)
+  with pytest.raises(policy_lib.PolicyError, match="--schedule='rtk'"):
+    latency.make_latency_policy(tiny, "rtk", latency.Delays(5, 0))
