@@ -167,7 +167,9 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   t0 = time.perf_counter()
   compiled = train_step.lower(state, example, state_lib.step_key(train.seed, 0)).compile()
   compile_s = time.perf_counter() - t0
-  write_flops(run.workdir, run.objective, compiled, train.batch_size, compile_s)
+  flops = state_lib.step_flops(host_factory or models.make_host, cfg, run.objective, train, tx,
+                               mesh=mesh, state=state, batch=example)
+  write_flops(run.workdir, run.objective, flops, compiled, train.batch_size, compile_s)
   val_batches = [state_lib.shard_batch(data.val.batch(i), mesh) for i in range(run.val_batches)]
   save_meta = {"objective": run.objective, "preset": run.preset, "norm": data.norm.to_json()}
 
@@ -198,12 +200,14 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   return log.rows
 
 
-def write_flops(workdir: str, objective: str, compiled, batch_size: int, compile_s: float) -> None:
+def write_flops(workdir: str, objective: str, flops: float, compiled, batch_size: int,
+                compile_s: float) -> None:
   cost = compiled.cost_analysis()
   if isinstance(cost, (list, tuple)):
     cost = cost[0] if cost else {}
-  flops = float((cost or {}).get("flops", 0.0))
   dataset_lib.write_json(os.path.join(workdir, "flops.json"), {
       "objective": objective, "flops_per_step": flops, "flops_per_sample": flops / batch_size,
       "batch_size": batch_size, "compile_s": compile_s, "device": jax.devices()[0].device_kind,
-      "source": "XLA cost_analysis() of the compiled train step (forward + backward + update)"})
+      "xla_compiled_flops_loops_once": float((cost or {}).get("flops", 0.0)),
+      "source": "HLO cost analysis of the train step lowered with all scans unrolled "
+                "(forward + backward + optimiser update)"})

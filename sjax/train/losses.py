@@ -86,7 +86,10 @@ def vanilla_loss(host, params, batch: dict[str, Any], key: jax.Array, *, K: int,
   k_eps, k_tau = jax.random.split(key)
   obs0 = boundary_obs(batch, 0)
   e, z = host.plan(params, obs0, batch["tokens"])
-  h_all = encode_boundaries(host, params, batch)
+  # Only q's target (L_z) needs the later boundaries; without a teacher encode boundary 0 alone.
+  teacher = getattr(host, "has_latent_teacher", False)
+  h_all = encode_boundaries(host, params, batch if teacher else {
+      "images": batch["images"][:, :1], "proprio": batch["proprio"][:, :1]})
   h0 = h_all[:, 0]
   f_hat = host.predict(params, h0, z)
   eps = jax.random.normal(k_eps, A.shape, A.dtype)
@@ -115,11 +118,12 @@ class StreamingTerms(NamedTuple):
 
 
 def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: int,
-                    detach: bool = True) -> StreamingTerms:
+                    detach: bool = True, unroll: bool = False) -> StreamingTerms:
   """Unrolls Algorithm 1 over one window from the initial buffer x0 (B, H, A) at tau = 0.
 
   detach=False removes the stop_gradient on the buffer; it exists only so tests can show that the
-  detached version really cuts the gradient path between boundaries.
+  detached version really cuts the gradient path between boundaries. unroll=True unrolls the K
+  boundaries (same values; used for FLOP counting, as XLA's cost analysis counts a loop body once).
   """
   A = batch["actions"]
   B, H, _ = A.shape
@@ -140,12 +144,13 @@ def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: in
       x = jax.lax.stop_gradient(x)
     return (x, tau + 1.0 / K), (sq, l_f)
 
-  _, (sq, l_f) = jax.lax.scan(boundary, (x0, jnp.float32(0.0)), (h_seq[:-1], h_seq[1:]))
+  _, (sq, l_f) = jax.lax.scan(boundary, (x0, jnp.float32(0.0)), (h_seq[:-1], h_seq[1:]),
+                              unroll=bool(unroll))
   return StreamingTerms(sq=sq, l_f=l_f, z=z, h_all=h_all)
 
 
 def streaming_loss(host, params, batch: dict[str, Any], key: jax.Array, *, K: int,
-                   lambda_ne: float = LAMBDA_NE, beta: float = BETA) -> LossOut:
+                   lambda_ne: float = LAMBDA_NE, beta: float = BETA, unroll: bool = False) -> LossOut:
   """The paper's Eq. 3: L = L_act + beta (L_f + L_z), one backward pass through the K boundaries.
 
   L_act = sum_{j,p} w_j(p) ||A_hat_j^full(p) - A(p)||^2 / (d_a sum_{j,p} w_j(p)), pooled over the
@@ -155,7 +160,7 @@ def streaming_loss(host, params, batch: dict[str, Any], key: jax.Array, *, K: in
   B, H, d_a = A.shape
   check_batch(batch, H=H, K=K)
   x0 = jax.random.normal(key, A.shape, jnp.float32)
-  t = streaming_terms(host, params, batch, x0, K=K)
+  t = streaming_terms(host, params, batch, x0, K=K, unroll=unroll)
   w = subchunk_weights(H, K, lambda_ne)[:, None, :] * mask[None]  # (K, B, H)
   l_act = jnp.sum(w * t.sq) / (d_a * jnp.maximum(jnp.sum(w), 1e-8))
   l_f = jnp.mean(t.l_f)
@@ -191,10 +196,11 @@ def vanilla_readout_mse(host, params, batch: dict[str, Any], key: jax.Array, *, 
 OBJECTIVES = ("staircase", "vanilla")
 
 
-def objective_loss(objective: str, host, params, batch, key, *, K: int) -> LossOut:
+def objective_loss(objective: str, host, params, batch, key, *, K: int,
+                   unroll: bool = False) -> LossOut:
   """Dispatches on the objective name (the --schedule flag of experiments.train)."""
   if objective == "staircase":
-    return streaming_loss(host, params, batch, key, K=K)
+    return streaming_loss(host, params, batch, key, K=K, unroll=unroll)
   if objective == "vanilla":
     return vanilla_loss(host, params, batch, key, K=K)
   raise ValueError(f"unknown objective {objective!r}; expected one of {OBJECTIVES}")

@@ -116,7 +116,7 @@ def shard_batch(batch: dict[str, np.ndarray], mesh: Mesh) -> dict[str, jax.Array
 
 
 def make_train_step(host, objective: str, cfg: TrainConfig, tx: optax.GradientTransformation,
-                    *, K: int, mesh: Mesh) -> Callable:
+                    *, K: int, mesh: Mesh, unroll: bool = False) -> Callable:
   """(state, batch, key) -> (state, metrics), jitted with the batch sharded over mesh's 'batch' axis.
 
   The key for step t is derived by the caller from (seed, t), so a resumed run is bit-identical.
@@ -126,7 +126,7 @@ def make_train_step(host, objective: str, cfg: TrainConfig, tx: optax.GradientTr
 
   def step_fn(state: TrainState, batch, key):
     def loss_fn(params):
-      out = losses.objective_loss(objective, host, params, batch, key, K=K)
+      out = losses.objective_loss(objective, host, params, batch, key, K=K, unroll=unroll)
       return out.loss, out.metrics
 
     grads, metrics = jax.grad(loss_fn, has_aux=True)(state.params)
@@ -152,3 +152,18 @@ def make_eval_step(host, objective: str, *, K: int, mesh: Mesh) -> Callable:
 
 def step_key(seed: int, step: int) -> jax.Array:
   return jax.random.fold_in(jax.random.key(seed), step)
+
+
+def step_flops(host_factory: Callable, cfg, objective: str, tcfg: TrainConfig,
+               tx: optax.GradientTransformation, *, mesh: Mesh, state: TrainState, batch) -> float:
+  """FLOPs of one train step (forward + backward + update) from HLO cost analysis.
+
+  XLA's cost analysis counts a while-loop body once, so the count comes from lowering (no compile)
+  a variant with every scan unrolled: the model's layer stacks and the K streaming boundaries.
+  """
+  host = host_factory(dataclasses.replace(cfg, scan_unroll=1 << 12))
+  step = make_train_step(host, objective, tcfg, tx, K=cfg.K, mesh=mesh, unroll=True)
+  cost = step.lower(state, batch, step_key(0, 0)).cost_analysis()
+  if isinstance(cost, (list, tuple)):
+    cost = cost[0] if cost else {}
+  return float((cost or {}).get("flops", 0.0))
