@@ -134,6 +134,20 @@ def test_latency_none_equals_the_synchronous_rollout_bit_for_bit(tiny, env, sche
   assert np.all(got["steps"] == 30)  # nobody succeeds by chance, so all 30 steps were compared
 
 
+def test_rtc_and_async_vanilla_at_zero_latency_replay_the_synchronous_vanilla_episodes(tiny, env):
+  cfg, params, norm = tiny
+  task_ids = np.asarray([0, 1])
+  runs = {}
+  for schedule in ("vanilla", "rtc"):
+    lp = latency.make_latency_policy((cfg, params, norm), schedule, latency.Delays(0, 0), n_steps=2)
+    tokens = lp.policy.tokenize([env.tasks[t].instruction for t in task_ids])
+    runs[schedule] = latency.latency_rollout(env, lp, params, task_ids, _keys(2), tokens=tokens,
+                                             max_steps=LIMIT, with_state=True)
+  assert runs["rtc"]["state"].hist.shape == (2, LIMIT, 7)
+  np.testing.assert_array_equal(runs["rtc"]["state"].hist, runs["vanilla"]["state"].hist)
+  np.testing.assert_array_equal(runs["rtc"]["backbone_calls"], runs["vanilla"]["backbone_calls"])
+
+
 def test_fixed_delay_advances_the_world_exactly_d_steps_per_call_with_the_robot_held(env):
   d, emit = 3, 5
   lp = latency.LatencyPolicy(_tagged_policy(emit, 1), "hold", latency.Delays(d, 0), emit, 0)
@@ -205,3 +219,31 @@ def test_rtc_that_cannot_cover_its_delay_fails_naming_the_flag(tiny):
     latency.make_latency_policy(tiny, "rtc", latency.Delays(5, 0), h_exec=48)
   with pytest.raises(policy_lib.PolicyError, match="--schedule='rtk'"):
     latency.make_latency_policy(tiny, "rtk", latency.Delays(5, 0))
+
+
+def test_plot_writes_both_pngs_from_latency_results(tmp_path):
+  from experiments import eval_latency
+  rows = []
+  for sched, ms, sr in (("vanilla", 0, 0.9), ("vanilla", 300, 0.4), ("staircase", 0, 0.9),
+                        ("staircase", 300, 0.8)):
+    rows.append({"config": {"schedule": sched}, "successes": int(10 * sr), "episodes": 10,
+                 "latency": {"plan_ms": ms, "turntable_speed_deg_s": 22.5}})
+  paths = eval_latency.plot(rows, str(tmp_path))
+  assert [p.rsplit("/", 1)[1] for p in paths] == ["sr_vs_latency.png", "sr_vs_turntable_speed.png"]
+  for p in paths:
+    with open(p, "rb") as f:
+      assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+  with pytest.raises(ValueError, match="no latency result"):
+    eval_latency.plot([{"config": {}}], str(tmp_path))
+
+
+def test_turntable_speed_needs_the_dynamic_scene_and_the_actuator_range():
+  import envs
+  from experiments import eval_latency
+  with pytest.raises(ValueError, match="--turntable_speed needs --dynamic"):
+    eval_latency.with_turntable_speed(envs.make("spatial", dynamic=False, image_size=16), 30.0)
+  dyn = envs.make("spatial", dynamic=True, image_size=16)
+  with pytest.raises(ValueError, match="--turntable_speed=90"):
+    eval_latency.with_turntable_speed(dyn, 90)
+  spun = eval_latency.with_turntable_speed(dyn, 45.0)
+  assert spun.max_steps == dyn.max_steps and spun.step == dyn.step  # everything else is the env's

@@ -1,0 +1,281 @@
+"""Closed-loop evaluation with inference latency (sjax.latency); writes one result JSON, or plots.
+
+  python -m experiments.eval_latency --workdir=W --schedule=vanilla|staircase|gated|async_vanilla|rtc \
+      --h_exec=N --latency=none|measured|<ms>|<plan_ms>/<refresh_ms> [--suite=S] [--dynamic] \
+      [--turntable_speed=DEG_PER_S] --episodes_per_task=N --out=FILE.json
+  python -m experiments.eval_latency --plot=DIR --results=A.json,B.json,...   (or a directory)
+
+The result file is experiments.eval's contract (sjax/results.py) plus a "latency" object: the spec,
+plan/refresh latency in ms, the step delays d_plan / d_refresh, the execution mode, the per-episode
+mean of steps taken while the model computed (delay_steps) and held still (held_steps), and the
+turntable speed. `measured` times this checkpoint's calls on the current device with the bench
+protocol (sjax.latency.measure_call_ms); the speed fields (act/s, TTFA) come from the same timing.
+--workdir=init:PRESET evaluates an untrained PRESET (random weights): for latency plumbing and speed.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+import time
+
+from absl import app, flags, logging
+
+from sjax import runtime  # XLA flags before jax is imported
+
+# Must equal experiments.eval.SPLIT_TAGS so both launchers score the same held-out episodes; it is
+# repeated because importing experiments.eval would define its absl flags a second time.
+SPLIT_TAGS = {"test": 0x7E57_5EED, "validation": 0x0A11_DA7E}
+SCHEDULES = ("vanilla", "staircase", "gated", "async_vanilla", "rtc")
+MAX_TURNTABLE_DEG_S = 57.29  # the turntable's velocity actuator is limited to 1 rad/s (envs/scene.py)
+
+def define_flags() -> None:
+  """Defines the launcher's flags; called only when run as a program, so that sweeps and tests can
+  import evaluate / plot next to experiments.eval, whose flags share these names."""
+  flags.DEFINE_string("workdir", None, "training workdir, or init:PRESET (untrained)")
+  flags.DEFINE_enum("schedule", "staircase", list(SCHEDULES), "inference schedule")
+  flags.DEFINE_integer("h_exec", None, "vanilla: actions per chunk; staircase/gated: a multiple of "
+                       "G; async_vanilla/rtc: steps between inference starts (default H - d_plan)")
+  flags.DEFINE_integer("n_steps", 10, "vanilla/async_vanilla/rtc: Euler steps per chunk")
+  flags.DEFINE_float("threshold", math.inf, "gated: delta_j threshold")
+  flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks before the gate may fire")
+  flags.DEFINE_float("beta", 5.0, "rtc: maximum guidance weight")
+  flags.DEFINE_string("latency", "measured", "none | measured | <ms> | <plan_ms>/<refresh_ms>")
+  flags.DEFINE_integer("latency_iters", 50, "measured: timed chunks per call kind")
+  flags.DEFINE_string("suite", None, "task suite (required with --workdir=init:PRESET)")
+  flags.DEFINE_boolean("dynamic", True, "turntable (dynamic) variants of the tasks")
+  flags.DEFINE_float("turntable_speed", None, "turntable speed in deg/s (default 22.5; "
+                     f"at most {MAX_TURNTABLE_DEG_S}); needs --dynamic")
+  flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
+  flags.DEFINE_integer("seed", 0, "evaluation seed")
+  flags.DEFINE_enum("split", "test", list(SPLIT_TAGS), "seed split (as experiments.eval)")
+  flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
+  flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+  flags.DEFINE_string("label", None, "row label (default: schedule@latency)")
+  flags.DEFINE_string("out", None, "result JSON path")
+  flags.DEFINE_string("plot", None, "plot mode: write sr_vs_latency.png and "
+                      "sr_vs_turntable_speed.png into this directory from --results")
+  flags.DEFINE_list("results", [], "plot mode: result files, globs or directories")
+
+  flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+  flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
+  flags.register_validator("latency_iters", lambda v: v >= 1, "--latency_iters must be >= 1")
+  flags.register_validator("turntable_speed", lambda v: v is None or 0 <= v <= MAX_TURNTABLE_DEG_S,
+                           f"--turntable_speed must be in [0, {MAX_TURNTABLE_DEG_S}] deg/s")
+  flags.register_validator("latency", _parses, "--latency: use none, measured, <ms> or "
+                           "<plan_ms>/<refresh_ms>")
+
+
+def _parses(spec):
+  from sjax import latency  # pylint: disable=g-import-not-at-top
+  try:
+    latency.parse_latency(spec)
+  except ValueError:
+    return False
+  return True
+
+
+class _SpunEnv:
+  """An Env whose turntable spins at another speed: reset sets the velocity actuator's command."""
+
+  def __init__(self, env, omega: float, actuator: int):
+    self._env, self._omega, self._actuator = env, omega, actuator
+
+  def __getattr__(self, name):
+    return getattr(self._env, name)
+
+  def reset(self, key, task_id, perturb=None):
+    s = self._env.reset(key, task_id, perturb)
+    return s.replace(data=s.data.replace(ctrl=s.data.ctrl.at[self._actuator].set(self._omega)))
+
+
+def with_turntable_speed(env, deg_per_s: float):
+  """env with its turntable at deg_per_s (the envs API has no such override; the actuator does)."""
+  import mujoco  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  if not env.dynamic:
+    raise ValueError("--turntable_speed needs --dynamic (the static scene has no turntable)")
+  act = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_ACTUATOR, "turntable")
+  omega = float(np.deg2rad(deg_per_s))
+  lo, hi = env.model.actuator_ctrlrange[act]
+  if not lo <= omega <= hi:
+    raise ValueError(f"--turntable_speed={deg_per_s} deg/s is outside the actuator's "
+                     f"[{np.rad2deg(lo):.1f}, {np.rad2deg(hi):.1f}] deg/s")
+  return _SpunEnv(env, omega, act)
+
+
+def restore(workdir: str, which: str):
+  """restore_for_eval, or an untrained preset for workdir=init:PRESET."""
+  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
+  if not workdir.startswith("init:"):
+    return checkpoint.restore_for_eval(workdir, which)
+  import jax  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from sjax import config as config_lib, models  # pylint: disable=g-import-not-at-top
+  cfg = config_lib.get_preset(workdir[len("init:"):])
+  params = jax.jit(models.make_host(cfg).init)(jax.random.key(0))
+  norm = {"mean": np.zeros(cfg.action_dim, np.float32), "std": np.ones(cfg.action_dim, np.float32)}
+  return checkpoint.Restored(config=cfg, params=params, norm=norm, objective="init", step=0)
+
+
+def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: int | None = None,
+             n_steps: int = 10, threshold: float = math.inf, min_commit: int = 4, beta: float = 5.0,
+             suite: str | None = None, dynamic: bool = True, turntable_speed: float | None = None,
+             episodes_per_task: int = 50, seed: int = 0, split: str = "test", max_steps: int = 0,
+             latency_iters: int = 50, which: str = "best", label: str | None = None) -> dict:
+  """One latency-aware evaluation; returns the result dict (sjax/results.py + "latency")."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  import envs  # pylint: disable=g-import-not-at-top
+  from sjax import latency as latency_lib, results, rollout  # pylint: disable=g-import-not-at-top
+  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
+  kind, ms = latency_lib.parse_latency(latency)
+  restored = restore(workdir, which)
+  cfg = restored.config
+  if suite is None:
+    if workdir.startswith("init:"):
+      raise ValueError(f"--workdir={workdir} has no training data: pass --suite")
+    from envs import dataset  # pylint: disable=g-import-not-at-top
+    data = checkpoint.read_config(workdir).get("data")
+    if not data:
+      raise ValueError(f"{workdir}/config.json names no training data: pass --suite")
+    suite = dataset.load_meta(data).suite
+  env = envs.make(suite, dynamic=dynamic, image_size=cfg.image_size)
+  if len(env.cameras) != cfg.num_cameras:
+    raise ValueError(f"the checkpoint sees {cfg.num_cameras} cameras, the env renders {len(env.cameras)}")
+  if turntable_speed is not None:
+    env = with_turntable_speed(env, turntable_speed)
+  kw = {"n_steps": n_steps, "h_exec": h_exec, "threshold": threshold, "min_commit": min_commit}
+  # Timed whatever --latency says: the result's speed fields (TTFA, act/s) are this device's.
+  timed = latency_lib.measure_call_ms(cfg, restored.params, schedule, n_steps=n_steps,
+                                      h_exec=h_exec if schedule == "vanilla" else None,
+                                      warmup=min(20, latency_iters), iters=latency_iters)
+  logging.info("measured on %s: plan %.2f ms, refresh %.2f ms", jax.devices()[0].device_kind,
+               timed["plan_ms"], timed["refresh_ms"])
+  plan_ms, refresh_ms = (timed["plan_ms"], timed["refresh_ms"]) if kind == "measured" else ms
+  delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz)
+  lp = latency_lib.make_latency_policy(restored, schedule, delays, beta=beta, **kw)
+  logging.info("%s on %s: %s, delays %s steps (%s)", schedule, suite, latency, tuple(delays), lp.execution)
+  n_tasks = len(env.tasks)
+  task_ids = np.repeat(np.arange(n_tasks, dtype=np.int32), episodes_per_task)
+  base = jax.random.fold_in(jax.random.key(seed), SPLIT_TAGS[split])
+  keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(task_ids.shape[0]))
+  tokens = lp.policy.tokenize([t.instruction for t in env.tasks])[task_ids]
+  out = latency_lib.latency_rollout(env, lp, restored.params, task_ids, keys, tokens=tokens,
+                                    max_steps=max_steps or None)
+  logging.info("%d episodes in %.1f s (compile %.1f s)", task_ids.shape[0], out["wall_s"], out["compile_s"])
+  chunk_ms = timed["plan_ms"] + timed["refresh_ms"] * (
+      cfg.K - 1 if schedule in ("staircase", "gated") else 0)
+  h = lp.policy.settings["h_exec"]
+  speed = {"ttfa_ms": timed["plan_ms"], "latency_ms_p50": chunk_ms, "actions_per_second":
+           1e3 * h / chunk_ms if chunk_ms > 0 else None, "device": jax.devices()[0].device_kind,
+           "protocol": "sjax.latency.measure_call_ms (batch 1, fused, p50 per call kind)"}
+  speed_deg = 22.5 if turntable_speed is None and dynamic else turntable_speed
+  lat = {"spec": latency, "kind": kind, "plan_ms": plan_ms, "refresh_ms": refresh_ms,
+         "control_hz": env.control_hz, "d_plan": delays.plan, "d_refresh": delays.refresh,
+         "execution": lp.execution, "mean_delay_steps": float(np.mean(out["delay_steps"])),
+         "mean_held_steps": float(np.mean(out["held_steps"])), "turntable_speed_deg_s": speed_deg}
+  config = dict(lp.policy.settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
+                checkpoint_step=restored.step, objective=restored.objective, suite=suite,
+                dynamic=dynamic, perturbation=None, level=None, seed=seed, split=split,
+                episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
+                latency=latency, turntable_speed=speed_deg,
+                label=label or f"{schedule}@{latency}")
+  result = results.summarize([t.name for t in env.tasks], [suite] * n_tasks, out["task_id"],
+                             out["success"], out["steps"], out["backbone_calls"], out["expert_calls"],
+                             out["unstable"], out["delta"], config=config, speed=speed,
+                             throughput=rollout.throughput(out))
+  result["latency"] = lat
+  return result
+
+
+def _result_paths(specs):
+  paths = []
+  for spec in specs:
+    if os.path.isdir(spec):
+      paths += sorted(glob.glob(os.path.join(spec, "**", "*.json"), recursive=True))
+    else:
+      paths += sorted(glob.glob(spec)) or [spec]
+  return paths
+
+
+def plot(results_list, out_dir: str) -> list[str]:
+  """PNG plots from latency result dicts: SR vs plan latency, SR vs turntable speed; one line per
+  schedule (at each x, the mean over files, with the pooled Wilson 95% interval). Returns paths."""
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  from sjax import results as results_lib  # pylint: disable=g-import-not-at-top
+  rows = [r for r in results_list if "latency" in r]
+  if not rows:
+    raise ValueError("--results holds no latency result files (experiments.eval_latency --out)")
+  os.makedirs(out_dir, exist_ok=True)
+  written = []
+  for name, xkey, xlabel in (("sr_vs_latency", "plan_ms", "plan latency (ms)"),
+                             ("sr_vs_turntable_speed", "turntable_speed_deg_s", "turntable speed (deg/s)")):
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for sched in sorted({r["config"]["schedule"] for r in rows}):
+      pts = {}
+      for r in rows:
+        x = r["latency"].get(xkey)
+        if r["config"]["schedule"] == sched and x is not None:
+          s, e = pts.get(x, (0, 0))
+          pts[x] = (s + r["successes"], e + r["episodes"])
+      if not pts:
+        continue
+      xs = sorted(pts)
+      sr = [pts[x][0] / pts[x][1] for x in xs]
+      ci = [results_lib.wilson_interval(*pts[x]) for x in xs]
+      ax.errorbar(xs, sr, yerr=[[p - c[0] for p, c in zip(sr, ci)], [c[1] - p for p, c in zip(sr, ci)]],
+                  marker="o", capsize=3, label=sched)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = os.path.join(out_dir, name + ".png")
+    tmp = os.path.join(out_dir, f".tmp-{name}.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    written.append(path)
+  return written
+
+
+def main(argv):
+  del argv
+  F = flags.FLAGS  # pylint: disable=invalid-name
+  runtime.enable_compilation_cache()
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  if F.plot:
+    try:
+      loaded = [results.load(p) for p in _result_paths(F.results)]
+      paths = plot(loaded, F.plot)
+    except ValueError as err:
+      raise SystemExit(f"eval_latency: {err}") from None
+    print("\n".join(paths))
+    return
+  if not F.workdir or not F.out:
+    raise app.UsageError("--workdir and --out are required (or --plot with --results)")
+  t0 = time.perf_counter()
+  try:
+    result = evaluate(workdir=F.workdir, schedule=F.schedule, latency=F.latency,
+                      h_exec=F.h_exec, n_steps=F.n_steps, threshold=F.threshold,
+                      min_commit=F.min_commit, beta=F.beta, suite=F.suite,
+                      dynamic=F.dynamic, turntable_speed=F.turntable_speed,
+                      episodes_per_task=F.episodes_per_task, seed=F.seed, split=F.split,
+                      max_steps=F.max_steps, latency_iters=F.latency_iters,
+                      which=F.which, label=F.label)
+  except ValueError as err:  # PolicyError, CheckpointError, unknown suite, bad speed: one line
+    raise SystemExit(f"eval_latency: {err}") from None
+  results.write(F.out, result)
+  lat = result["latency"]
+  logging.info("%.1f s in all", time.perf_counter() - t0)
+  print(f"mean_sr={result['mean_sr']:.4f} episodes={result['episodes']} d_plan={lat['d_plan']} "
+        f"d_refresh={lat['d_refresh']} held={lat['mean_held_steps']:.1f} out={F.out}")
+
+
+if __name__ == "__main__":
+  define_flags()
+  app.run(main)
