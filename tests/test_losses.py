@@ -131,3 +131,24 @@ def test_bad_batch_shape_is_rejected_before_tracing(host, params):
   bad = dict(batch, mask=batch["mask"][:, :5])
   with pytest.raises(AssertionError, match="mask|shape"):
     losses.streaming_loss(host, params, bad, jax.random.key(0), K=K)
+
+
+def test_real_host_act_loss_reaches_predictor_and_z_head_but_not_encoder():
+  from sjax import config as config_lib  # pylint: disable=g-import-not-at-top
+  from sjax import models  # pylint: disable=g-import-not-at-top
+  cfg = config_lib.get_preset("tiny", H=H, K=K, G=G, expert_layers=1)
+  real = models.make_host(cfg)
+  # Zero-initialised output layers (adaLN-zero, the predictor's residual head) block every input
+  # gradient at exact init, so jitter all weights: the test is about which paths exist.
+  p = real.init(jax.random.key(0))
+  leaves, tree = jax.tree.flatten(p)
+  keys = jax.random.split(jax.random.key(9), len(leaves))
+  p = jax.tree.unflatten(tree, [x + 0.05 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+  rng = np.random.default_rng(0)
+  batch = dict(make_batch(), images=jnp.asarray(
+      rng.integers(0, 255, (B, K + 1, cfg.num_cameras, cfg.image_size, cfg.image_size, 3)), jnp.uint8))
+  grads = jax.jit(jax.grad(lambda q: losses.streaming_loss(real, q, batch, jax.random.key(1), K=K,
+                                                           beta=0.0).loss))(p)
+  norm = lambda t: float(sum(jnp.sum(jnp.abs(x)) for x in jax.tree.leaves(t)))
+  assert norm(grads["predictor"]) > 0.0 and norm(grads["heads"]["z"]) > 0.0
+  assert norm(grads["encoder"]) == 0.0 and norm(grads["latent"]) == 0.0
