@@ -199,11 +199,14 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
   def ended(s):
     return s.done | s.success | s.unstable | (s.t >= max_steps)
 
+  def observe(s):  # the scripted expert reads the State itself (Policy.needs_state)
+    return s if policy.needs_state else jax.vmap(env.observe)(s)
+
   def run(params, task_ids, keys, tokens):
     b = task_ids.shape[0]
     split = jax.vmap(lambda k: jax.random.split(k, 2))(keys)  # (reset, policy) as sjax.rollout
     state = jax.vmap(env.reset)(split[:, 0], task_ids)
-    carry = policy.init(params, jax.vmap(env.observe)(state), tokens, split[:, 1])
+    carry = policy.init(params, observe(state), tokens, split[:, 1])
     zeros = jnp.zeros((b,), jnp.int32)
     last = jnp.zeros((b, env.action_dim), jnp.float32).at[:, -1].set(OPEN_GRIPPER)
     queue = jnp.zeros((b, queue_len, env.action_dim), jnp.float32)
@@ -215,7 +218,7 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
       i, state, carry, queue, qlen, last, counts, trace, t_obs = loop
       active = ~ended(state)
       t_obs = t_obs.at[:, i].set(jnp.where(active, state.t, -1))
-      carry, actions, info = policy.step(params, carry, jax.vmap(env.observe)(state))
+      carry, actions, info = policy.step(params, carry, observe(state))
       plan = info["did_plan"]
       d = jnp.where(plan, d_plan, d_other).astype(jnp.int32)
       if execution == "hold":
