@@ -78,14 +78,14 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
         jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),
         jnp.array([hand[0], hand[1], TRAVEL_Z])])
     place_grip = jnp.array([-1, -1, 1, 1, 1, 1, -1, -1.0])
-    # push phases: 0 above the pre-push point, 1 lower, 2 push
+    # push phases: 0 above the pre-push point, 1 lower, 2 push, 3 rise (then the next stage)
     to_goal = tgt_pos[:2] - obj_pos[:2]
     direction = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
     behind = obj_pos[:2] - direction * 0.07
     contact = obj_pos[:2] - direction * 0.02
     push_goals = jnp.stack([
         jnp.array([behind[0], behind[1], 0.1]), jnp.array([behind[0], behind[1], 0.02]),
-        jnp.array([contact[0], contact[1], 0.02])] + [jnp.array([hand[0], hand[1], 0.02])] * 5)
+        jnp.array([contact[0], contact[1], 0.02])] + [jnp.array([hand[0], hand[1], TRAVEL_Z])] * 5)
     # drawer phases: 0 above handle, 1 descend, 2 close, 3 pull, 4 open, 5 retreat
     handle = d.geom_xpos[env.tables["handle_geom"]] if has_drawer else jnp.zeros(3)
     drawer_goals = jnp.stack([
@@ -114,13 +114,15 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
         [(xy_err < 0.008) & yaw_ok, err < 0.006, wait, hand[2] > TRAVEL_Z - 0.02, xy_err < 0.01, err < 0.01,
          wait, hand[2] > TRAVEL_Z - 0.03], False)
     advance_lift = advance_place & (p < 3)
-    advance_push = jnp.select([p == 0, p == 1], [xy_err < 0.01, err < 0.008], False)
+    on_marker = jnp.linalg.norm(to_goal) < 0.02
+    advance_push = jnp.select([p == 0, p == 1, p == 2, p == 3],
+                              [xy_err < 0.01, err < 0.008, on_marker, hand[2] > TRAVEL_Z - 0.03], False)
     advance_drawer = jnp.select(
         [p == 0, p == 1, p == 2, p == 3, p == 4, p == 5],
         [xy_err < 0.008, err < 0.006, wait, drawer_q > 0.13, wait, hand[2] > TRAVEL_Z - 0.03], False)
     advance = jnp.select([kind == _K["place"], kind == _K["lift"], kind == _K["push"], kind == _K["drawer"]],
                          [advance_place, advance_lift, advance_push, advance_drawer], False)
-    last_phase = jnp.where(kind == _K["drawer"], 5, 7)
+    last_phase = jnp.select([kind == _K["drawer"], kind == _K["push"]], [5, 3], 7)
     stage_over = advance & (p == last_phase)
 
     rng, k_noise = jax.random.split(es["rng"])
