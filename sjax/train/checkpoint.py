@@ -10,7 +10,6 @@ on the validation metric (lower is better); W/best.json marks the best step (ato
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from typing import Any, NamedTuple
