@@ -182,6 +182,8 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
                 episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
                 latency=latency, turntable_speed=speed_deg,
                 label=label or f"{schedule}@{latency}")
+  if isinstance(config.get("threshold"), float) and not math.isfinite(config["threshold"]):
+    config["threshold"] = "inf" if config["threshold"] > 0 else "-inf"  # JSON has no infinities
   result = results.summarize([t.name for t in env.tasks], [suite] * n_tasks, out["task_id"],
                              out["success"], out["steps"], out["backbone_calls"], out["expert_calls"],
                              out["unstable"], out["delta"], config=config, speed=speed,
