@@ -156,10 +156,14 @@ def test_counters_latching_and_instability(env):
   assert np.isnan(out["delta"][:, 1:]).all()
 
 
-def test_step_limit_shorter_than_the_envs_is_respected(env, expert):
-  keys = jax.random.split(jax.random.key(3), 4)
-  out = rollout_lib.rollout(env, expert, {}, np.zeros(4, np.int32), keys, max_steps=3)
-  assert np.all(out["steps"] <= 3)
+def test_step_limit_shorter_than_the_envs_equals_an_env_with_that_limit(env, expert):
+  keys = jax.random.split(jax.random.key(3), 8)
+  ids = np.arange(8) % 2
+  short = rollout_lib.rollout(env, expert, {}, ids, keys, max_steps=12)
+  native = rollout_lib.rollout(_fake_env(max_steps=12), expert, {}, ids, keys)
+  assert np.all(short["steps"] <= 12)
+  for k in ("success", "steps", "unstable"):
+    np.testing.assert_array_equal(short[k], native[k])
 
 
 def test_bad_rollout_inputs_fail_with_one_line_errors(env, expert):
