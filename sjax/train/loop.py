@@ -166,9 +166,10 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   t0 = time.perf_counter()
   compiled = train_step.lower(state, example, state_lib.step_key(train.seed, 0)).compile()
   compile_s = time.perf_counter() - t0
-  flops = state_lib.step_flops(host_factory or models.make_host, cfg, run.objective, train, tx,
-                               mesh=mesh, state=state, batch=example)
-  write_flops(run.workdir, run.objective, flops, compiled, train.batch_size, compile_s)
+  if not os.path.exists(os.path.join(run.workdir, "flops.json")):  # tracing costs seconds; once per run
+    flops = state_lib.step_flops(host_factory or models.make_host, cfg, run.objective, train, tx,
+                                 mesh=mesh, state=state, batch=example)
+    write_flops(run.workdir, run.objective, flops, compiled, train.batch_size, compile_s)
   val_batches = [state_lib.shard_batch(data.val.batch(i), mesh) for i in range(run.val_batches)]
   save_meta = {"objective": run.objective, "preset": run.preset, "norm": data.norm.to_json()}
 
