@@ -312,6 +312,8 @@ def _finite(x: float):
 
 def main(argv):
   del argv
+  from sjax import runtime  # pylint: disable=g-import-not-at-top
+  runtime.enable_compilation_cache()  # a rerun or the next evaluation skips the MJX compiles
   if not FLAGS.workdir or not FLAGS.out:
     raise app.UsageError("--workdir and --out are required")
   t0 = time.perf_counter()

@@ -64,6 +64,8 @@ def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int
 
 def main(argv):
   del argv
+  from sjax import runtime  # pylint: disable=g-import-not-at-top
+  runtime.enable_compilation_cache()  # a rerun or the next evaluation skips the MJX compiles
   if not _WORKDIR.value or not _OUT.value:
     raise app.UsageError("--workdir and --out are required")
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top

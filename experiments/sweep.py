@@ -123,6 +123,8 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
 
 def main(argv):
   del argv
+  from sjax import runtime  # pylint: disable=g-import-not-at-top
+  runtime.enable_compilation_cache()  # a rerun or the next evaluation skips the MJX compiles
   if not FLAGS.workdir or not FLAGS.out:
     raise app.UsageError("--workdir and --out are required")
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
