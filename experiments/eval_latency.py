@@ -4,6 +4,8 @@
       --h_exec=N --latency=none|measured|<ms>|<plan_ms>/<refresh_ms> [--suite=S] [--dynamic] \
       [--turntable_speed=DEG_PER_S] --episodes_per_task=N --out=FILE.json
   python -m experiments.eval_latency --plot=DIR --results=A.json,B.json,...   (or a directory)
+  python -m experiments.eval_latency --measure=tiny,small [--schedules=vanilla,staircase,rtc] \
+      [--h_exec=10] --latency_iters=50 --out=LAT.json     (per-call latency table, this device)
 
 The result file is experiments.eval's contract (sjax/results.py) plus a "latency" object: the spec,
 plan/refresh latency in ms, the step delays d_plan / d_refresh, the execution mode, the per-episode
@@ -57,6 +59,9 @@ def define_flags() -> None:
   flags.DEFINE_string("plot", None, "plot mode: write sr_vs_latency.png and "
                       "sr_vs_turntable_speed.png into this directory from --results")
   flags.DEFINE_list("results", [], "plot mode: result files, globs or directories")
+  flags.DEFINE_list("measure", [], "measure mode: presets whose per-call latencies to time (random "
+                    "weights, this device) for --schedules; writes --out")
+  flags.DEFINE_list("schedules", ["vanilla", "staircase", "rtc"], "measure mode: schedules")
 
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
   flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
@@ -245,6 +250,27 @@ def plot(results_list, out_dir: str) -> list[str]:
   return written
 
 
+def measure_presets(presets, schedules, *, h_exec: int | None, n_steps: int, iters: int,
+                    control_hz: float = 20.0) -> dict:
+  """Per-call latency (ms) and step delays of each preset x schedule, random weights, this device."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from sjax import config as config_lib, latency as latency_lib  # pylint: disable=g-import-not-at-top
+  out = {"device": jax.devices()[0].device_kind, "control_hz": control_hz, "iters": iters, "rows": {}}
+  for preset in presets:
+    restored = restore(f"init:{preset}", "best")
+    for schedule in schedules:
+      if schedule not in SCHEDULES:
+        raise ValueError(f"--schedules: {schedule!r} is not one of {SCHEDULES}")
+      ms = latency_lib.measure_call_ms(config_lib.get_preset(preset), restored.params, schedule,
+                                       n_steps=n_steps, h_exec=h_exec if schedule == "vanilla" else None,
+                                       warmup=min(20, iters), iters=iters)
+      d = latency_lib.delays_from_ms(ms["plan_ms"], ms["refresh_ms"], control_hz)
+      out["rows"][f"{preset}/{schedule}"] = dict(ms, d_plan=d.plan, d_refresh=d.refresh)
+      logging.info("%s %s: plan %.2f ms, refresh %.2f ms -> %s steps", preset, schedule,
+                   ms["plan_ms"], ms["refresh_ms"], tuple(d))
+  return out
+
+
 def main(argv):
   del argv
   F = flags.FLAGS  # pylint: disable=invalid-name
@@ -257,6 +283,20 @@ def main(argv):
     except ValueError as err:
       raise SystemExit(f"eval_latency: {err}") from None
     print("\n".join(paths))
+    return
+  if F.measure:
+    if not F.out:
+      raise app.UsageError("--measure needs --out")
+    try:
+      table = measure_presets(F.measure, F.schedules, h_exec=F.h_exec, n_steps=F.n_steps,
+                              iters=F.latency_iters)
+    except ValueError as err:
+      raise SystemExit(f"eval_latency: {err}") from None
+    from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
+    write_json(F.out, table)
+    for name, row in table["rows"].items():
+      print(f"{name}: plan {row['plan_ms']:.2f} ms refresh {row['refresh_ms']:.2f} ms "
+            f"d_plan={row['d_plan']} d_refresh={row['d_refresh']} ({table['device']})")
     return
   if not F.workdir or not F.out:
     raise app.UsageError("--workdir and --out are required (or --plot with --results)")
