@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import tempfile
 from typing import Callable
 
 import numpy as np
@@ -180,6 +181,23 @@ def load_data(directory: str, *, H: int, K: int, batch_size: int, seed: int,
       dataset=ds, train_episodes=train_ep, val_episodes=val_ep, norm=norm,
       train=WindowSampler(ds, train_ep, batch_size=batch_size, seed=seed, **common),
       val=WindowSampler(ds, val_ep, batch_size=val_batch_size or batch_size, seed=seed + 1, **common))
+
+
+def write_text(path: str, text: str) -> None:
+  """Writes text to path atomically (temp file in the same directory, fsync, rename)."""
+  directory = os.path.dirname(os.path.abspath(path))
+  os.makedirs(directory, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-")
+  try:
+    with os.fdopen(fd, "w") as f:
+      f.write(text)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.remove(tmp)
+    raise
 
 
 def norm_path(workdir: str) -> str:
