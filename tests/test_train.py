@@ -180,8 +180,11 @@ print("RESULT" + json.dumps(out))
 
 
 def test_two_device_sharded_step_matches_one_device(dataset):
+  # On 2 loaded cores the two virtual devices' all-reduces once missed XLA's 40 s rendezvous
+  # deadline; a longer deadline keeps a slow machine from reading as a wrong result.
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2 "
-             "--xla_cpu_use_fusion_emitters=false")
+             "--xla_cpu_use_fusion_emitters=false "
+             "--xla_cpu_collective_call_terminate_timeout_seconds=240")
   res = subprocess.run([sys.executable, "-c", _TWO_DEVICES.format(root=ROOT, data=dataset)],
                        capture_output=True, text=True, env=env, timeout=300)
   assert res.returncode == 0, res.stderr[-2000:]
