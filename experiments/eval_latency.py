@@ -13,6 +13,8 @@ mean of steps taken while the model computed (delay_steps) and held still (held_
 turntable speed. `measured` times this checkpoint's calls on the current device with the bench
 protocol (sjax.latency.measure_call_ms); the speed fields (act/s, TTFA) come from the same timing.
 --workdir=init:PRESET evaluates an untrained PRESET (random weights): for latency plumbing and speed.
+--workdir=expert runs the scripted expert synchronously (each action one call of --latency=<ms>,
+robot held meanwhile): the physics-only check of what latency does in a moving scene.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ MAX_TURNTABLE_DEG_S = 57.29  # the turntable's velocity actuator is limited to 1
 def define_flags() -> None:
   """Defines the launcher's flags; called only when run as a program, so that sweeps and tests can
   import evaluate / plot next to experiments.eval, whose flags share these names."""
-  flags.DEFINE_string("workdir", None, "training workdir, or init:PRESET (untrained)")
+  flags.DEFINE_string("workdir", None, "training workdir, init:PRESET (untrained) or expert (scripted)")
   flags.DEFINE_enum("schedule", "staircase", list(SCHEDULES), "inference schedule")
   flags.DEFINE_integer("h_exec", None, "vanilla: actions per chunk; staircase/gated: a multiple of "
                        "G; async_vanilla/rtc: steps between inference starts (default H - d_plan)")
@@ -52,7 +54,7 @@ def define_flags() -> None:
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
   flags.DEFINE_integer("seed", 0, "evaluation seed")
   flags.DEFINE_enum("split", "test", list(SPLIT_TAGS), "seed split (as experiments.eval)")
-  flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
+  flags.DEFINE_integer("max_steps", 0, "episode step limit, also the env's (0: the suite's)")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
   flags.DEFINE_string("label", None, "row label (default: schedule@latency)")
   flags.DEFINE_string("out", None, "result JSON path")
@@ -134,10 +136,14 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
   import numpy as np  # pylint: disable=g-import-not-at-top
   import envs  # pylint: disable=g-import-not-at-top
   from sjax import latency as latency_lib, results, rollout  # pylint: disable=g-import-not-at-top
+  from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
   kind, ms = latency_lib.parse_latency(latency)
-  restored = restore(workdir, which)
-  cfg = restored.config
+  expert = workdir == "expert"
+  if expert and (suite is None or kind == "measured"):
+    raise ValueError("--workdir=expert (the scripted expert, no model) needs --suite and --latency=<ms>")
+  restored = None if expert else restore(workdir, which)
+  cfg = None if expert else restored.config
   if suite is None:
     if workdir.startswith("init:"):
       raise ValueError(f"--workdir={workdir} has no training data: pass --suite")
@@ -146,47 +152,58 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
     if not data:
       raise ValueError(f"{workdir}/config.json names no training data: pass --suite")
     suite = dataset.load_meta(data).suite
-  env = envs.make(suite, dynamic=dynamic, image_size=cfg.image_size)
-  if len(env.cameras) != cfg.num_cameras:
+  env = envs.make(suite, dynamic=dynamic, image_size=16 if expert else cfg.image_size,
+                  **({"max_steps": max_steps} if max_steps else {}))
+  if not expert and len(env.cameras) != cfg.num_cameras:
     raise ValueError(f"the checkpoint sees {cfg.num_cameras} cameras, the env renders {len(env.cameras)}")
   if turntable_speed is not None:
     env = with_turntable_speed(env, turntable_speed)
-  kw = {"n_steps": n_steps, "h_exec": h_exec, "threshold": threshold, "min_commit": min_commit}
-  # Timed whatever --latency says: the result's speed fields (TTFA, act/s) are this device's.
-  timed = latency_lib.measure_call_ms(cfg, restored.params, schedule, n_steps=n_steps,
-                                      h_exec=h_exec if schedule == "vanilla" else None,
-                                      warmup=min(20, latency_iters), iters=latency_iters)
-  logging.info("measured on %s: plan %.2f ms, refresh %.2f ms", jax.devices()[0].device_kind,
-               timed["plan_ms"], timed["refresh_ms"])
-  plan_ms, refresh_ms = (timed["plan_ms"], timed["refresh_ms"]) if kind == "measured" else ms
-  delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz)
-  lp = latency_lib.make_latency_policy(restored, schedule, delays, beta=beta, **kw)
-  logging.info("%s on %s: %s, delays %s steps (%s)", schedule, suite, latency, tuple(delays), lp.execution)
+  if expert:  # synchronous: every action is one call that takes d_plan steps, robot held
+    plan_ms, refresh_ms = ms
+    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz)
+    lp = latency_lib.LatencyPolicy(policy_lib.expert_policy(env), "hold", delays, 1, delays.plan)
+    speed, params = {}, {}
+  else:
+    kw = {"n_steps": n_steps, "h_exec": h_exec, "threshold": threshold, "min_commit": min_commit}
+    # Timed whatever --latency says: the result's speed fields (TTFA, act/s) are this device's.
+    timed = latency_lib.measure_call_ms(cfg, restored.params, schedule, n_steps=n_steps,
+                                        h_exec=h_exec if schedule == "vanilla" else None,
+                                        warmup=min(20, latency_iters), iters=latency_iters)
+    logging.info("measured on %s: plan %.2f ms, refresh %.2f ms", jax.devices()[0].device_kind,
+                 timed["plan_ms"], timed["refresh_ms"])
+    plan_ms, refresh_ms = (timed["plan_ms"], timed["refresh_ms"]) if kind == "measured" else ms
+    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz)
+    lp = latency_lib.make_latency_policy(restored, schedule, delays, beta=beta, **kw)
+    chunk_ms = timed["plan_ms"] + timed["refresh_ms"] * (
+        cfg.K - 1 if schedule in ("staircase", "gated") else 0)
+    speed = {"ttfa_ms": timed["plan_ms"], "latency_ms_p50": chunk_ms, "actions_per_second":
+             1e3 * lp.policy.settings["h_exec"] / chunk_ms if chunk_ms > 0 else None,
+             "device": jax.devices()[0].device_kind,
+             "protocol": "sjax.latency.measure_call_ms (batch 1, fused, p50 per call kind)"}
+    params = restored.params
+  logging.info("%s on %s: %s, delays %s steps (%s)", lp.policy.name, suite, latency, tuple(delays),
+               lp.execution)
   n_tasks = len(env.tasks)
   task_ids = np.repeat(np.arange(n_tasks, dtype=np.int32), episodes_per_task)
   base = jax.random.fold_in(jax.random.key(seed), SPLIT_TAGS[split])
   keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(task_ids.shape[0]))
   tokens = lp.policy.tokenize([t.instruction for t in env.tasks])[task_ids]
-  out = latency_lib.latency_rollout(env, lp, restored.params, task_ids, keys, tokens=tokens,
+  out = latency_lib.latency_rollout(env, lp, params, task_ids, keys, tokens=tokens,
                                     max_steps=max_steps or None)
   logging.info("%d episodes in %.1f s (compile %.1f s)", task_ids.shape[0], out["wall_s"], out["compile_s"])
-  chunk_ms = timed["plan_ms"] + timed["refresh_ms"] * (
-      cfg.K - 1 if schedule in ("staircase", "gated") else 0)
-  h = lp.policy.settings["h_exec"]
-  speed = {"ttfa_ms": timed["plan_ms"], "latency_ms_p50": chunk_ms, "actions_per_second":
-           1e3 * h / chunk_ms if chunk_ms > 0 else None, "device": jax.devices()[0].device_kind,
-           "protocol": "sjax.latency.measure_call_ms (batch 1, fused, p50 per call kind)"}
   speed_deg = 22.5 if turntable_speed is None and dynamic else turntable_speed
   lat = {"spec": latency, "kind": kind, "plan_ms": plan_ms, "refresh_ms": refresh_ms,
          "control_hz": env.control_hz, "d_plan": delays.plan, "d_refresh": delays.refresh,
          "execution": lp.execution, "mean_delay_steps": float(np.mean(out["delay_steps"])),
          "mean_held_steps": float(np.mean(out["held_steps"])), "turntable_speed_deg_s": speed_deg}
-  config = dict(lp.policy.settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
-                checkpoint_step=restored.step, objective=restored.objective, suite=suite,
+  config = dict(lp.policy.settings,
+                workdir=workdir if workdir.startswith("init:") or expert else os.path.abspath(workdir),
+                checkpoint_step=None if expert else restored.step,
+                objective="scripted" if expert else restored.objective, suite=suite,
                 dynamic=dynamic, perturbation=None, level=None, seed=seed, split=split,
                 episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
                 latency=latency, turntable_speed=speed_deg,
-                label=label or f"{schedule}@{latency}")
+                label=label or f"{lp.policy.name}@{latency}")
   if isinstance(config.get("threshold"), float) and not math.isfinite(config["threshold"]):
     config["threshold"] = "inf" if config["threshold"] > 0 else "-inf"  # JSON has no infinities
   result = results.summarize([t.name for t in env.tasks], [suite] * n_tasks, out["task_id"],
