@@ -9,8 +9,9 @@ Stages, each a subprocess of its own launcher (`sys.executable -m experiments.X`
   eval_*      vanilla(10), vanilla(50), staircase(50) and gated (p80 gate) on held-out test seeds
                                                                                 -> ROOT/results/*.json
   report      tables + plots from ROOT/results                                  -> ROOT/report
-A stage is skipped when its completion marker ROOT/.done/STAGE exists (written atomically after the
-stage's launcher exited 0) or, for evaluations, when its result file is complete; the launchers
+A stage is skipped when its completion marker ROOT/.done/STAGE records the same flags (written
+atomically after the stage's launcher exited 0; new settings rerun the stage) or, for evaluations,
+when its result file is complete; the launchers
 resume internally too (gen_data by shard, train by checkpoint), so an interrupted run picks up where
 it stopped. --scale=cpu is sized for a 2-core CPU (<= 45 min); --scale=gpu is the same job larger.
 """
@@ -64,9 +65,19 @@ def _marker(root: str, stage: str) -> str:
   return os.path.join(root, ".done", stage)
 
 
-def _mark(root: str, stage: str) -> None:
+def _mark(root: str, stage: str, args: dict) -> None:
   from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
-  write_json(_marker(root, stage), {"stage": stage, "finished": time.time()})
+  write_json(_marker(root, stage), {"stage": stage, "args": args, "finished": time.time()})
+
+
+def _marked(root: str, stage: str, args: dict) -> bool:
+  """True when the stage finished before with the same flags (new settings rerun it)."""
+  import json  # pylint: disable=g-import-not-at-top
+  try:
+    with open(_marker(root, stage)) as f:
+      return json.load(f).get("args") == json.loads(json.dumps(args))
+  except (OSError, ValueError):
+    return False
 
 
 def _launch(stage: str, module: str, args: dict, root: str) -> None:
@@ -120,14 +131,14 @@ def run_job(root: str, s: dict, stages, seed: int, launch=None) -> list[str]:
     group = "eval" if stage.startswith("eval_") else stage
     if group not in stages:
       continue
-    done = results.is_complete(out) if out else os.path.exists(_marker(root, stage))
+    done = results.is_complete(out) if out else _marked(root, stage, args)
     if done and stage != "report":  # the report is cheap and reflects every result present
       logging.info("stage %s: complete, skipped", stage)
       continue
     launch(stage, module, args, root)
     launched.append(stage)
     if out is None:
-      _mark(root, stage)
+      _mark(root, stage, args)
     logging.info("elapsed %.0f s", time.perf_counter() - t0)
   return launched
 

@@ -33,6 +33,11 @@ def test_main_job_runs_every_stage_in_order_then_resumes_without_redoing_any(tmp
   calls.clear()
   run_lib.run_job(root, s, run_lib.STAGES, 0, launch=_fake_launch(calls))
   assert calls == [("eval_staircase", "eval"), ("report", "report")]
+  # New training settings rerun training (the train launcher resumes from its checkpoint).
+  calls.clear()
+  run_lib.run_job(root, dict(s, train_steps=s["train_steps"] * 2), run_lib.STAGES, 0,
+                  launch=_fake_launch(calls))
+  assert calls == [("train_vanilla", "train"), ("train_staircase", "train"), ("report", "report")]
 
 
 def test_main_job_plan_wires_data_pretraining_and_checkpoints_together(tmp_path):
