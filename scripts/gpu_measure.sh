@@ -2,6 +2,7 @@
 # The GPU numbers in BUILD_NOTES.md: run on the device machine from the repo root with the MuJoCo
 # wheels carried in .whl/ (see BUILD_NOTES.md, "GPU runs"). Usage: scripts/gpu_measure.sh STAGE OUT
 #   models  speed ladder of the three paper-sized presets (issue 3)
+#   core    the most important of both, for a short lease: lawam-2.3b ladder, env speed, expert SR
 #   envs    env steps/s with and without pixels, expert success at 50 episodes/task (issue 2),
 #           train-step time and FLOPs (issue 4), closed-loop eval throughput (issue 5)
 set -u
@@ -29,6 +30,13 @@ case $stage in
       --schedules=vanilla10,vanilla50,staircase --rungs=fused,cached --out="$out/bench_pi05.json"
     run bench_flower 130 python3 -m experiments.bench --preset=flower-1.0b \
       --schedules=vanilla10,vanilla50,staircase --rungs=fused,cached --out="$out/bench_flower.json"
+    ;;
+  core)
+    run bench_lawam 240 python3 -m experiments.bench --preset=lawam-2.3b \
+      --schedules=vanilla10,vanilla50,staircase,gated --rungs=eager,fused,cached --out="$out/bench_lawam.json"
+    run bench_env 110 python3 -m experiments.bench_env --suites=goal --image_size=64 \
+      --batch_sizes=1024,4096 --out="$out/bench_env.json"
+    run expert 180 python3 -m experiments.bench_env --expert_eval --episodes_per_task=50 --out="$out/expert.json"
     ;;
   envs)
     run bench_env 150 python3 -m experiments.bench_env --suites=spatial,goal --image_size=64 \
