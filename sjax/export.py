@@ -32,8 +32,8 @@ Loading and calling (jax and numpy only; this is what the README shows):
     images = np.zeros(sig["step"]["args"]["images"]["shape"], np.uint8)   # from the cameras
     proprio = np.zeros(sig["step"]["args"]["proprio"]["shape"], np.float32)
     tokens = np.asarray([sig["meta"]["tokens"][sig["meta"]["instructions"][0]]] * b, np.int32)
-    key = np.zeros(sig["init"]["args"]["key"]["shape"], np.uint32)
-    carry = init.call(params, images, proprio, tokens, key)   # the order of sig["init"]["order"]
+    keys = np.zeros(sig["init"]["args"]["keys"]["shape"], np.uint32)
+    carry = init.call(params, images, proprio, tokens, keys)   # the order of sig["init"]["order"]
     carry, actions, info = step.call(params, carry, images, proprio)   # actions: (B, emit, 7)
 """
 
