@@ -180,8 +180,9 @@ print("RESULT" + json.dumps(out))
 
 
 def test_two_device_sharded_step_matches_one_device(dataset):
-  # On 2 loaded cores the two virtual devices' all-reduces once missed XLA's 40 s rendezvous
-  # deadline; a longer deadline keeps a slow machine from reading as a wrong result.
+  # Known intermittent XLA CPU stall on 2 loaded cores: the two virtual devices can block in two
+  # different all-reduces (op_ids 4 and 5) and never meet (notes/train.md); the long deadline only
+  # separates that stall from slowness.
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2 "
              "--xla_cpu_use_fusion_emitters=false "
              "--xla_cpu_collective_call_terminate_timeout_seconds=240")
