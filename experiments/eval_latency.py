@@ -225,8 +225,9 @@ def _result_paths(specs):
 
 
 def plot(results_list, out_dir: str) -> list[str]:
-  """PNG plots from latency result dicts: SR vs plan latency, SR vs turntable speed; one line per
-  schedule (at each x, the mean over files, with the pooled Wilson 95% interval). Returns paths."""
+  """PNG plots from latency result dicts: SR vs plan latency (a line per schedule and turntable
+  speed), SR vs turntable speed (a line per schedule and plan latency); files at the same point are
+  pooled, with the Wilson 95% interval. Returns the paths."""
   import matplotlib  # pylint: disable=g-import-not-at-top
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
@@ -236,23 +237,26 @@ def plot(results_list, out_dir: str) -> list[str]:
     raise ValueError("--results holds no latency result files (experiments.eval_latency --out)")
   os.makedirs(out_dir, exist_ok=True)
   written = []
-  for name, xkey, xlabel in (("sr_vs_latency", "plan_ms", "plan latency (ms)"),
-                             ("sr_vs_turntable_speed", "turntable_speed_deg_s", "turntable speed (deg/s)")):
+  # One line per (schedule, the other axis's value), so points that differ in it are not pooled.
+  for name, xkey, xlabel, other, fmt in (
+      ("sr_vs_latency", "plan_ms", "plan latency (ms)", "turntable_speed_deg_s", "{:g} deg/s"),
+      ("sr_vs_turntable_speed", "turntable_speed_deg_s", "turntable speed (deg/s)", "plan_ms", "{:g} ms")):
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    for sched in sorted({r["config"]["schedule"] for r in rows}):
-      pts = {}
-      for r in rows:
-        x = r["latency"].get(xkey)
-        if r["config"]["schedule"] == sched and x is not None:
-          s, e = pts.get(x, (0, 0))
-          pts[x] = (s + r["successes"], e + r["episodes"])
-      if not pts:
+    lines = {}
+    for r in rows:
+      x = r["latency"].get(xkey)
+      if x is None:
         continue
+      line = lines.setdefault((r["config"]["schedule"], r["latency"].get(other)), {})
+      s, e = line.get(x, (0, 0))
+      line[x] = (s + r["successes"], e + r["episodes"])
+    for (sched, value), pts in sorted(lines.items(), key=lambda kv: (kv[0][0], str(kv[0][1]))):
       xs = sorted(pts)
       sr = [pts[x][0] / pts[x][1] for x in xs]
       ci = [results_lib.wilson_interval(*pts[x]) for x in xs]
+      label = sched if value is None else f"{sched}, {fmt.format(round(value, 1))}"
       ax.errorbar(xs, sr, yerr=[[p - c[0] for p, c in zip(sr, ci)], [c[1] - p for p, c in zip(sr, ci)]],
-                  marker="o", capsize=3, label=sched)
+                  marker="o", capsize=3, label=label)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
