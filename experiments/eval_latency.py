@@ -28,9 +28,8 @@ from absl import app, flags, logging
 
 from sjax import runtime  # XLA flags before jax is imported
 
-# Must equal experiments.eval.SPLIT_TAGS so both launchers score the same held-out episodes; it is
-# repeated because importing experiments.eval would define its absl flags a second time.
-SPLIT_TAGS = {"test": 0x7E57_5EED, "validation": 0x0A11_DA7E}
+# Both launchers score the same held-out episodes (experiments.eval defines flags only as a program).
+from experiments.eval import SPLIT_TAGS, episode_keys  # noqa: E402
 SCHEDULES = ("vanilla", "staircase", "gated", "async_vanilla", "rtc")
 MAX_TURNTABLE_DEG_S = 57.29  # the turntable's velocity actuator is limited to 1 rad/s (envs/scene.py)
 
@@ -185,8 +184,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
                lp.execution)
   n_tasks = len(env.tasks)
   task_ids = np.repeat(np.arange(n_tasks, dtype=np.int32), episodes_per_task)
-  base = jax.random.fold_in(jax.random.key(seed), SPLIT_TAGS[split])
-  keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(task_ids.shape[0]))
+  keys = episode_keys(seed, split, task_ids.shape[0])
   tokens = lp.policy.tokenize([t.instruction for t in env.tasks])[task_ids]
   out = latency_lib.latency_rollout(env, lp, params, task_ids, keys, tokens=tokens,
                                     max_steps=max_steps or None)

@@ -1,9 +1,10 @@
-"""Samplers over the host protocol: flow algebra, vanilla / staircase / gated schedules."""
+"""Samplers over the host protocol: flow algebra, vanilla / staircase / gated, RTC / async vanilla."""
 
 from sjax.schedules import flow
 from sjax.schedules.samplers import (SCHEDULES, Schedule, StaircaseCarry, VanillaCarry,
                                      chunk_noise, example_keys, make_schedule, run_chunk,
                                      threshold_from_deltas)
+from sjax.schedules.rtc import RTC_SCHEDULES, RTCCarry, make_rtc_schedule
 
-__all__ = ["SCHEDULES", "Schedule", "StaircaseCarry", "VanillaCarry", "chunk_noise",
-           "example_keys", "flow", "make_schedule", "run_chunk", "threshold_from_deltas"]
+__all__ = ["RTC_SCHEDULES", "RTCCarry", "SCHEDULES", "Schedule", "StaircaseCarry", "VanillaCarry", "chunk_noise",
+           "example_keys", "flow", "make_rtc_schedule", "make_schedule", "run_chunk", "threshold_from_deltas"]
