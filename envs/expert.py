@@ -1,8 +1,9 @@
 """Scripted experts: a small state machine per stage kind, pure JAX, unbatched (vmap it).
 
 place / lift: approach above the object, descend, close, lift, move above the target, lower, open,
-retreat. push: go behind the object on the line to the marker, lower the closed gripper, push along
-that line (re-aimed every step). drawer: above the handle, descend, close, pull, open, retreat.
+retreat. push: go behind the object on the line to the marker, lower the half-closed gripper yawed
+across that line (a pusher as wide as the object), push in 1 cm steps re-aimed at the object's current
+position, and start again from behind it if it slides off the pusher. drawer: above the handle, descend, close, pull, open, retreat.
 Targets are read from the current state every step, so a turntable's moving bowl is tracked (with a
 lead from the target's last displacement). Seeded noise on the transit motion and the grasp height
 makes demonstrations differ. Actions drive the commanded end-effector target (`data.ctrl`), so the
@@ -22,6 +23,14 @@ from envs import tasks as tasks_lib
 _K = {k: i for i, k in enumerate(tasks_lib.KINDS)}
 TRAVEL_Z = 0.15
 NOISE = 0.15  # std of the action noise during transit, in action units
+# Pushing: a pad is 12 mm thick along the push, a cube 20 mm in half-width, so the hand centre touches
+# at 32 mm behind the cube centre (a corner between the pads: less); aiming at 18 mm keeps it pressed.
+PUSH_BACKOFF = 0.07  # m behind the object centre where the pusher is lowered
+PUSH_REACH = 0.018  # m behind the object centre that the hand is driven to while pushing
+PUSH_Z = 0.02  # hand height while pushing (pads span z -5 .. 45 mm)
+PUSH_GRIP = 0.6  # fingers 9 mm out: pads 18 mm apart, 42 mm across (a cube corner cannot wedge far)
+PUSH_SPEED = 0.5  # action units while pushing (1 cm per step)
+PUSH_LATERAL = 0.015  # m off the push line at which the push is restarted from behind
 
 
 class Expert(NamedTuple):
@@ -78,14 +87,20 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
         jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),
         jnp.array([hand[0], hand[1], TRAVEL_Z])])
     place_grip = jnp.array([-1, -1, 1, 1, 1, 1, -1, -1.0])
-    # push phases: 0 above the pre-push point, 1 lower, 2 push, 3 rise (then the next stage)
+    # push phases: 0 above the pre-push point (yawed so the two half-closed pads make a broad pusher
+    # across the push line), 1 lower, 2 push in short re-aimed steps, 3 rise; then the next stage if the
+    # object is on the marker, else (it slid off the pusher) the approach again from behind it.
     to_goal = tgt_pos[:2] - obj_pos[:2]
     direction = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
-    behind = obj_pos[:2] - direction * 0.07
-    contact = obj_pos[:2] - direction * 0.02
+    behind = obj_pos[:2] - direction * PUSH_BACKOFF
+    contact = obj_pos[:2] - direction * PUSH_REACH
     push_goals = jnp.stack([
-        jnp.array([behind[0], behind[1], 0.1]), jnp.array([behind[0], behind[1], 0.02]),
-        jnp.array([contact[0], contact[1], 0.02])] + [jnp.array([hand[0], hand[1], TRAVEL_Z])] * 5)
+        jnp.array([behind[0], behind[1], 0.1]), jnp.array([behind[0], behind[1], PUSH_Z]),
+        jnp.array([contact[0], contact[1], PUSH_Z])] + [jnp.array([hand[0], hand[1], 0.1])] * 5)
+    rel = hand[:2] - obj_pos[:2]
+    off_line = jnp.abs(rel[0] * direction[1] - rel[1] * direction[0]) > PUSH_LATERAL
+    push_yaw = jnp.arctan2(direction[1], direction[0])  # pads' local x along the push
+    push_yaw = hand[3] + _wrap(push_yaw - hand[3], jnp.pi)  # the pad pair is symmetric under pi
     # drawer phases: 0 above handle, 1 descend, 2 close, 3 pull, 4 open, 5 retreat
     handle = d.geom_xpos[env.tables["handle_geom"]] if has_drawer else jnp.zeros(3)
     drawer_goals = jnp.stack([
@@ -99,9 +114,9 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
                       [place_goals[p], place_goals[jnp.minimum(p, 3)], push_goals[p], drawer_goals[p]],
                       jnp.array([hand[0], hand[1], TRAVEL_Z]))
     grip = jnp.select([kind == _K["place"], kind == _K["lift"], kind == _K["push"], kind == _K["drawer"]],
-                      [place_grip[p], place_grip[jnp.minimum(p, 3)], jnp.float32(1.0), drawer_grip[p]],
+                      [place_grip[p], place_grip[jnp.minimum(p, 3)], jnp.float32(PUSH_GRIP), drawer_grip[p]],
                       jnp.float32(-1.0))
-    yaw_goal = jnp.where(kind == _K["drawer"], 0.0, jnp.where(kind == _K["push"], hand[3], grasp_yaw))
+    yaw_goal = jnp.where(kind == _K["drawer"], 0.0, jnp.where(kind == _K["push"], push_yaw, grasp_yaw))
     yaw_goal = jnp.where((kind == _K["place"]) & (p >= 3), cmd[3], yaw_goal)  # hold yaw while carrying
 
     err = jnp.linalg.norm(goal - hand[:3])
@@ -115,25 +130,29 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
          wait, hand[2] > TRAVEL_Z - 0.03], False)
     advance_lift = advance_place & (p < 3)
     on_marker = jnp.linalg.norm(to_goal) < 0.02
+    pushed = (jnp.linalg.norm(to_goal) < 0.03) | state.info["stage_done"][stage]
     advance_push = jnp.select([p == 0, p == 1, p == 2, p == 3],
-                              [xy_err < 0.01, err < 0.008, on_marker, hand[2] > TRAVEL_Z - 0.03], False)
+                              [(xy_err < 0.01) & yaw_ok, err < 0.008, on_marker | off_line,
+                               hand[2] > 0.1 - 0.01], False)
     advance_drawer = jnp.select(
         [p == 0, p == 1, p == 2, p == 3, p == 4, p == 5],
         [xy_err < 0.008, err < 0.006, wait, drawer_q > 0.13, wait, hand[2] > TRAVEL_Z - 0.03], False)
     advance = jnp.select([kind == _K["place"], kind == _K["lift"], kind == _K["push"], kind == _K["drawer"]],
                          [advance_place, advance_lift, advance_push, advance_drawer], False)
     last_phase = jnp.select([kind == _K["drawer"], kind == _K["push"]], [5, 3], 7)
-    stage_over = advance & (p == last_phase)
+    stage_over = advance & (p == last_phase) & ((kind != _K["push"]) | pushed)
+    retry = advance & (p == last_phase) & (kind == _K["push"]) & ~pushed  # back behind the object
 
     rng, k_noise = jax.random.split(es["rng"])
     transit = ((kind == _K["place"]) & ((p == 0) | (p == 4))) | ((kind == _K["drawer"]) & (p == 0))
     delta = (goal - cmd[:3]) / core.POS_SCALE
     delta = delta + transit * noise * jax.random.normal(k_noise, (3,)) * jnp.clip(xy_err / 0.05, 0, 1)
-    a_pos = jnp.clip(delta, -1.0, 1.0)
+    speed = jnp.where((kind == _K["push"]) & (p == 2), PUSH_SPEED, 1.0)
+    a_pos = jnp.clip(delta, -speed, speed)
     a_yaw = jnp.clip(_wrap(yaw_goal - cmd[3], 2 * jnp.pi) / core.ROT_SCALE, -1.0, 1.0)
     action = jnp.concatenate([a_pos, jnp.zeros(2), a_yaw[None], jnp.atleast_1d(grip)]).astype(jnp.float32)
 
-    new_phase = jnp.where(stage_over, 0, jnp.where(advance, phase + 1, phase))
+    new_phase = jnp.where(stage_over | retry, 0, jnp.where(advance, phase + 1, phase))
     new_es = {"stage": es["stage"] + stage_over.astype(jnp.int32), "phase": new_phase,
               "count": jnp.where(advance, 0, count + 1), "rng": rng, "z_jitter": es["z_jitter"],
               "last_target": tgt_pos[:2]}

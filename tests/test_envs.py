@@ -8,7 +8,7 @@ import pytest
 from mujoco import mjx
 
 import envs
-from envs import dataset, perturb, tasks
+from envs import dataset, expert, perturb, scene, tasks
 
 ALL_TASKS = [(s, t.name) for s in tasks.SUITES for t in tasks.get_suite(s).tasks]
 
@@ -201,20 +201,57 @@ def test_paraphrase_is_deterministic_and_level_dependent():
 
 
 def test_turntable_rotates_objects_placed_on_it():
-  env = envs.make("spatial", dynamic=True, max_steps=20)
-  step = jax.jit(env.step)
+  """The dynamic reset drives the turntable; native MuJoCo steps the same model (no step compile)."""
+  env = envs.make("spatial", dynamic=True)
   s = jax.jit(env.reset)(jax.random.PRNGKey(0), jnp.int32(0))
+  assert float(s.data.ctrl[6]) == pytest.approx(scene.TURNTABLE_OMEGA)
+  d = mjx.get_data(env.model, s.data)
   tx, ty = env.spec.turntable_xy
   adr = env.tables["obj_qadr"][1]
-  qpos = s.data.qpos.at[adr:adr + 7].set(jnp.array([tx + 0.09, ty, 0.032, 1, 0, 0, 0]))
-  s = s.replace(data=mjx.forward(env.mx, s.data.replace(qpos=qpos, qvel=jnp.zeros_like(s.data.qvel))))
-  bowl0 = np.asarray(s.data.xpos[env.tables["fix_body"][0]])
-  for _ in range(20):  # 1 s
-    s = step(s, jnp.zeros(7).at[6].set(-1))
-  p = np.asarray(s.data.xpos[env.tables["obj_body"][1]])
+  d.qpos[adr:adr + 7] = (tx + 0.09, ty, 0.032, 1, 0, 0, 0)
+  d.qvel[:] = 0
+  mujoco.mj_forward(env.model, d)
+  bowl0 = d.xpos[env.tables["fix_body"][0]].copy()
+  mujoco.mj_step(env.model, d, nstep=int(round(1.0 / scene.TIMESTEP)))  # 1 s
+  p = d.xpos[env.tables["obj_body"][1]]
   angle = np.arctan2(p[1] - ty, p[0] - tx)
   assert 0.2 < angle < 0.6, f"cube turned {angle:.2f} rad in 1 s, expected about 0.39"
-  assert np.linalg.norm(np.asarray(s.data.xpos[env.tables["fix_body"][0]]) - bowl0) > 0.01
+  assert np.linalg.norm(d.xpos[env.tables["fix_body"][0]] - bowl0) > 0.01
+
+
+# The expert on every task of the suites that test_gen_data.py does not run (it runs goal): one compiled
+# rollout per suite, its tasks mapped in sequence (lax.map: an unbatched compile costs about half a
+# vmapped one on CPU, and compiling dominates), with step limits below the suites' own.
+EXPERT_SUITES = {"spatial": 100, "object": 100, "long": 220}
+
+
+@pytest.fixture(scope="session")
+def expert_results():
+  cache = {}
+
+  def get(suite):
+    if suite not in cache:
+      env = envs.make(suite, max_steps=EXPERT_SUITES[suite])
+      ex = expert.make(env)
+      run = jax.jit(lambda keys, ids: jax.lax.map(lambda a: expert.rollout(env, ex, a[0], a[1])[0], (keys, ids)))
+      n = len(env.tasks)
+      final = run(jax.random.split(jax.random.PRNGKey(0), n), jnp.arange(n, dtype=jnp.int32))
+      cache[suite] = {"success": np.asarray(final.success), "unstable": np.asarray(final.unstable),
+                      "t": np.asarray(final.t), "names": [t.name for t in env.tasks]}
+    return cache[suite]
+  return get
+
+
+@pytest.mark.parametrize("suite,task", [st for st in ALL_TASKS if st[0] in EXPERT_SUITES])
+def test_expert_solves_every_task(expert_results, suite, task):
+  r = expert_results(suite)
+  i = r["names"].index(task)
+  assert not r["unstable"][i], f"{suite}/{task}: physics went unstable"
+  assert r["success"][i], f"{suite}/{task}: not solved in {EXPERT_SUITES[suite]} steps"
+
+
+def test_expert_suites_cover_every_suite():
+  assert set(EXPERT_SUITES) | {"goal"} == set(tasks.SUITES)  # goal: tests/test_gen_data.py
 
 
 def test_bad_input_gives_one_line_errors_naming_it(goal_env, goal_state, tmp_path):
