@@ -10,10 +10,22 @@ import os
 _FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
+def _jaxlib_version() -> tuple[int, ...]:
+  try:
+    from importlib import metadata  # pylint: disable=g-import-not-at-top
+    return tuple(int(p) for p in metadata.version("jaxlib").split(".")[:2])
+  except Exception:  # pylint: disable=broad-except
+    return (0, 0)
+
+
 def configure_xla_flags() -> None:
-  """Adds the CPU fusion-emitter flag to XLA_FLAGS unless the user set that flag already."""
+  """Adds the CPU fusion-emitter flag to XLA_FLAGS unless the user set that flag already.
+
+  The flag exists in the XLA of jaxlib <= 0.10 only: jaxlib 0.11 (the GPU machine's) aborts at
+  start-up on an unknown flag, so it is added for those versions alone.
+  """
   flags = os.environ.get("XLA_FLAGS", "")
-  if "xla_cpu_use_fusion_emitters" not in flags:
+  if "xla_cpu_use_fusion_emitters" not in flags and _jaxlib_version() < (0, 11):
     os.environ["XLA_FLAGS"] = (flags + " " + _FLAG).strip()
 
 
