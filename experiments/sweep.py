@@ -3,6 +3,7 @@
   python -m experiments.sweep --workdir=W_STAIRCASE --vanilla_workdir=W_VANILLA --out=DIR \
       [--groups=vanilla,staircase,kg,gate,perturbations,dynamic,hosts] \
       [--workdirs=K3G10=Wa,K5G5=Wb,...] [--host_workdirs=pi05=Wc,flower=Wd] [--episodes_per_task=50]
+      [--latencies=none,measured,150,300 --turntable_speeds=11.25,22.5,45]
 
 Groups (file names under DIR in brackets):
   vanilla        the vanilla checkpoint at H_exec in {1, 5, 10, 20, 30, 50} (<= its H)  [vanilla_h{N}]
@@ -17,6 +18,10 @@ Groups (file names under DIR in brackets):
   dynamic        turntable tasks for staircase, vanilla(10), vanilla(50)        [dynamic_{policy}]
   hosts          each --host_workdirs checkpoint with staircase, vanilla(10), vanilla(50)
                                                                                 [host_{name}_{policy}]
+  latency        dynamic tasks under inference latency (experiments.eval_latency): vanilla(10),
+                 vanilla(20), vanilla(50), async vanilla, RTC and staircase at every --latencies x
+                 --turntable_speeds point, then the SR-vs-latency and SR-vs-speed plots
+                                                                    [lat_{policy}_{latency}_{speed}]
 Evaluations of one checkpoint and schedule share one compiled rollout (same episode shapes), so a
 group costs one compile per distinct policy, not one per result.
 """
@@ -31,7 +36,7 @@ from absl import app, flags, logging
 
 FLAGS = flags.FLAGS
 
-GROUPS = ("vanilla", "staircase", "kg", "gate", "perturbations", "dynamic", "hosts")
+GROUPS = ("vanilla", "staircase", "kg", "gate", "perturbations", "dynamic", "hosts", "latency")
 VANILLA_H_EXEC = (1, 5, 10, 20, 30, 50)
 GATE_PERCENTILES = ("p50", "p70", "p80", "p90", "p95")
 COMMITS = (3, 4, 5)
@@ -55,21 +60,42 @@ def define_flags() -> None:
   flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
   flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA to every result")
   flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
+  flags.DEFINE_list("latencies", ["none", "measured"],
+                    "latency group: none | measured | MS | PLAN_MS/REFRESH_MS per point")
+  flags.DEFINE_list("turntable_speeds", ["22.5"], "latency group: turntable speeds in deg/s")
 
   flags.register_validator("groups", lambda v: all(g in GROUPS for g in v), f"--groups must be from {GROUPS}")
   flags.register_validator("workdirs", lambda v: all("=" in x for x in v), "--workdirs entries are NAME=W")
   flags.register_validator("host_workdirs", lambda v: all("=" in x for x in v),
                            "--host_workdirs entries are HOST=W")
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+  flags.register_validator("turntable_speeds", lambda v: all(_is_float(x) for x in v),
+                           "--turntable_speeds entries are numbers (deg/s)")
+
+
+def _is_float(text: str) -> bool:
+  try:
+    float(text)
+    return True
+  except ValueError:
+    return False
 
 
 def _pairs(entries):
   return [tuple(e.split("=", 1)) for e in entries]
 
 
+def _slug(text: str) -> str:
+  return str(text).replace("/", "-").replace(".", "p")
+
+
 def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
-              level: int = 2, h_max: int = 50) -> list[tuple[str, dict]]:
-  """The sweep as (result name, eval.evaluate kwargs) pairs, in a stable order."""
+              level: int = 2, h_max: int = 50, latencies=("none",),
+              turntable_speeds=(22.5,)) -> list[tuple[str, dict]]:
+  """The sweep as (result name, evaluate kwargs) pairs, in a stable order.
+
+  Latency jobs carry "latency" in their kwargs and run through experiments.eval_latency.
+  """
   three = (("staircase", dict(workdir=workdir, schedule="staircase")),
            ("vanilla10", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(10, h_max))),
            ("vanilla50", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(50, h_max))))
@@ -94,13 +120,24 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
   if "hosts" in groups:
     for host, w in host_workdirs:
       jobs += [(f"host_{host}_{name}", dict(kw, workdir=w)) for name, kw in three]
+  if "latency" in groups:
+    policies = [(f"vanilla{h}", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=h))
+                for h in (10, 20, 50) if h <= h_max]
+    policies += [("async_vanilla", dict(workdir=vanilla_workdir, schedule="async_vanilla")),
+                 ("rtc", dict(workdir=vanilla_workdir, schedule="rtc")),
+                 ("staircase", dict(workdir=workdir, schedule="staircase"))]
+    jobs += [(f"lat_{name}_{_slug(lat)}_{_slug(speed)}",
+              dict(kw, latency=lat, turntable_speed=float(speed), dynamic=True))
+             for lat in latencies for speed in turntable_speeds for name, kw in policies]
   return jobs
 
 
 def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   """Runs each job not yet complete under out_dir; returns {name: "done" | "skipped" | error}."""
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  from experiments import eval_latency  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
+  latency_keys = ("episodes_per_task", "suite", "seed", "max_steps")
   status = {}
   t0 = time.perf_counter()
   for i, (name, kw) in enumerate(jobs):
@@ -110,7 +147,10 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
       continue
     logging.info("[%d/%d] %s (%.0f s so far)", i + 1, len(jobs), name, time.perf_counter() - t0)
     try:
-      r = eval_lib.evaluate(**dict(common, **kw), label=None)
+      if "latency" in kw:  # the latency loop takes no perturbation/bench settings
+        r = eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))
+      else:
+        r = eval_lib.evaluate(**dict(common, **kw), label=None)
     except ValueError as err:  # one bad setting (e.g. h_exec > H) must not stop the sweep
       logging.warning("%s failed: %s", name, err)
       status[name] = f"error: {err}"
@@ -118,6 +158,9 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
     results.write(path, r)
     status[name] = "done"
     logging.info("[%d/%d] %s: mean SR %.3f", i + 1, len(jobs), name, r["mean_sr"])
+  lat = [n for n, kw in jobs if "latency" in kw and results.is_complete(os.path.join(out_dir, f"{n}.json"))]
+  if lat:
+    eval_latency.plot([results.load(os.path.join(out_dir, f"{n}.json")) for n in lat], out_dir)
   return status
 
 
@@ -134,7 +177,8 @@ def main(argv):
     raise SystemExit(f"sweep: {err}") from None
   jobs = plan_jobs(workdir=FLAGS.workdir, vanilla_workdir=FLAGS.vanilla_workdir or FLAGS.workdir,
                    groups=FLAGS.groups, workdirs=_pairs(FLAGS.workdirs),
-                   host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max)
+                   host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max,
+                   latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds)
   status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                      seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,
                      bench=FLAGS.bench, bench_calls=FLAGS.bench_calls)

@@ -61,7 +61,8 @@ def test_evaluation_seeds_are_disjoint_between_splits_and_stable():
 
 def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   jobs = dict(sweep_lib.plan_jobs(workdir="S", vanilla_workdir="V", groups=sweep_lib.GROUPS,
-                                  workdirs=[("K3G10", "A")], host_workdirs=[("pi05", "P")], h_max=30))
+                                  workdirs=[("K3G10", "A")], host_workdirs=[("pi05", "P")], h_max=30,
+                                  latencies=["none", "300/40"], turntable_speeds=["22.5", "45"]))
   assert [j for j in jobs if j.startswith("vanilla_h")] == ["vanilla_h1", "vanilla_h5", "vanilla_h10",
                                                            "vanilla_h20", "vanilla_h30"]
   assert jobs["gated_commit3"]["threshold"] == -math.inf and jobs["gated_commit3"]["min_commit"] == 3
@@ -69,6 +70,12 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   assert sum(j.startswith("pert_") for j in jobs) == 7 * 3
   assert jobs["staircase_K3G10"]["workdir"] == "A" and jobs["host_pi05_staircase"]["workdir"] == "P"
   assert jobs["dynamic_vanilla10"]["dynamic"] is True
+  lat = {j: kw for j, kw in jobs.items() if j.startswith("lat_")}
+  # vanilla 10/20 (50 > h_max), async vanilla, RTC, staircase at 2 latencies x 2 speeds
+  assert len(lat) == 5 * 2 * 2
+  assert lat["lat_rtc_300-40_45"] == dict(workdir="V", schedule="rtc", latency="300/40",
+                                            turntable_speed=45.0, dynamic=True)
+  assert lat["lat_staircase_none_22p5"]["workdir"] == "S"
 
 
 def test_sweep_resumes_by_skipping_complete_results(tmp_path, monkeypatch):
