@@ -222,7 +222,7 @@ def test_turntable_rotates_objects_placed_on_it():
 # The expert on every task of the suites that test_gen_data.py does not run (it runs goal): one compiled
 # rollout per suite, its tasks mapped in sequence (lax.map: an unbatched compile costs about half a
 # vmapped one on CPU, and compiling dominates), with step limits below the suites' own.
-EXPERT_SUITES = {"spatial": 100, "object": 100, "long": 220}
+EXPERT_SUITES = {"spatial": 80, "object": 80, "long": 160}  # seed 0 solves in <= 58, 58, 126 steps
 
 
 @pytest.fixture(scope="session")

@@ -15,7 +15,7 @@ GOAL_TASKS = [t.name for t in tasks.get_suite("goal").tasks]
 def generated(tmp_path_factory):
   out = str(tmp_path_factory.mktemp("goal_data"))
   cache = {}
-  meta = gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=90,
+  meta = gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=80,
                            preview=os.path.join(out, "preview.png"), _cache=cache)
   return out, meta, cache
 
@@ -24,7 +24,7 @@ def test_gen_data_writes_a_dataset_that_load_accepts(generated):
   out, meta, _ = generated
   data = dataset.load(out)
   assert data.num_episodes == 2 * len(GOAL_TASKS) == meta.episodes
-  assert data.images.shape[1:] == (90, 2, 16, 16, 3) and data.images.dtype == np.uint8
+  assert data.images.shape[1:] == (80, 2, 16, 16, 3) and data.images.dtype == np.uint8
   assert [t["name"] for t in data.meta.tasks] == GOAL_TASKS
   np.testing.assert_array_equal(data.task_id, np.repeat(np.arange(len(GOAL_TASKS)), 2))
   assert os.path.getsize(os.path.join(out, "preview.png")) > 1000
@@ -48,7 +48,7 @@ def test_gen_data_resumes_from_the_first_missing_shard(generated):
   out, _, cache = generated
   before = {i: os.path.getmtime(dataset.shard_path(out, i)) for i in range(len(GOAL_TASKS))}
   os.remove(dataset.shard_path(out, 3))
-  gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=90,
+  gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=80,
                     _cache=cache)
   after = {i: os.path.getmtime(dataset.shard_path(out, i)) for i in range(len(GOAL_TASKS))}
   assert all(after[i] == before[i] for i in before if i != 3)
