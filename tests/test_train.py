@@ -158,38 +158,52 @@ import sys, json
 sys.path.insert(0, {root!r})
 from sjax import runtime
 runtime.enable_compilation_cache()
-import jax, numpy as np
+import jax, numpy as np, optax
 from sjax.train import data as data_lib, losses, state as state_lib, testing
 assert jax.device_count() == 2
 d = data_lib.load_data({data!r}, H=10, K=5, batch_size=4, seed=0, tokenize=testing.simple_tokenize)
 host = testing.make_fake_host(10, 7, 2)
+batch = d.train.batch(0)
+key = jax.random.key(3)
 out = {{}}
 for obj in losses.OBJECTIVES:
-  for n in (1, 2):
-    mesh = state_lib.make_mesh(jax.devices()[:n])
-    cfg = state_lib.TrainConfig(steps=10, batch_size=4, lr=1e-2, warmup_steps=0)
-    params = host.init(jax.random.key(0))
-    tx = state_lib.make_optimizer(cfg, params)
-    state = jax.device_put(state_lib.init_state(params, tx), state_lib.replicated(mesh))
-    step = state_lib.make_train_step(host, obj, cfg, tx, K=5, mesh=mesh)
-    state, m = step(state, state_lib.shard_batch(d.train.batch(0), mesh), jax.random.key(3))
-    out[obj + str(n)] = [float(m["loss"])] + [float(v) for v in np.concatenate(
-        [np.ravel(x) for x in jax.tree.leaves(state.params)])]
+  cfg = state_lib.TrainConfig(steps=10, batch_size=4, lr=1e-2, warmup_steps=0)
+  params = host.init(jax.random.key(0))
+  tx = state_lib.make_optimizer(cfg, params)
+  # The same update computed on one device: per-half gradients with the shards' keys, averaged.
+  def grads(half, i):
+    f = lambda p: losses.objective_loss(obj, host, p, half, jax.random.fold_in(key, i), K=5)
+    return jax.grad(lambda p: (lambda o: (o.loss, o.metrics))(f(p)), has_aux=True)(params)
+  halves = [jax.tree.map(lambda a: a[2 * i:2 * i + 2], batch) for i in range(2)]
+  (g0, m0), (g1, m1) = grads(halves[0], 0), grads(halves[1], 1)
+  g = jax.tree.map(lambda a, b: (a + b) / 2, g0, g1)
+  updates, _ = tx.update(g, tx.init(params), params)
+  ref = optax.apply_updates(params, updates)
+  ref, moved = jax.device_get(ref), jax.device_get(params)  # before the donating step
+  # The sharded step on two devices (it donates its state).
+  mesh = state_lib.make_mesh(jax.devices()[:2])
+  state = jax.device_put(state_lib.init_state(params, tx), state_lib.replicated(mesh))
+  step = state_lib.make_train_step(host, obj, cfg, tx, K=5, mesh=mesh)
+  state, m = step(state, state_lib.shard_batch(batch, mesh), key)
+  flat = lambda t: [float(v) for v in np.concatenate([np.ravel(x) for x in jax.tree.leaves(t)])]
+  out[obj] = dict(loss2=float(m["loss"]), loss1=(float(m0["loss"]) + float(m1["loss"])) / 2,
+                  params2=flat(state.params), params1=flat(ref), moved=flat(moved))
 print("RESULT" + json.dumps(out))
 """
 
 
-def test_two_device_sharded_step_matches_one_device(dataset):
-  # Known intermittent XLA CPU stall on 2 loaded cores: the two virtual devices can block in two
-  # different all-reduces (op_ids 4 and 5) and never meet (notes/train.md); the long deadline only
-  # separates that stall from slowness.
+def test_two_device_sharded_step_matches_the_one_device_computation(dataset):
+  # One all-reduce per step (state.data_parallel): XLA:CPU deadlocked on 2 cores when jit's
+  # partitioner emitted several independent all-reduces (BUILD_NOTES.md), so this must never hang.
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2 "
              "--xla_cpu_use_fusion_emitters=false "
-             "--xla_cpu_collective_call_terminate_timeout_seconds=240")
+             "--xla_cpu_collective_call_terminate_timeout_seconds=120")
   res = subprocess.run([sys.executable, "-c", _TWO_DEVICES.format(root=ROOT, data=dataset)],
                        capture_output=True, text=True, env=env, timeout=300)
   assert res.returncode == 0, res.stderr[-2000:]
   out = json.loads(res.stdout.split("RESULT")[-1])
   for obj in ("staircase", "vanilla"):
-    np.testing.assert_allclose(out[obj + "1"][0], out[obj + "2"][0], rtol=1e-5)  # the loss
-    np.testing.assert_allclose(out[obj + "1"][1:], out[obj + "2"][1:], atol=1e-6)  # the update
+    r = out[obj]
+    np.testing.assert_allclose(r["loss2"], r["loss1"], rtol=1e-5)
+    np.testing.assert_allclose(r["params2"], r["params1"], atol=1e-6)
+    assert np.abs(np.asarray(r["params2"]) - np.asarray(r["moved"])).max() > 1e-4  # it did update

@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 import flax.struct
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -115,21 +116,46 @@ def shard_batch(batch: dict[str, np.ndarray], mesh: Mesh) -> dict[str, jax.Array
   return jax.device_put(batch, batch_sharding(mesh))
 
 
+def data_parallel(fn: Callable, mesh: Mesh) -> Callable:
+  """fn(params, batch_shard, key) -> pytree of f32, run per device and averaged over the mesh.
+
+  Each device evaluates fn on its shard of the batch with key fold_in(key, device index) (so shards
+  draw different noise) and the results are averaged with ONE all-reduce of the raveled pytree.
+  Why one: with jit's automatic partitioning XLA emits several independent all-reduces, and XLA:CPU's
+  thunk executor may start them in different orders on different (virtual) devices; on a 2-core
+  machine both then block in different rendezvous forever (seen here in about 1 of 3 runs). A single
+  collective per step cannot be ordered differently. The average is of per-shard means (as in
+  PyTorch DDP), which equals the global-batch mean when the shards' masks hold equal weight.
+  """
+  def local(params, batch, key):
+    key = jax.random.fold_in(key, jax.lax.axis_index("batch"))
+    out = fn(params, batch, key)
+    flat, unravel = jax.flatten_util.ravel_pytree(out)
+    return unravel(jax.lax.pmean(flat, "batch"))
+
+  return jax.shard_map(local, mesh=mesh, in_specs=(P(), P("batch"), P()), out_specs=P())
+
+
 def make_train_step(host, objective: str, cfg: TrainConfig, tx: optax.GradientTransformation,
                     *, K: int, mesh: Mesh, unroll: bool = False) -> Callable:
   """(state, batch, key) -> (state, metrics), jitted with the batch sharded over mesh's 'batch' axis.
 
   The key for step t is derived by the caller from (seed, t), so a resumed run is bit-identical.
+  Gradients and metrics are per-shard means averaged over devices (`data_parallel`).
   """
   if objective not in losses.OBJECTIVES:
     raise ValueError(f"unknown objective {objective!r}; expected one of {losses.OBJECTIVES}")
 
-  def step_fn(state: TrainState, batch, key):
-    def loss_fn(params):
-      out = losses.objective_loss(objective, host, params, batch, key, K=K, unroll=unroll)
+  def grads_fn(params, batch, key):
+    def loss_fn(p):
+      out = losses.objective_loss(objective, host, p, batch, key, K=K, unroll=unroll)
       return out.loss, out.metrics
+    return jax.grad(loss_fn, has_aux=True)(params)
 
-    grads, metrics = jax.grad(loss_fn, has_aux=True)(state.params)
+  grads_and_metrics = data_parallel(grads_fn, mesh)
+
+  def step_fn(state: TrainState, batch, key):
+    grads, metrics = grads_and_metrics(state.params, batch, key)
     updates, opt_state = tx.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
     d = ema_decay_at(state.step, cfg.ema_decay)
@@ -142,12 +168,12 @@ def make_train_step(host, objective: str, cfg: TrainConfig, tx: optax.GradientTr
 
 
 def make_eval_step(host, objective: str, *, K: int, mesh: Mesh) -> Callable:
-  """(params, batch, key) -> {'val_loss', 'val_readout_mse'}, jitted and batch-sharded."""
+  """(params, batch, key) -> {'val_loss', 'val_readout_mse'}, jitted, batch-sharded, device-averaged."""
   def eval_fn(params, batch, key):
     return losses.validation_metric(objective, host, params, batch, key, K=K)
 
   rep, bat = replicated(mesh), batch_sharding(mesh)
-  return jax.jit(eval_fn, in_shardings=(rep, bat, rep), out_shardings=rep)
+  return jax.jit(data_parallel(eval_fn, mesh), in_shardings=(rep, bat, rep), out_shardings=rep)
 
 
 def step_key(seed: int, step: int) -> jax.Array:
