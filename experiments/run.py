@@ -5,7 +5,8 @@
 Stages, each a subprocess of its own launcher (`sys.executable -m experiments.X`), in order:
   data        gen_data: one suite, a few of its tasks, scripted-expert demos   -> ROOT/data
   pretrain    frozen encoder E, latent-action model, predictor init             -> ROOT/pretrain
-  train_vanilla, train_staircase   the two objectives from the same data/init   -> ROOT/train-*
+  train_vanilla, train_staircase   the two objectives from the same data/init (the staircase arm
+              for 0.4x the steps: its step costs ~3x, as the paper budgets it) -> ROOT/train-*
   eval_*      vanilla(10), vanilla(50), staircase(50) and gated (p80 gate) on held-out test seeds
                                                                                 -> ROOT/results/*.json
   report      tables + plots from ROOT/results                                  -> ROOT/report
@@ -28,10 +29,10 @@ from absl import app, flags, logging
 SCALES = {
     # 2-core CPU: the small preset, a short run; every number is still from a real closed loop.
     "cpu": dict(preset="small", suite="spatial", tasks="lift_left_cube,lift_middle_cube,lift_right_cube",
-                data_episodes=24, pretrain_steps=300, train_steps=1500, batch_size=16,
+                data_episodes=24, pretrain_steps=300, train_steps=1500, staircase_fraction=0.4, batch_size=16,
                 eval_episodes=10, eval_batch=0, bench_calls=50),
     "gpu": dict(preset="base", suite="spatial", tasks=None, data_episodes=200, pretrain_steps=5000,
-                train_steps=30000, batch_size=128, eval_episodes=50, eval_batch=0, bench_calls=200),
+                train_steps=30000, staircase_fraction=0.4, batch_size=128, eval_episodes=50, eval_batch=0, bench_calls=200),
 }
 STAGES = ("data", "pretrain", "train_vanilla", "train_staircase", "eval", "report")
 EVALS = (("vanilla_h10", "vanilla", dict(h_exec=10)), ("vanilla_h50", "vanilla", dict(h_exec=50)),
@@ -106,10 +107,13 @@ def plan(root: str, s: dict, seed: int) -> list[tuple[str, str, dict, str | None
                                      out=data, seed=seed, image_size=image_size), None),
            ("pretrain", "pretrain", dict(preset=s["preset"], data=data, workdir=pre,
                                          steps=s["pretrain_steps"], seed=seed), None)]
+  # The streaming step costs several vanilla steps, so as in the paper (10k vs 25k steps on LIBERO)
+  # the staircase arm trains a fraction of vanilla's steps and stays the cheaper arm in compute.
   for objective in ("vanilla", "staircase"):
+    n = s["train_steps"] if objective == "vanilla" else max(1, round(s["train_steps"] * s["staircase_fraction"]))
     steps.append((f"train_{objective}", "train", dict(
         preset=s["preset"], schedule=objective, data=data, workdir=os.path.join(root, f"train-{objective}"),
-        steps=s["train_steps"], batch_size=s["batch_size"], pretrained=pre, seed=seed), None))
+        steps=n, batch_size=s["batch_size"], pretrained=pre, seed=seed), None))
   for name, schedule, kw in EVALS:
     workdir = os.path.join(root, "train-vanilla" if schedule == "vanilla" else "train-staircase")
     out = os.path.join(root, "results", f"{name}.json")
