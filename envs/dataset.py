@@ -103,7 +103,7 @@ class Dataset:
     return int(self.length.shape[0])
 
 
-def _atomic_write(path: str, write_fn) -> None:
+def atomic_write(path: str, write_fn) -> None:
   """Calls write_fn(file) on a temp file next to path, fsyncs, then renames it onto path."""
   directory = os.path.dirname(os.path.abspath(path))
   os.makedirs(directory, exist_ok=True)
@@ -122,7 +122,7 @@ def _atomic_write(path: str, write_fn) -> None:
 
 def write_json(path: str, obj: Any) -> None:
   """Writes obj as indented JSON, atomically."""
-  _atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, sort_keys=True).encode()))
+  atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, sort_keys=True).encode()))
 
 
 def shard_path(directory: str, index: int) -> str:
@@ -155,7 +155,7 @@ def write_shard(directory: str, index: int, arrays: dict[str, np.ndarray]) -> st
   arrays = {k: np.asarray(v) for k, v in arrays.items()}
   validate_arrays(arrays, f"shard {index}")
   path = shard_path(directory, index)
-  _atomic_write(path, lambda f: np.savez(f, **arrays))
+  atomic_write(path, lambda f: np.savez(f, **arrays))
   return path
 
 

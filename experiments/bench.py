@@ -8,12 +8,11 @@ ttfa_ms, device, rungs: {rung: {...}}}}}; the top-level numbers of a schedule ar
 """
 
 import json
-import os
-import tempfile
 
 from absl import app, flags, logging
 
 from sjax import runtime  # noqa: F401  (XLA flags before jax)
+from envs.dataset import write_json
 from sjax import bench, config
 
 FLAGS = flags.FLAGS
@@ -48,12 +47,7 @@ def main(argv):
       raise app.UsageError(f"--schedules: {s} executes {h_exec} > H={cfg.H} actions")
   result = bench.run_bench(cfg, FLAGS.schedules, tuple(FLAGS.rungs), FLAGS.warmup, FLAGS.iters,
                            FLAGS.seed)
-  d = os.path.dirname(os.path.abspath(FLAGS.out))
-  os.makedirs(d, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-  with os.fdopen(fd, "w") as f:
-    json.dump(result, f, indent=1)
-  os.replace(tmp, FLAGS.out)
+  write_json(FLAGS.out, result)
   for spec, r in result["schedules"].items():
     logging.info("%s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%s)", spec, r["latency_ms_p50"],
                  r["actions_per_second"], r["ttfa_ms"], r["device"])

@@ -138,7 +138,7 @@ def write_preview(path: str, names: list[str], frames) -> None:
     ImageDraw.Draw(label).text((4, row.shape[0] // 2 - 6), name[:34], fill="black")
     rows.append(np.concatenate([np.asarray(label), row], axis=1))
   sheet = Image.fromarray(np.concatenate(rows, axis=0))
-  dataset._atomic_write(path, lambda f: sheet.save(f, format="PNG"))  # pylint: disable=protected-access
+  dataset.atomic_write(path, lambda f: sheet.save(f, format="PNG"))
 
 
 if __name__ == "__main__":

@@ -48,7 +48,7 @@ from typing import Any, Callable, Mapping, Sequence
 import jax
 import numpy as np
 
-from envs.dataset import _atomic_write, write_json
+from envs.dataset import atomic_write, write_json
 
 FILES = ("init.jaxexp", "step.jaxexp", "params.npz", "signature.json")
 
@@ -142,8 +142,8 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
   }
   os.makedirs(out_dir, exist_ok=True)
   for name, (blob, _) in zip(("init.jaxexp", "step.jaxexp"), blobs):
-    _atomic_write(os.path.join(out_dir, name), lambda f, b=blob: f.write(b))
-  _atomic_write(os.path.join(out_dir, "params.npz"),
+    atomic_write(os.path.join(out_dir, name), lambda f, b=blob: f.write(b))
+  atomic_write(os.path.join(out_dir, "params.npz"),
                 lambda f: np.savez(f, **dict(zip(keys, arrays))))
   write_json(os.path.join(out_dir, "signature.json"), signature)
   return signature

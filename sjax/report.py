@@ -12,7 +12,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from envs.dataset import _atomic_write
+from envs.dataset import atomic_write
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 FAMILY_TITLES = {"background": "Background", "robot_init": "Robot", "camera": "Camera",
@@ -142,7 +142,7 @@ def _plt():
 def _save(fig, path: str) -> None:
   def write(f):
     fig.savefig(f, format="png", dpi=120, bbox_inches="tight")
-  _atomic_write(path, write)
+  atomic_write(path, write)
   _plt().close(fig)
 
 
@@ -256,6 +256,6 @@ def write_report(results: Results, out_dir: str) -> dict[str, list[str]]:
       skipped.append(name)
       parts.append(f"_Skipped {name}: its inputs are absent._\n")
   md = "\n".join(parts)
-  _atomic_write(os.path.join(out_dir, "report.md"), lambda f: f.write(md.encode()))
+  atomic_write(os.path.join(out_dir, "report.md"), lambda f: f.write(md.encode()))
   written.insert(0, "report.md")
   return {"written": written, "skipped": skipped}

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from typing import Callable
 
 import numpy as np
@@ -185,19 +184,7 @@ def load_data(directory: str, *, H: int, K: int, batch_size: int, seed: int,
 
 def write_text(path: str, text: str) -> None:
   """Writes text to path atomically (temp file in the same directory, fsync, rename)."""
-  directory = os.path.dirname(os.path.abspath(path))
-  os.makedirs(directory, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-")
-  try:
-    with os.fdopen(fd, "w") as f:
-      f.write(text)
-      f.flush()
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-  except BaseException:
-    if os.path.exists(tmp):
-      os.remove(tmp)
-    raise
+  dataset_lib.atomic_write(path, lambda f: f.write(text.encode()))
 
 
 def norm_path(workdir: str) -> str:
