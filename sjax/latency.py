@@ -38,6 +38,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from sjax import policy as policy_lib
+from sjax import rollout as rollout_lib
 from sjax.policy import Policy, PolicyError
 
 LATENCY_SCHEDULES = ("vanilla", "staircase", "gated", "async_vanilla", "rtc")
@@ -311,29 +312,11 @@ def latency_rollout(env, lp: LatencyPolicy, params, task_ids, keys, *, tokens=No
     the env step count at each call's observation (-1 after the episode ended); with_state=True
     adds "state", the final batched env State (numpy leaves).
   """
-  task_ids = np.asarray(task_ids, np.int32)
-  n = int(task_ids.shape[0])
-  if task_ids.ndim != 1 or n < 1 or task_ids.min() < 0 or task_ids.max() >= len(env.tasks):
-    raise ValueError(f"latency_rollout: task_ids must be a non-empty (N,) array in [0, {len(env.tasks)})")
-  keys = jnp.asarray(keys)
-  if not jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
-    if keys.ndim != 2 or keys.shape[-1] != 2:
-      raise ValueError(f"latency_rollout: keys must be (N,) typed or uint32 (N, 2), got {keys.shape}")
-    keys = jax.random.wrap_key_data(keys.astype(jnp.uint32))
-  if keys.shape != (n,):
-    raise ValueError(f"latency_rollout: {keys.shape[0]} keys for {n} task_ids")
   if env.action_dim != 7:
     raise ValueError(f"latency_rollout: the hold action needs the 7-D layout, env has {env.action_dim}")
-  tokens = np.zeros((n, 1), np.int32) if tokens is None else np.asarray(tokens, np.int32)
-  if tokens.ndim != 2 or tokens.shape[0] != n:
-    raise ValueError(f"latency_rollout: tokens must be int32 (N={n}, L), got shape {tokens.shape}")
-  max_steps = int(max_steps or env.max_steps)
+  task_ids, keys, tokens, max_steps, n = rollout_lib.prepare_episodes(
+      "latency_rollout", env, task_ids, keys, tokens, max_steps)
   dev = jax.device_count()
-  pad = (-n) % dev
-  if pad:  # repeat the first episode; its copies are cut from the outputs
-    task_ids = np.concatenate([task_ids, np.repeat(task_ids[:1], pad)])
-    keys = jnp.concatenate([keys, jnp.repeat(keys[:1], pad)])
-    tokens = np.concatenate([tokens, np.repeat(tokens[:1], pad, axis=0)])
   ckey = (id(env), id(lp.policy), with_state, lp.execution, tuple(lp.delays), lp.period, lp.other_delay, max_steps,
           dev, task_ids.shape, tokens.shape,
           repr(jax.tree.map(lambda a: (jnp.shape(a), str(jnp.result_type(a))), params)))

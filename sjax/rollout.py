@@ -141,6 +141,32 @@ def _compiled(env, policy, max_steps, perturbation):
   return _CACHE[key][2], _CACHE[key][3]
 
 
+def prepare_episodes(who: str, env, task_ids, keys, tokens, max_steps):
+  """Checks a rollout's per-episode inputs and pads them to a multiple of the device count.
+
+  Returns (task_ids (M,), keys (M,) typed, tokens int32 (M, L), max_steps, n) with M >= n; the copies
+  of episode 0 that pad the batch are cut from the outputs by the caller (outputs[:n]).
+  """
+  task_ids = np.asarray(task_ids, np.int32)
+  n = int(task_ids.shape[0]) if task_ids.ndim == 1 else 0
+  if n < 1:
+    raise ValueError(f"{who}: task_ids must be a non-empty int (N,) array, got shape {task_ids.shape}")
+  if task_ids.min() < 0 or task_ids.max() >= len(env.tasks):
+    raise ValueError(f"{who}: task_ids outside [0, {len(env.tasks)}) for this env")
+  keys = _wrap_keys(keys)
+  if keys.shape != (n,):
+    raise ValueError(f"{who}: {keys.shape[0]} keys for {n} task_ids")
+  tokens = np.zeros((n, 1), np.int32) if tokens is None else np.asarray(tokens, np.int32)
+  if tokens.ndim != 2 or tokens.shape[0] != n:
+    raise ValueError(f"{who}: tokens must be int32 (N={n}, L), got shape {tokens.shape}")
+  pad = (-n) % jax.device_count()
+  if pad:  # repeat the first episode; its copies are cut from the outputs
+    task_ids = np.concatenate([task_ids, np.repeat(task_ids[:1], pad)])
+    keys = jnp.concatenate([keys, jnp.repeat(keys[:1], pad)])
+    tokens = np.concatenate([tokens, np.repeat(tokens[:1], pad, axis=0)])
+  return task_ids, keys, tokens, int(max_steps or env.max_steps), n
+
+
 def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_steps: int | None = None,
             perturbation: tuple[str, float] | None = None) -> dict[str, np.ndarray]:
   """Runs N episodes closed-loop in one compiled program.
@@ -163,25 +189,8 @@ def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_ste
     the episode ended, and for policies without a gate signal), task_id int32 (N,), plus "wall_s" (seconds of the compiled run, excluding
     compilation) and "compile_s".
   """
-  task_ids = np.asarray(task_ids, np.int32)
-  n = int(task_ids.shape[0])
-  if task_ids.ndim != 1 or n < 1:
-    raise ValueError(f"rollout: task_ids must be a non-empty int (N,) array, got shape {task_ids.shape}")
-  if task_ids.min() < 0 or task_ids.max() >= len(env.tasks):
-    raise ValueError(f"rollout: task_ids outside [0, {len(env.tasks)}) for this env")
-  keys = _wrap_keys(keys)
-  if keys.shape != (n,):
-    raise ValueError(f"rollout: {keys.shape[0]} keys for {n} task_ids")
-  tokens = np.zeros((n, 1), np.int32) if tokens is None else np.asarray(tokens, np.int32)
-  if tokens.ndim != 2 or tokens.shape[0] != n:
-    raise ValueError(f"rollout: tokens must be int32 (N={n}, L), got shape {tokens.shape}")
-  max_steps = int(max_steps or env.max_steps)
-  d = jax.device_count()
-  pad = (-n) % d
-  if pad:  # repeat the first episode; its copies are cut from the outputs
-    task_ids = np.concatenate([task_ids, np.repeat(task_ids[:1], pad)])
-    keys = jnp.concatenate([keys, jnp.repeat(keys[:1], pad)])
-    tokens = np.concatenate([tokens, np.repeat(tokens[:1], pad, axis=0)])
+  task_ids, keys, tokens, max_steps, n = prepare_episodes("rollout", env, task_ids, keys, tokens,
+                                                          max_steps)
   fn, by_shape = _compiled(env, policy, max_steps, perturbation)
   shapes = (task_ids.shape, tokens.shape, jax.tree.map(lambda a: (a.shape, str(a.dtype)), params))
   shapes = repr(shapes)
