@@ -1,10 +1,8 @@
 """On the real MJX env: the expert wrapped as a Policy replays the expert's own episodes exactly.
 
-Two cold MJX compiles (~6 min on a loaded 2-core CPU) exceed this area's test budget, so it runs
-only with SJAX_SLOW_TESTS=1; tests/test_rollout.py checks the same property on a small fake env.
+One of the few end-to-end checks: two MJX compiles (the closed loop and the expert's own rollout),
+no rendering (the expert reads the State). tests/test_rollout.py checks the same on a fake env.
 """
-
-import os
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +16,6 @@ from sjax import rollout as rollout_lib
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("SJAX_SLOW_TESTS") != "1", reason="set SJAX_SLOW_TESTS=1 (real MJX)")
 def test_wrapped_expert_reaches_the_experts_own_success_on_the_same_seeds():
   env = envs.make("spatial", image_size=16)
   n = 4
