@@ -166,7 +166,7 @@ def expert_policy(env) -> Policy:
   """The env's scripted expert as a Policy (for tests and for checking the rollout itself).
 
   Its obs is the batched env State (Policy.needs_state), it emits one action per call, and it never
-  runs a backbone. tokens are ignored (a (B, 1) placeholder is fine).
+  runs a backbone. tokens are ignored (any int (B, 1) array will do).
   """
   import envs.expert  # pylint: disable=g-import-not-at-top
   ex = envs.expert.make(env)
