@@ -163,6 +163,15 @@ def write_meta(directory: str, meta: DatasetMeta) -> None:
   write_json(os.path.join(directory, "meta.json"), meta.to_json())
 
 
+def read_json(path: str, error: type[Exception] = DatasetError) -> Any:
+  """json.load(path); a corrupt file raises `error` naming the path instead of a decoder trace."""
+  try:
+    with open(path) as f:
+      return json.load(f)
+  except (json.JSONDecodeError, UnicodeDecodeError) as err:
+    raise error(f"{path} is not valid JSON: {err}") from None
+
+
 def load_meta(directory: str) -> DatasetMeta:
   """Reads and checks DIR/meta.json."""
   path = os.path.join(directory, "meta.json")
@@ -170,12 +179,7 @@ def load_meta(directory: str) -> DatasetMeta:
     raise DatasetError(f"dataset directory {directory!r} does not exist (run experiments.gen_data)")
   if not os.path.exists(path):
     raise DatasetError(f"{path} is missing: not a dataset, or gen_data did not finish")
-  try:
-    with open(path) as f:
-      d = json.load(f)
-  except (json.JSONDecodeError, UnicodeDecodeError) as err:
-    raise DatasetError(f"{path} is not valid JSON: {err}") from None
-  return DatasetMeta.from_json(d, path)
+  return DatasetMeta.from_json(read_json(path), path)
 
 
 def load(directory: str) -> Dataset:

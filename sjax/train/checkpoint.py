@@ -10,7 +10,6 @@ on the validation metric (lower is better); W/best.json marks the best step (ato
 
 from __future__ import annotations
 
-import json
 import os
 from typing import Any, NamedTuple
 
@@ -125,11 +124,7 @@ def read_config(workdir: str) -> dict[str, Any]:
     raise CheckpointError(f"workdir {workdir!r} does not exist")
   if not os.path.exists(path):
     raise CheckpointError(f"{path} is missing: {workdir!r} is not a training workdir")
-  try:
-    with open(path) as f:
-      return json.load(f)
-  except (json.JSONDecodeError, UnicodeDecodeError) as err:
-    raise CheckpointError(f"{path} is not valid JSON: {err}") from None
+  return dataset_lib.read_json(path, CheckpointError)
 
 
 def model_config_from(cfg_json: dict[str, Any]) -> config_lib.ModelConfig:
