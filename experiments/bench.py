@@ -51,10 +51,11 @@ def main(argv):
     h_exec = bench.parse_schedule(s)[1].get("h_exec", cfg.H)
     if h_exec > cfg.H:
       raise app.UsageError(f"--schedules: {s} executes {h_exec} > H={cfg.H} actions")
+  xla_flags = os.environ.get("XLA_FLAGS", "")
+  save = lambda r: write_json(FLAGS.out, dict(r, xla_flags=xla_flags))  # atomic; after every rung
   result = bench.run_bench(cfg, FLAGS.schedules, tuple(FLAGS.rungs), FLAGS.warmup, FLAGS.iters,
-                           FLAGS.seed, stages=FLAGS.stages)
-  result["xla_flags"] = os.environ.get("XLA_FLAGS", "")
-  write_json(FLAGS.out, result)
+                           FLAGS.seed, stages=FLAGS.stages, on_update=save)
+  save(result)
   for spec, r in result["schedules"].items():
     logging.info("%s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%s)", spec, r["latency_ms_p50"],
                  r["actions_per_second"], r["ttfa_ms"], r["device"])

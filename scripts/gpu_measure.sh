@@ -7,6 +7,9 @@
 #           CUDA graphs (XLA's default command buffers if this XLA refuses the flag)
 #   models_rest  the base preset's train step (issue 4), then pi05-3.5b and flower-1.0b as models
 #   core    the most important of both, for a short lease: lawam-2.3b ladder, env speed, expert SR
+#   speed3  a short lease's issue-3 rows: the staircase on the split rung in CUDA graphs for all
+#           three paper-sized hosts (vanilla is on the first session's fused/eager rows)
+#   train_eval  the base preset's train step (issue 4), closed-loop throughput of small at 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
 #           FLOPs of the base preset (issue 4), closed-loop eval throughput of small and base (issue 5)
 set -u
@@ -48,6 +51,18 @@ case $stage in
       --schedules=vanilla10,staircase --rungs=split --out="$out/bench_pi05_split.json"
     run flower_split 110 python3 -m experiments.bench --preset=flower-1.0b \
       --schedules=vanilla10,staircase --rungs=split --out="$out/bench_flower_split.json"
+    ;;
+  speed3)
+    export XLA_FLAGS="$GRAPHS"
+    for p in lawam-2.3b:300 flower-1.0b:140 pi05-3.5b:150; do
+      run "${p%%:*}_split" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
+        --schedules=staircase --rungs=split --out="$out/bench_${p%%:*}_split.json"
+    done
+    ;;
+  train_eval)
+    run train_base 220 python3 -m sjax.train.measure --preset=base --batch_size=64 --out="$out/train_base.json"
+    run bench_eval 200 python3 -m experiments.bench_eval --workdirs=init:small --schedule=staircase \
+      --suite=spatial --batch_sizes=4096 --max_steps=200 --out="$out/bench_eval.json"
     ;;
   core)
     run bench_lawam 240 python3 -m experiments.bench --preset=lawam-2.3b \

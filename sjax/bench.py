@@ -200,10 +200,13 @@ def measure(run: Callable, params, obs, tokens, key, h_exec: int, warmup: int = 
 
 
 def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS, warmup: int = 20,
-              iters: int = 200, seed: int = 0, params: Any = None, stages: bool = False) -> dict:
+              iters: int = 200, seed: int = 0, params: Any = None, stages: bool = False,
+              on_update: Callable[[dict], None] | None = None) -> dict:
   """Benchmarks each schedule spec on every rung; top-level numbers are from the last rung.
 
   With `stages`, also `stages_ms`: the p50 of each host function alone (see stage_times).
+  `on_update(result)` is called after every measured rung (a launcher saves partial results with it,
+  since a 2.3B-parameter rung spends minutes compiling and a lease may end in between).
 
   Params are random (speed does not depend on their values) and cast to the compute dtype, as an
   inference deployment would store them.
@@ -222,13 +225,21 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
   if stages:
     out["stages_ms"] = stage_times(host, params, obs, tokens)
     logging.info("stages (p50 ms): %s", {k: round(v, 3) for k, v in out["stages_ms"].items()})
+    if on_update is not None:
+      on_update(out)
   for spec, name, kw in parsed:
     h_exec = kw.get("h_exec", cfg.H)
     entry = {"rungs": {}}
     for rung in rungs:
       logging.info("bench %s %s rung=%s", cfg.name, spec, rung)
       run = make_chunk_runner(rung, host, cfg, name, **kw)
-      entry["rungs"][rung] = measure(run, params, obs, tokens, key, h_exec, warmup, iters)
-    entry.update(entry["rungs"][rungs[-1]], device=device, h_exec=h_exec, schedule=name)
-    out["schedules"][spec] = entry
+      t0 = time.perf_counter()
+      r = entry["rungs"][rung] = measure(run, params, obs, tokens, key, h_exec, warmup, iters)
+      logging.info("%s %s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%.0f s with compile)", spec, rung,
+                   r["latency_ms_p50"], r["actions_per_second"], r["ttfa_ms"],
+                   time.perf_counter() - t0)
+      entry.update(r, device=device, h_exec=h_exec, schedule=name)
+      out["schedules"][spec] = entry
+      if on_update is not None:
+        on_update(out)
   return out

@@ -207,3 +207,20 @@ def test_two_device_sharded_step_matches_the_one_device_computation(dataset):
     np.testing.assert_allclose(r["loss2"], r["loss1"], rtol=1e-5)
     np.testing.assert_allclose(r["params2"], r["params1"], atol=1e-6)
     assert np.abs(np.asarray(r["params2"]) - np.asarray(r["moved"])).max() > 1e-4  # it did update
+
+
+def test_flop_count_falls_back_to_the_cpu_cost_model_where_a_backend_gives_none():
+  # The CUDA plugin returns no cost for a lowered program (an H100 run wrote 0 FLOPs before this).
+  import jax
+  import jax.numpy as jnp
+
+  lowered = jax.jit(lambda a, b: a @ b).lower(jnp.ones((64, 32)), jnp.ones((32, 16)))
+  assert state_lib.lowered_flops(lowered) == 2 * 64 * 32 * 16
+
+  class NoCost:  # what a PJRT plugin's lowering looks like to the count
+    _lowering = lowered._lowering  # pylint: disable=protected-access
+
+    def cost_analysis(self):
+      raise NotImplementedError("Lowered.cost_analysis not implemented on platform 'cuda'")
+
+  assert state_lib.lowered_flops(NoCost()) == 2 * 64 * 32 * 16

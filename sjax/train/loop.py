@@ -193,13 +193,14 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   return log.rows
 
 
-def write_flops(workdir: str, objective: str, flops: float, compiled, batch_size: int,
+def write_flops(workdir: str, objective: str, flops: float | None, compiled, batch_size: int,
                 compile_s: float) -> None:
   cost = compiled.cost_analysis()
   if isinstance(cost, (list, tuple)):
     cost = cost[0] if cost else {}
   dataset_lib.write_json(os.path.join(workdir, "flops.json"), {
-      "objective": objective, "flops_per_step": flops, "flops_per_sample": flops / batch_size,
+      "objective": objective, "flops_per_step": flops,
+      "flops_per_sample": None if flops is None else flops / batch_size,
       "batch_size": batch_size, "compile_s": compile_s, "device": jax.devices()[0].device_kind,
       "xla_compiled_flops_loops_once": float((cost or {}).get("flops", 0.0)),
       "source": "HLO cost analysis of the train step lowered with all scans unrolled "

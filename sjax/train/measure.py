@@ -5,7 +5,9 @@ r"""Measures the training step of both objectives and the window sampler on this
 For each objective: compile seconds, median step seconds (after warm-up) and XLA's FLOPs of the
 compiled step (forward + backward + optimiser). Then the staircase / vanilla FLOPs ratio (the paper
 reports 1.869 for LaWAM on LIBERO) and the sampler's windows/s. Uses a synthetic dataset with the
-preset's image size unless --data is given.
+preset's image size unless --data is given. With --flops_only, only the counts (no compile): the
+count is a property of the program, so a CPU gives it for a GPU-sized preset
+(`--preset=base --batch_size=64 --flops_only`: 2 min on the 2-core CPU).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ flags.DEFINE_integer("batch_size", 8, "Global batch.", lower_bound=1)
 flags.DEFINE_integer("steps", 10, "Timed steps per objective (after 2 warm-up steps).", lower_bound=1)
 flags.DEFINE_string("data", None, "Dataset directory (default: a synthetic one).")
 flags.DEFINE_string("out", None, "Write the results as JSON here (atomically).")
+flags.DEFINE_bool("flops_only", False, "Count FLOPs without compiling or timing (the count does not "
+                  "depend on the device, so a CPU gives a GPU-sized model's count in seconds).")
 
 
 def main(argv):
@@ -58,12 +62,17 @@ def main(argv):
     tx = state_lib.make_optimizer(tcfg, params)
     state = jax.device_put(state_lib.init_state(params, tx), state_lib.replicated(mesh))
     batch = state_lib.shard_batch(data.train.batch(0), mesh)
+    flops = state_lib.step_flops(models.make_host, cfg, objective, tcfg, tx, mesh=mesh,
+                                 state=state, batch=batch)
+    out[objective] = {"flops_per_step": flops,
+                      "flops_per_sample": None if flops is None else flops / FLAGS.batch_size}
+    if FLAGS.flops_only:
+      logging.info("%s: %s", objective, out[objective])
+      continue
     t0 = time.perf_counter()
     compiled = state_lib.make_train_step(host, objective, tcfg, tx, K=cfg.K, mesh=mesh).lower(
         state, batch, state_lib.step_key(0, 0)).compile()
     compile_s = time.perf_counter() - t0
-    flops = state_lib.step_flops(models.make_host, cfg, objective, tcfg, tx, mesh=mesh,
-                                 state=state, batch=batch)
     times = []
     for i in range(FLAGS.steps + 2):
       b = state_lib.shard_batch(data.train.batch(i), mesh)
@@ -71,11 +80,10 @@ def main(argv):
       state, m = compiled(state, b, state_lib.step_key(0, i))
       jax.block_until_ready(m["loss"])
       times.append(time.perf_counter() - t0)
-    out[objective] = {"compile_s": compile_s, "step_s_median": statistics.median(times[2:]),
-                      "flops_per_step": flops, "flops_per_sample": flops / FLAGS.batch_size}
+    out[objective].update(compile_s=compile_s, step_s_median=statistics.median(times[2:]))
     logging.info("%s: %s", objective, out[objective])
-  out["flops_ratio_staircase_over_vanilla"] = (out["staircase"]["flops_per_step"]
-                                               / max(out["vanilla"]["flops_per_step"], 1.0))
+  fs, fv = out["staircase"]["flops_per_step"], out["vanilla"]["flops_per_step"]
+  out["flops_ratio_staircase_over_vanilla"] = fs / fv if fs and fv else None
   print(json.dumps(out, indent=2))
   if FLAGS.out:
     dataset_lib.write_json(FLAGS.out, out)

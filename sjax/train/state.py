@@ -20,6 +20,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
+from absl import logging
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from sjax.train import losses
@@ -181,15 +182,38 @@ def step_key(seed: int, step: int) -> jax.Array:
 
 
 def step_flops(host_factory: Callable, cfg, objective: str, tcfg: TrainConfig,
-               tx: optax.GradientTransformation, *, mesh: Mesh, state: TrainState, batch) -> float:
-  """FLOPs of one train step (forward + backward + update) from HLO cost analysis.
+               tx: optax.GradientTransformation, *, mesh: Mesh, state: TrainState, batch) -> float | None:
+  """FLOPs of one train step (forward + backward + update) from HLO cost analysis, or None.
 
   XLA's cost analysis counts a while-loop body once, so the count comes from lowering (no compile)
   a variant with every scan unrolled: the model's layer stacks and the K streaming boundaries.
   """
   host = host_factory(dataclasses.replace(cfg, scan_unroll=1 << 12))
   step = make_train_step(host, objective, tcfg, tx, K=cfg.K, mesh=mesh, unroll=True)
-  cost = step.lower(state, batch, step_key(0, 0)).cost_analysis()
+  return lowered_flops(step.lower(state, batch, step_key(0, 0)))
+
+
+def lowered_flops(lowered) -> float | None:
+  """XLA's FLOP count of a lowered (not compiled) program, on any backend; None if unavailable.
+
+  PJRT plugins (the CUDA one) analyse only compiled programs and return nothing here (measured on
+  an H100: 0 FLOPs). The count is a property of the HLO, not of the device, so the CPU client's
+  cost model counts the same module instead.
+  """
+  try:
+    cost = lowered.cost_analysis()
+  except NotImplementedError:
+    cost = None
   if isinstance(cost, (list, tuple)):
-    cost = cost[0] if cost else {}
-  return float((cost or {}).get("flops", 0.0))
+    cost = cost[0] if cost else None
+  if cost and cost.get("flops"):
+    return float(cost["flops"])
+  try:
+    import jax.extend  # pylint: disable=g-import-not-at-top
+    from jax._src.lib import _jax  # pylint: disable=g-import-not-at-top
+    module = lowered._lowering.hlo().as_hlo_module()  # pylint: disable=protected-access
+    cost = _jax.hlo_module_cost_analysis(jax.extend.backend.get_backend("cpu"), module)
+    return float(cost["flops"])
+  except Exception as err:  # pylint: disable=broad-except  (private API; a count is optional)
+    logging.warning("FLOPs unavailable on %s: %s", jax.default_backend(), err)
+    return None
