@@ -151,16 +151,15 @@ def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int =
                                   guided=schedule == "rtc")
   except ValueError as err:
     raise PolicyError(f"{err} (the delay comes from --latency)") from None
-  mean = jnp.asarray(np.asarray(norm["mean"], np.float32))
-  std = jnp.asarray(np.asarray(norm["std"], np.float32))
+  prep, unnormalize = policy_lib.io_norm(cfg, norm)
   tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
 
   def init(params, obs, tokens, keys):
-    return sched.init(params, obs, tokens, policy_lib._as_batched_key(keys))  # pylint: disable=protected-access
+    return sched.init(params, prep(obs), tokens, policy_lib._as_batched_key(keys))  # pylint: disable=protected-access
 
   def step(params, carry, obs):
-    carry, actions, info = sched.step(params, carry, obs)
-    return carry, actions * std + mean, info
+    carry, actions, info = sched.step(params, carry, prep(obs))
+    return carry, unnormalize(actions), info
 
   settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": sched.h_exec, "H": cfg.H,
               "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,

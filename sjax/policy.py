@@ -100,6 +100,35 @@ def check_params(cfg, params) -> None:
                         f"{tuple(got_leaves[key].shape)}, expected {tuple(exp_leaves[key].shape)}")
 
 
+def io_norm(cfg, norm) -> tuple[Callable[[dict], dict], Callable[[jax.Array], jax.Array]]:
+  """(obs -> obs with normalised proprio, normalised actions -> env units) from a checkpoint's norm.
+
+  norm = {"mean", "std": f32 (A,)} and optionally {"proprio_mean", "proprio_std": f32 (P,)}; without
+  the proprio pair (checkpoints from before it existed) proprio passes through unchanged.
+  """
+  mean = np.asarray(norm["mean"], np.float32)
+  std = np.asarray(norm["std"], np.float32)
+  if mean.shape != (cfg.action_dim,) or std.shape != (cfg.action_dim,):
+    raise PolicyError(f"norm stats have shapes mean{mean.shape} std{std.shape}, expected "
+                      f"({cfg.action_dim},) for the checkpoint's action_dim")
+  p_mean, p_std = norm.get("proprio_mean"), norm.get("proprio_std")
+  if p_mean is not None:
+    p_mean, p_std = np.asarray(p_mean, np.float32), np.asarray(p_std, np.float32)
+    if p_mean.shape != (cfg.proprio_dim,) or p_std.shape != (cfg.proprio_dim,):
+      raise PolicyError(f"norm proprio stats have shapes {p_mean.shape} {p_std.shape}, expected "
+                        f"({cfg.proprio_dim},) for the checkpoint's proprio_dim")
+
+  def prep(obs):
+    if p_mean is None:
+      return obs
+    return dict(obs, proprio=(obs["proprio"] - p_mean) / p_std)
+
+  def unnormalize(actions):
+    return actions.astype(jnp.float32) * std + mean
+
+  return prep, unnormalize
+
+
 def _as_batched_key(keys):
   """Per-episode keys (B,) typed or (B, 2) uint32 -> typed (B,)."""
   if jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
@@ -113,7 +142,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
 
   Args:
     source: a sjax.train.checkpoint.Restored, or a tuple (cfg: ModelConfig, params, norm) with
-      norm = {"mean": f32 (A,), "std": f32 (A,)}.
+      norm = {"mean": f32 (A,), "std": f32 (A,)} (+ optional "proprio_mean", "proprio_std": f32 (P,)).
     schedule: "vanilla" | "staircase" | "gated".
     n_steps: vanilla's Euler steps per chunk. h_exec: vanilla's executed prefix (default H).
     threshold, min_commit: the gate (gated only).
@@ -129,29 +158,24 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
   h_exec = check_schedule(cfg, schedule, h_exec=h_exec, n_steps=n_steps, threshold=threshold,
                           min_commit=min_commit)
   check_params(cfg, params)
-  mean = np.asarray(norm["mean"], np.float32)
-  std = np.asarray(norm["std"], np.float32)
-  if mean.shape != (cfg.action_dim,) or std.shape != (cfg.action_dim,):
-    raise PolicyError(f"norm stats have shapes mean{mean.shape} std{std.shape}, expected "
-                      f"({cfg.action_dim},) for the checkpoint's action_dim")
+  prep, unnormalize = io_norm(cfg, norm)
   host = models.make_host(cfg)
   kw = dict(n_steps=n_steps, h_exec=h_exec)
   if schedule == "gated":
     kw.update(threshold=threshold, min_commit=min_commit)
   sched = schedules.make_schedule(schedule, host, cfg, **kw)
   tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
-  mean_j, std_j = jnp.asarray(mean), jnp.asarray(std)
   b_img = (cfg.num_cameras, cfg.image_size, cfg.image_size, 3)
 
   def init(params, obs, tokens, keys):
     chex.assert_shape(obs["images"], (None,) + b_img)
     chex.assert_shape(obs["proprio"], (None, cfg.proprio_dim))
     chex.assert_shape(tokens, (obs["images"].shape[0], None))
-    return sched.init(params, obs, tokens, _as_batched_key(keys))
+    return sched.init(params, prep(obs), tokens, _as_batched_key(keys))
 
   def step(params, carry, obs):
-    carry, actions, info = sched.step(params, carry, obs)
-    return carry, actions.astype(jnp.float32) * std_j + mean_j, info
+    carry, actions, info = sched.step(params, carry, prep(obs))
+    return carry, unnormalize(actions), info
 
   settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
               "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,

@@ -27,7 +27,8 @@ def test_windows_match_a_per_sample_reference(data):
     for j in range(K + 1):
       t = min(s + j * G, L - 1)
       np.testing.assert_array_equal(b["images"][n, j], ds.images[e, t])
-      np.testing.assert_array_equal(b["proprio"][n, j], ds.proprio[e, t])
+      want_p = (ds.proprio[e, t] - data.norm.proprio_mean) / data.norm.proprio_std
+      np.testing.assert_allclose(b["proprio"][n, j], want_p, rtol=1e-6, atol=1e-6)
     for p in range(H):
       assert b["mask"][n, p] == 1.0  # past the end the held last action is supervised too
       want = data.norm.normalize(ds.actions[e, min(s + p, L - 1)])
@@ -65,8 +66,22 @@ def test_norm_comes_from_train_split_and_std_is_floored(data):
   acts = ds.actions[tr][valid]
   np.testing.assert_allclose(data.norm.mean, acts.mean(0), atol=1e-5)
   np.testing.assert_allclose(data.norm.std, np.maximum(acts.std(0), data_lib.STD_FLOOR), atol=1e-5)
+  pro = ds.proprio[tr][valid]
+  np.testing.assert_allclose(data.norm.proprio_mean, pro.mean(0), atol=1e-5)
+  np.testing.assert_allclose(data.norm.proprio_std, np.maximum(pro.std(0), data_lib.STD_FLOOR),
+                             atol=1e-5)
   const = data_lib.compute_norm(np.ones((2, 5, 3), np.float32), np.array([5, 3]))
   np.testing.assert_allclose(const.std, data_lib.STD_FLOOR)
+
+
+def test_norm_round_trips_through_json_and_old_norms_leave_proprio_alone(data):
+  back = data_lib.Norm.from_json(data.norm.to_json())
+  for k, v in data.norm.as_arrays().items():
+    np.testing.assert_array_equal(back.as_arrays()[k], v)
+  old = data_lib.Norm.from_json({"mean": [0.0] * 3, "std": [1.0] * 3})  # a checkpoint before proprio stats
+  assert old.proprio_mean is None and "proprio_mean" not in old.as_arrays()
+  p = np.arange(14, dtype=np.float32).reshape(2, 7)
+  np.testing.assert_array_equal(old.normalize_proprio(p), p)
 
 
 def test_batch_i_is_a_pure_function_of_seed_and_i(data):

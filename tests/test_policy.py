@@ -94,6 +94,20 @@ def test_policy_actions_are_unnormalised_with_the_checkpoints_norm_stats(tiny, s
   ref = np.asarray(jax.jit(raw.step)(params, raw.init(params, obs, tokens, keys), obs)[1])
   np.testing.assert_allclose(got, ref * norm["std"] + norm["mean"], rtol=1e-5, atol=1e-5)
   assert got.shape == (2, cfg.G, 7)
+  # With proprio stats the model sees (proprio - mean) / std, as the training windows do. Random
+  # offsets on every weight, so that the zero-initialised adaLN gates let proprio reach the actions.
+  leaves, tree = jax.tree.flatten(params)
+  rng = np.random.default_rng(0)
+  noisy = jax.tree.unflatten(tree, [a + 0.1 * rng.normal(size=a.shape).astype(a.dtype) for a in leaves])
+  p_mean, p_std = np.linspace(0.1, 0.7, 7).astype(np.float32), np.full(7, 0.05, np.float32)
+  with_p = policy_lib.make_policy((cfg, params, dict(unit, proprio_mean=p_mean, proprio_std=p_std)),
+                                  "staircase")
+  raw_step = jax.jit(raw.step)
+  act = lambda pol_step, pol, o: np.asarray(pol_step(noisy, pol.init(noisy, o, tokens, keys), o)[1])
+  pre = dict(obs, proprio=(obs["proprio"] - p_mean) / p_std)
+  got_p, ref_p = act(jax.jit(with_p.step), with_p, obs), act(raw_step, raw, pre)
+  np.testing.assert_allclose(got_p, ref_p, rtol=1e-4, atol=1e-4)
+  assert not np.allclose(got_p, act(raw_step, raw, obs), atol=1e-3)  # proprio does reach the actions
 
 
 def _expected_plans(steps, emit, calls_per_chunk):

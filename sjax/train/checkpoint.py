@@ -113,7 +113,7 @@ class Restored(NamedTuple):
   """What evaluation needs from a workdir (INTERFACES.md section 3)."""
   config: config_lib.ModelConfig
   params: Any  # EMA weights, the full host params pytree
-  norm: dict[str, np.ndarray]  # mean, std: f32 (A,)
+  norm: dict[str, np.ndarray]  # mean, std: f32 (A,); proprio_mean, proprio_std: f32 (P,) if saved
   objective: str
   step: int
 
@@ -167,5 +167,5 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   norm = data_lib.Norm.from_json(out.meta["norm"])
   # Restored without a target, so any host's pytree comes back as saved (numpy leaves, host-side).
   params = jax.tree.map(np.asarray, out.ema)
-  return Restored(config=cfg, params=params, norm={"mean": norm.mean, "std": norm.std},
+  return Restored(config=cfg, params=params, norm=norm.as_arrays(),
                   objective=cfg_json["objective"], step=int(step))

@@ -36,9 +36,17 @@ VAL_FRACTION = 0.01
 
 @dataclasses.dataclass(frozen=True)
 class Norm:
-  """Per-dimension action statistics: normalised = (a - mean) / std."""
+  """Per-dimension statistics: normalised = (x - mean) / std, for actions and for proprio.
+
+  Proprio enters the model normalised too: raw, its dimensions differ by 30x in spread (the hand's
+  y moves ~1 cm in a lift, the gripper opening ~0.3), so the sideways position the policy must
+  correct was a tiny input. Checkpoints written before proprio stats existed have none; their
+  proprio passes through unchanged.
+  """
   mean: np.ndarray  # f32 (A,)
   std: np.ndarray  # f32 (A,), >= STD_FLOOR
+  proprio_mean: np.ndarray | None = None  # f32 (P,)
+  proprio_std: np.ndarray | None = None  # f32 (P,), >= STD_FLOOR
 
   def normalize(self, a: np.ndarray) -> np.ndarray:
     return ((a - self.mean) / self.std).astype(np.float32)
@@ -46,20 +54,45 @@ class Norm:
   def unnormalize(self, a: np.ndarray) -> np.ndarray:
     return (a * self.std + self.mean).astype(np.float32)
 
+  def normalize_proprio(self, p: np.ndarray) -> np.ndarray:
+    if self.proprio_mean is None:
+      return np.asarray(p, np.float32)
+    return ((p - self.proprio_mean) / self.proprio_std).astype(np.float32)
+
   def to_json(self) -> dict[str, list[float]]:
-    return {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std]}
+    d = {"mean": self.mean, "std": self.std}
+    if self.proprio_mean is not None:
+      d.update(proprio_mean=self.proprio_mean, proprio_std=self.proprio_std)
+    return {k: [float(x) for x in v] for k, v in d.items()}
+
+  def as_arrays(self) -> dict[str, np.ndarray]:
+    """The policy's form (sjax.policy.make_policy's `norm`)."""
+    d = {"mean": self.mean, "std": self.std}
+    if self.proprio_mean is not None:
+      d.update(proprio_mean=self.proprio_mean, proprio_std=self.proprio_std)
+    return d
 
   @classmethod
   def from_json(cls, d: dict) -> "Norm":
-    return cls(mean=np.asarray(d["mean"], np.float32), std=np.asarray(d["std"], np.float32))
+    f32 = lambda k: None if d.get(k) is None else np.asarray(d[k], np.float32)
+    return cls(mean=f32("mean"), std=f32("std"), proprio_mean=f32("proprio_mean"),
+               proprio_std=f32("proprio_std"))
 
 
-def compute_norm(actions: np.ndarray, length: np.ndarray, floor: float = STD_FLOOR) -> Norm:
-  """Mean / std over the valid steps of actions (E, T, A) with lengths (E,); std floored."""
-  valid = np.arange(actions.shape[1])[None, :] < length[:, None]
-  flat = actions[valid].astype(np.float64)
-  return Norm(mean=flat.mean(0).astype(np.float32),
-              std=np.maximum(flat.std(0), floor).astype(np.float32))
+def _stats(x: np.ndarray, length: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
+  valid = np.arange(x.shape[1])[None, :] < length[:, None]
+  flat = x[valid].astype(np.float64)
+  return flat.mean(0).astype(np.float32), np.maximum(flat.std(0), floor).astype(np.float32)
+
+
+def compute_norm(actions: np.ndarray, length: np.ndarray, floor: float = STD_FLOOR,
+                 proprio: np.ndarray | None = None) -> Norm:
+  """Mean / std over the valid steps of actions (E, T, A) (and proprio (E, T, P)); std floored."""
+  mean, std = _stats(actions, length, floor)
+  if proprio is None:
+    return Norm(mean=mean, std=std)
+  p_mean, p_std = _stats(proprio, length, floor)
+  return Norm(mean=mean, std=std, proprio_mean=p_mean, proprio_std=p_std)
 
 
 def save_norm(path: str, norm: Norm) -> None:
@@ -93,7 +126,7 @@ class WindowSampler:
 
   Every valid start step of every episode is equally likely. `batch(i)` returns a dict:
     images  uint8 (B, K+1, C, R, R, 3)  boundary frames o_0, o_G, ..., o_KG
-    proprio f32   (B, K+1, P)
+    proprio f32   (B, K+1, P)           normalised with the norm's proprio stats (if it has them)
     actions f32   (B, H, A)             normalised actions; past the episode's end its last action
     mask    f32   (B, H)                loss weight per step: 1 (padding is supervised, see above)
     tokens  int32 (B, L)                the task instruction's tokens
@@ -115,6 +148,7 @@ class WindowSampler:
     acts = norm.normalize(data.actions)
     valid = np.arange(acts.shape[1])[None, :] < data.length[:, None]
     self.actions = np.where(valid[..., None], acts, 0.0).astype(np.float32)
+    self.proprio = norm.normalize_proprio(data.proprio)
     lengths = data.length[self.episodes].astype(np.int64)
     self.cum = np.cumsum(lengths)  # flat window index -> (episode, start) by searchsorted
     self.num_windows = int(self.cum[-1])
@@ -136,7 +170,7 @@ class WindowSampler:
     act_t = np.minimum(act_t, last)  # past the end: hold the last action (module docstring)
     return {
         "images": d.images[ep[:, None], obs_t],
-        "proprio": d.proprio[ep[:, None], obs_t].astype(np.float32),
+        "proprio": self.proprio[ep[:, None], obs_t],
         "actions": self.actions[ep[:, None], act_t].astype(np.float32),
         "mask": np.ones(act_t.shape, np.float32),
         "tokens": self.task_tokens[d.task_id[ep]],
@@ -176,9 +210,12 @@ def load_data(directory: str, *, H: int, K: int, batch_size: int, seed: int,
     raise dataset_lib.DatasetError(f"{directory}: episodes have no steps")
   train_ep, val_ep = split_episodes(ds.success)
   if norm is None:
-    norm = compute_norm(ds.actions[train_ep], ds.length[train_ep])
+    norm = compute_norm(ds.actions[train_ep], ds.length[train_ep], proprio=ds.proprio[train_ep])
   if norm.mean.shape != (ds.meta.action_dim,):
     raise ValueError(f"norm has {norm.mean.shape[0]} dims, dataset actions have {ds.meta.action_dim}")
+  if norm.proprio_mean is not None and norm.proprio_mean.shape != (ds.meta.proprio_dim,):
+    raise ValueError(f"norm has {norm.proprio_mean.shape[0]} proprio dims, the dataset "
+                     f"{ds.meta.proprio_dim}")
   tokens = np.asarray(tokenize([t["instruction"] for t in ds.meta.tasks]), np.int32)
   common = dict(H=H, K=K, norm=norm, task_tokens=tokens)
   return Data(
