@@ -10,6 +10,10 @@
 #   speed3  a short lease's issue-3 rows: the staircase on the split rung in CUDA graphs for all
 #           three paper-sized hosts (vanilla is on the first session's fused/eager rows)
 #   train_eval  the base preset's train step (issue 4), closed-loop throughput of small at 4096 (issue 5)
+#   speed4  what the third session's numbers ask next (issue 3): lawam-2.3b's split rung with XLA's
+#           default flags (is it the CUDA graphs that cost 4 ms a proceed call?), the pi05-3.5b row,
+#           and flower-1.0b's stages (why it is slower than lawam-2.3b)
+#   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
 #           FLOPs of the base preset (issue 4), closed-loop eval throughput of small and base (issue 5)
 set -u
@@ -58,6 +62,18 @@ case $stage in
       run "${p%%:*}_split" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
         --schedules=staircase --rungs=split --out="$out/bench_${p%%:*}_split.json"
     done
+    ;;
+  speed4)
+    run lawam_split_default 280 python3 -m experiments.bench --preset=lawam-2.3b --stages \
+      --schedules=staircase --rungs=split --out="$out/bench_lawam_split_default.json"
+    run pi05_fused 170 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
+      --rungs=fused --warmup=10 --out="$out/bench_pi05_fused.json"
+    run flower_stages 140 python3 -m experiments.bench --preset=flower-1.0b --stages \
+      --schedules=staircase --rungs=fused --warmup=10 --out="$out/bench_flower_stages.json"
+    ;;
+  eval_base)
+    run bench_eval_base 300 python3 -m experiments.bench_eval --workdirs=init:base --schedule=staircase \
+      --suite=spatial --batch_sizes=1024,4096 --max_steps=200 --out="$out/bench_eval_base.json"
     ;;
   train_eval)
     run train_base 220 python3 -m sjax.train.measure --preset=base --batch_size=64 --out="$out/train_base.json"
