@@ -60,10 +60,7 @@ class Norm:
     return ((p - self.proprio_mean) / self.proprio_std).astype(np.float32)
 
   def to_json(self) -> dict[str, list[float]]:
-    d = {"mean": self.mean, "std": self.std}
-    if self.proprio_mean is not None:
-      d.update(proprio_mean=self.proprio_mean, proprio_std=self.proprio_std)
-    return {k: [float(x) for x in v] for k, v in d.items()}
+    return {k: [float(x) for x in v] for k, v in self.as_arrays().items()}
 
   def as_arrays(self) -> dict[str, np.ndarray]:
     """The policy's form (sjax.policy.make_policy's `norm`)."""
@@ -74,9 +71,9 @@ class Norm:
 
   @classmethod
   def from_json(cls, d: dict) -> "Norm":
-    f32 = lambda k: None if d.get(k) is None else np.asarray(d[k], np.float32)
-    return cls(mean=f32("mean"), std=f32("std"), proprio_mean=f32("proprio_mean"),
-               proprio_std=f32("proprio_std"))
+    optional = lambda k: None if d.get(k) is None else np.asarray(d[k], np.float32)
+    return cls(mean=np.asarray(d["mean"], np.float32), std=np.asarray(d["std"], np.float32),
+               proprio_mean=optional("proprio_mean"), proprio_std=optional("proprio_std"))
 
 
 def _stats(x: np.ndarray, length: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +168,7 @@ class WindowSampler:
     return {
         "images": d.images[ep[:, None], obs_t],
         "proprio": self.proprio[ep[:, None], obs_t],
-        "actions": self.actions[ep[:, None], act_t].astype(np.float32),
+        "actions": self.actions[ep[:, None], act_t],
         "mask": np.ones(act_t.shape, np.float32),
         "tokens": self.task_tokens[d.task_id[ep]],
     }

@@ -195,13 +195,11 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
 
 def write_flops(workdir: str, objective: str, flops: float | None, compiled, batch_size: int,
                 compile_s: float) -> None:
-  cost = compiled.cost_analysis()
-  if isinstance(cost, (list, tuple)):
-    cost = cost[0] if cost else {}
+  cost = state_lib.cost_dict(compiled.cost_analysis())
   dataset_lib.write_json(os.path.join(workdir, "flops.json"), {
       "objective": objective, "flops_per_step": flops,
       "flops_per_sample": None if flops is None else flops / batch_size,
       "batch_size": batch_size, "compile_s": compile_s, "device": jax.devices()[0].device_kind,
-      "xla_compiled_flops_loops_once": float((cost or {}).get("flops", 0.0)),
+      "xla_compiled_flops_loops_once": float(cost.get("flops", 0.0)),
       "source": "HLO cost analysis of the train step lowered with all scans unrolled "
                 "(forward + backward + optimiser update)"})

@@ -193,6 +193,13 @@ def step_flops(host_factory: Callable, cfg, objective: str, tcfg: TrainConfig,
   return lowered_flops(step.lower(state, batch, step_key(0, 0)))
 
 
+def cost_dict(cost) -> dict:
+  """XLA's cost analysis as one dict: jax returns a dict, a one-element list of one, or None."""
+  if isinstance(cost, (list, tuple)):
+    cost = cost[0] if cost else None
+  return cost or {}
+
+
 def lowered_flops(lowered) -> float | None:
   """XLA's FLOP count of a lowered (not compiled) program, on any backend; None if unavailable.
 
@@ -201,12 +208,10 @@ def lowered_flops(lowered) -> float | None:
   cost model counts the same module instead.
   """
   try:
-    cost = lowered.cost_analysis()
-  except NotImplementedError:
-    cost = None
-  if isinstance(cost, (list, tuple)):
-    cost = cost[0] if cost else None
-  if cost and cost.get("flops"):
+    cost = cost_dict(lowered.cost_analysis())
+  except NotImplementedError:  # what jax raises for a lowered program on a PJRT plugin
+    cost = {}
+  if cost.get("flops"):
     return float(cost["flops"])
   try:
     import jax.extend  # pylint: disable=g-import-not-at-top
