@@ -1,0 +1,168 @@
+"""The reproduction study's verdicts: each paper claim, our number, the paper's, and whether it holds.
+
+  summary = build_summary(results)   # {key: {ours, paper, holds, claim, n, ci, source}}
+
+`results` maps result-file names to loaded result dicts (sjax/results.load_dir). Every "ours" comes
+from those files; the paper's numbers are the constants below (LaWAM host, paper Tables 1, 2 and the
+real-robot dynamic table). Keys (percent success, mean over all suites evaluated):
+
+  libero_vanilla10, libero_vanilla50, libero_staircase50   static tasks, no perturbation, no latency
+  plus_vanilla10, plus_vanilla50, plus_staircase50         mean over the perturbation families
+  dynamic_vanilla20, dynamic_vanilla50, dynamic_staircase50  turntable tasks, under measured latency
+                                                           when such results exist, else without
+
+A claim is an ordering the paper reports, tested with a two-sided two-proportion z-test at 5% on
+the pooled episodes: "holds" is true when every ordering the key's claim makes is significant in
+the paper's direction, "partly" when some are (or all point the paper's way without significance),
+false when none do, and null when a number it needs was not measured.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+PAPER = {
+    "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
+    "plus_vanilla10": 87.2, "plus_vanilla50": 70.6, "plus_staircase50": 87.9,
+    "dynamic_vanilla20": 10.8, "dynamic_vanilla50": 25.8, "dynamic_staircase50": 44.2,
+}
+# (key, [(better, worse), ...], claim): the orderings each key's claim asserts.
+CLAIMS = {
+    "libero_vanilla10": ([("libero_vanilla10", "libero_vanilla50")],
+                         "replanning every 10 actions beats executing 50 open loop"),
+    "libero_vanilla50": ([("libero_vanilla10", "libero_vanilla50")],
+                         "executing 50 actions open loop loses success against replanning every 10"),
+    "libero_staircase50": ([("libero_staircase50", "libero_vanilla50"), ("libero_staircase50", "libero_vanilla10")],
+                           "the staircase at H_exec=50 beats vanilla at 50 and matches or beats vanilla at 10"),
+    "plus_vanilla10": ([("plus_vanilla10", "plus_vanilla50")],
+                       "under perturbations, replanning every 10 beats executing 50"),
+    "plus_vanilla50": ([("plus_vanilla10", "plus_vanilla50")],
+                       "under perturbations, executing 50 open loop loses against replanning every 10"),
+    "plus_staircase50": ([("plus_staircase50", "plus_vanilla50"), ("plus_staircase50", "plus_vanilla10")],
+                         "under perturbations, the staircase beats vanilla at 50 and matches vanilla at 10"),
+    "dynamic_vanilla20": ([("dynamic_vanilla50", "dynamic_vanilla20")],
+                          "in a moving scene under latency, replanning every 20 does worse than every 50"),
+    "dynamic_vanilla50": ([("dynamic_staircase50", "dynamic_vanilla50")],
+                          "in a moving scene under latency, vanilla at 50 does worse than the staircase"),
+    "dynamic_staircase50": ([("dynamic_staircase50", "dynamic_vanilla20"), ("dynamic_staircase50", "dynamic_vanilla50")],
+                            "in a moving scene under latency, the staircase beats vanilla at 20 and at 50"),
+}
+KEYS = tuple(PAPER)
+# "Matches or beats": the comparison with vanilla(10) holds unless the staircase is significantly worse.
+_MATCH = {("libero_staircase50", "libero_vanilla10"), ("plus_staircase50", "plus_vanilla10")}
+
+
+def _policy(r: Mapping[str, Any]) -> str | None:
+  """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None."""
+  c = r["config"]
+  if c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50):
+    return f"vanilla{c['h_exec']}"
+  if c.get("schedule") == "staircase" and (c.get("h_exec") or c.get("H")) == 50:
+    return "staircase50"
+  return None
+
+
+def _latency(r: Mapping[str, Any]) -> str:
+  return str((r.get("latency") or {}).get("spec") or r["config"].get("latency") or "none")
+
+
+def _select(results: Mapping[str, Mapping[str, Any]]) -> dict[str, list[tuple[str, Mapping]]]:
+  """Candidate (file name, result) pairs for each key."""
+  out: dict[str, list] = {k: [] for k in KEYS}
+  for name, r in sorted(results.items()):
+    policy, c = _policy(r), r["config"]
+    if policy is None:
+      continue
+    if c.get("dynamic"):
+      out.setdefault(f"dynamic_{policy}", []).append((name, r))
+    elif c.get("perturbation"):
+      out.setdefault(f"plus_{policy}", []).append((name, r))
+    elif _latency(r) == "none":
+      out.setdefault(f"libero_{policy}", []).append((name, r))
+  return {k: v for k, v in out.items() if k in PAPER}
+
+
+def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None:
+  """Our number for a key: successes and episodes pooled over the chosen results."""
+  if not cands:
+    return None
+  if key.startswith("dynamic_"):
+    measured = [c for c in cands if _latency(c[1]) == "measured"]
+    cands = measured or [c for c in cands if _latency(c[1]) == "none"] or cands
+    cands = [max(cands, key=lambda c: c[1]["episodes"])]
+  elif key.startswith("plus_"):
+    by_family: dict[str, tuple[str, Mapping]] = {}
+    for c in cands:  # one result per family: the one with the most episodes
+      fam = c[1]["config"]["perturbation"]
+      if fam not in by_family or c[1]["episodes"] > by_family[fam][1]["episodes"]:
+        by_family[fam] = c
+    cands = [by_family[f] for f in sorted(by_family)]
+  else:
+    cands = [max(cands, key=lambda c: c[1]["episodes"])]
+  successes = sum(int(c[1]["successes"]) for c in cands)
+  episodes = sum(int(c[1]["episodes"]) for c in cands)
+  # The mean over suites (then over families) of the per-suite SR, as the paper's tables average.
+  ours = 100.0 * sum(_suite_mean(c[1]) for c in cands) / len(cands)
+  from sjax.results import wilson_interval  # pylint: disable=g-import-not-at-top
+  lo, hi = wilson_interval(successes, episodes)
+  return {"ours": round(ours, 2), "successes": successes, "n": episodes,
+          "ci": [round(100 * lo, 2), round(100 * hi, 2)],
+          "latency": _latency(cands[0][1]), "source": [c[0] for c in cands]}
+
+
+def _suite_mean(r: Mapping[str, Any]) -> float:
+  per_suite = r.get("per_suite") or {"all": r["mean_sr"]}
+  return sum(float(v) for v in per_suite.values()) / len(per_suite)
+
+
+def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> float:
+  """z of p1 - p2 with the pooled standard error; 0 when either side has no episodes or p is 0 or 1."""
+  if n1 == 0 or n2 == 0:
+    return 0.0
+  p = (s1 + s2) / (n1 + n2)
+  se = math.sqrt(p * (1 - p) * (1 / n1 + 1 / n2))
+  return 0.0 if se == 0 else (s1 / n1 - s2 / n2) / se
+
+
+def _verdict(pairs, numbers) -> str | bool | None:
+  outcomes = []
+  for better, worse in pairs:
+    a, b = numbers.get(better), numbers.get(worse)
+    if a is None or b is None:
+      return None
+    z = two_proportion_z(a["successes"], a["n"], b["successes"], b["n"])
+    if (better, worse) in _MATCH:
+      outcomes.append("yes" if z > -1.959964 else "no")  # not significantly worse
+    else:
+      outcomes.append("yes" if z > 1.959964 else ("lean" if z > 0 else "no"))
+  if all(o == "yes" for o in outcomes):
+    return True
+  if all(o == "no" for o in outcomes):
+    return False
+  return "partly"
+
+
+def build_summary(results: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+  """{key: {ours, paper, holds, claim, ...}} for every key in KEYS (ours null where unmeasured)."""
+  numbers = {k: _number(k, c) for k, c in _select(results).items()}
+  summary = {}
+  for key in KEYS:
+    pairs, claim = CLAIMS[key]
+    n = numbers.get(key)
+    entry = {"ours": None if n is None else n["ours"], "paper": PAPER[key],
+             "holds": _verdict(pairs, numbers), "claim": claim}
+    if n is not None:
+      entry.update({k: v for k, v in n.items() if k != "ours"})
+    summary[key] = entry
+  return summary
+
+
+def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
+  """The headline table in Markdown: key, ours (95% CI, n), paper, holds."""
+  rows = ["| claim | ours, % (95% CI, episodes) | paper, % | holds |", "|---|---|---|---|"]
+  for key, e in summary.items():
+    ours = "not measured" if e["ours"] is None else f"{e['ours']:.1f} ({e['ci'][0]:.1f}-{e['ci'][1]:.1f}, {e['n']})"
+    holds = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}[e["holds"]]
+    rows.append(f"| {key} | {ours} | {e['paper']:.1f} | {holds} |")
+  return "\n".join(rows)

@@ -1,0 +1,62 @@
+"""The reproduction verdicts (sjax/summary.py) from synthetic result files: selection and the z-test."""
+
+import numpy as np
+
+from sjax import results, summary
+
+
+def _result(schedule, successes, *, n=100, h_exec=50, dynamic=False, perturbation=None, latency=None):
+  success = np.arange(n) < successes
+  config = {"schedule": schedule, "h_exec": h_exec, "K": 5, "G": 10, "H": 50, "dynamic": dynamic,
+            "perturbation": perturbation}
+  r = results.summarize(["a"], ["spatial"], np.zeros(n, int), success, np.full(n, 100), np.ones(n),
+                        np.ones(n), np.zeros(n, bool), None, config=config,
+                        perturbation=(perturbation, successes / n) if perturbation else None)
+  if latency:
+    r["latency"] = {"spec": latency}
+  return r
+
+
+def test_summary_reads_numbers_from_files_and_tests_the_paper_orderings():
+  files = {
+      "v10.json": _result("vanilla", 90, h_exec=10),
+      "v50.json": _result("vanilla", 60),
+      "st.json": _result("staircase", 88),  # not significantly below vanilla(10): "matches"
+      "dyn_v20.json": _result("vanilla", 10, h_exec=20, dynamic=True, latency="measured"),
+      "dyn_v20_sync.json": _result("vanilla", 70, h_exec=20, dynamic=True, latency="none"),
+      "dyn_v50.json": _result("vanilla", 30, dynamic=True, latency="measured"),
+      "dyn_st.json": _result("staircase", 32, dynamic=True, latency="measured"),
+  }
+  s = summary.build_summary(files)
+  assert set(s) == set(summary.KEYS)
+  assert s["libero_vanilla10"]["ours"] == 90.0 and s["libero_vanilla10"]["paper"] == 95.2
+  assert s["libero_vanilla10"]["holds"] is True and s["libero_vanilla50"]["holds"] is True
+  assert s["libero_staircase50"]["holds"] is True and s["libero_staircase50"]["n"] == 100
+  # Measured latency wins over the synchronous file of the same policy.
+  assert s["dynamic_vanilla20"]["ours"] == 10.0 and s["dynamic_vanilla20"]["source"] == ["dyn_v20.json"]
+  # 32 vs 10 is significant, 32 vs 30 is not: the staircase claim holds only partly.
+  assert s["dynamic_vanilla20"]["holds"] is True
+  assert s["dynamic_vanilla50"]["holds"] == "partly"
+  assert s["dynamic_staircase50"]["holds"] == "partly"
+  # Nothing perturbed was measured: numbers and verdicts are null, never invented.
+  assert s["plus_vanilla10"]["ours"] is None and s["plus_staircase50"]["holds"] is None
+  table = summary.summary_table(s)
+  assert "| libero_vanilla10 | 90.0 (" in table and "| plus_vanilla50 | not measured | 70.6 |" in table
+
+
+def test_summary_calls_a_reversed_ordering_false_and_averages_perturbation_families():
+  files = {"v10": _result("vanilla", 40, h_exec=10), "v50": _result("vanilla", 80),
+           "st": _result("staircase", 20)}
+  for fam, (a, b, c) in {"camera": (80, 40, 60), "light": (60, 40, 80)}.items():
+    files[f"p10_{fam}"] = _result("vanilla", a, h_exec=10, perturbation=fam)
+    files[f"p50_{fam}"] = _result("vanilla", b, perturbation=fam)
+    files[f"pst_{fam}"] = _result("staircase", c, perturbation=fam)
+  s = summary.build_summary(files)
+  assert s["libero_vanilla50"]["holds"] is False and s["libero_staircase50"]["holds"] is False
+  assert s["plus_vanilla10"]["ours"] == 70.0 and s["plus_vanilla10"]["n"] == 200
+  assert s["plus_staircase50"]["holds"] is True  # 70 vs 40 (significant), 70 vs 70 (matches)
+
+
+def test_two_proportion_z_is_zero_without_evidence_and_signed():
+  assert summary.two_proportion_z(0, 0, 5, 10) == 0.0 and summary.two_proportion_z(10, 10, 10, 10) == 0.0
+  assert summary.two_proportion_z(60, 100, 40, 100) > 1.96 > summary.two_proportion_z(52, 100, 48, 100) > 0
