@@ -13,8 +13,8 @@
 set -u
 root=$1; mkdir -p "$root/logs"
 PRESET=${PRESET:-base} SUITE=${SUITE:-spatial} TASKS=${TASKS:-}
-DATA_EPISODES=${DATA_EPISODES:-50} PRETRAIN_STEPS=${PRETRAIN_STEPS:-2000}
-VANILLA_STEPS=${VANILLA_STEPS:-6000} STAIRCASE_STEPS=${STAIRCASE_STEPS:-2400} BATCH=${BATCH:-64}
+DATA_EPISODES=${DATA_EPISODES:-50} PRETRAIN_STEPS=${PRETRAIN_STEPS:-1500}
+VANILLA_STEPS=${VANILLA_STEPS:-5000} STAIRCASE_STEPS=${STAIRCASE_STEPS:-2000} BATCH=${BATCH:-64}
 EVAL_EPISODES=${EVAL_EPISODES:-50} MAX_STEPS=${MAX_STEPS:-0} SPEED=${SPEED:-1}
 LATENCIES=${LATENCIES:-measured,none}
 PY=${PY:-python3}
@@ -57,9 +57,9 @@ run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per
   && run sweep_latency 600 $PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van --groups=latency \
     --latencies=$LATENCIES --turntable_speeds=22.5 --out=$root/latency $ev
 if [ "$SPEED" = 1 ]; then
-  run pi05_fused 170 $PY -m experiments.bench --preset=pi05-3.5b --schedules=staircase --rungs=fused \
-    --warmup=10 --out=$root/bench_pi05_fused.json
   run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base --schedule=staircase \
     --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
+  run pi05_fused 170 $PY -m experiments.bench --preset=pi05-3.5b --schedules=staircase --rungs=fused \
+    --warmup=10 --out=$root/bench_pi05_fused.json
 fi
 echo "== pipeline finished $(date -u +%T)"; touch "$root/logs/finished"; pack
