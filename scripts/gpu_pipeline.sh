@@ -7,6 +7,7 @@
 #   scripts/gpu_pipeline.sh ROOT            on the device, from the repo root (wheels in .whl/)
 #   setsid scripts/gpu_pipeline.sh ROOT > ROOT.log 2>&1 < /dev/null &
 #                                           the same as a daemon that outlives the device call
+# Order: what the open issues need most comes first (the lease can end at any stage).
 # Sizes come from the environment so that the same script runs as a CPU dry run:
 #   PRESET=tiny DATA_EPISODES=2 TASKS=lift_left_cube PRETRAIN_STEPS=4 VANILLA_STEPS=4 \
 #   STAIRCASE_STEPS=2 BATCH=4 EVAL_EPISODES=1 MAX_STEPS=40 SPEED=0 scripts/gpu_pipeline.sh /tmp/dry
@@ -16,7 +17,6 @@ PRESET=${PRESET:-base} SUITE=${SUITE:-spatial} TASKS=${TASKS:-}
 DATA_EPISODES=${DATA_EPISODES:-50} PRETRAIN_STEPS=${PRETRAIN_STEPS:-1500}
 VANILLA_STEPS=${VANILLA_STEPS:-5000} STAIRCASE_STEPS=${STAIRCASE_STEPS:-2000} BATCH=${BATCH:-64}
 EVAL_EPISODES=${EVAL_EPISODES:-50} MAX_STEPS=${MAX_STEPS:-0} SPEED=${SPEED:-1}
-LATENCIES=${LATENCIES:-measured,none}
 PY=${PY:-python3}
 if [ -d .whl ] && ! $PY -c "import mujoco.mjx" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
@@ -55,10 +55,14 @@ run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per
        run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
        [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; } \
   && run sweep_latency 600 $PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van --groups=latency \
-    --latencies=$LATENCIES --turntable_speeds=22.5 --out=$root/latency $ev
+    --latencies=measured --turntable_speeds=22.5 --out=$root/latency $ev
 if [ "$SPEED" = 1 ]; then
   run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base --schedule=staircase \
     --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
+  # The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips
+  # the measured results that exist.
+  [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_none 400 $PY -m experiments.sweep --workdir=$st \
+    --vanilla_workdir=$van --groups=latency --latencies=measured,none --turntable_speeds=22.5 --out=$root/latency $ev
   run pi05_fused 170 $PY -m experiments.bench --preset=pi05-3.5b --schedules=staircase --rungs=fused \
     --warmup=10 --out=$root/bench_pi05_fused.json
 fi
