@@ -56,14 +56,12 @@ run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per
        [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; } \
   && run sweep_latency 600 $PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van --groups=latency \
     --latencies=measured --turntable_speeds=22.5 --out=$root/latency $ev
-if [ "$SPEED" = 1 ]; then
-  run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base --schedule=staircase \
-    --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
-  # The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips
-  # the measured results that exist.
-  [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_none 400 $PY -m experiments.sweep --workdir=$st \
-    --vanilla_workdir=$van --groups=latency --latencies=measured,none --turntable_speeds=22.5 --out=$root/latency $ev
-  run pi05_fused 170 $PY -m experiments.bench --preset=pi05-3.5b --schedules=staircase --rungs=fused \
-    --warmup=10 --out=$root/bench_pi05_fused.json
-fi
+[ "$SPEED" = 1 ] && run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base \
+  --schedule=staircase --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
+# The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips
+# the measured results that exist.
+[ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_none 400 $PY -m experiments.sweep --workdir=$st \
+  --vanilla_workdir=$van --groups=latency --latencies=measured,none --turntable_speeds=22.5 --out=$root/latency $ev
+[ "$SPEED" = 1 ] && run pi05_fused 170 $PY -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
+  --rungs=fused --warmup=10 --out=$root/bench_pi05_fused.json
 echo "== pipeline finished $(date -u +%T)"; touch "$root/logs/finished"; pack
