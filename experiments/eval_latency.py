@@ -29,7 +29,7 @@ from absl import app, flags, logging
 from sjax import runtime  # XLA flags before jax is imported
 
 # Both launchers score the same held-out episodes (experiments.eval defines flags only as a program).
-from experiments.eval import SPLIT_TAGS, episode_keys  # noqa: E402
+from experiments.eval import SPLIT_TAGS, episode_keys, task_indices, training_tasks  # noqa: E402
 SCHEDULES = ("vanilla", "staircase", "gated", "async_vanilla", "rtc")
 MAX_TURNTABLE_DEG_S = 57.29  # the turntable's velocity actuator is limited to 1 rad/s (envs/scene.py)
 
@@ -47,6 +47,7 @@ def define_flags() -> None:
   flags.DEFINE_string("latency", "measured", "none | measured | <ms> | <plan_ms>/<refresh_ms>")
   flags.DEFINE_integer("latency_iters", 50, "measured: timed chunks per call kind")
   flags.DEFINE_string("suite", None, "task suite (required with --workdir=init:PRESET)")
+  flags.DEFINE_list("tasks", None, "task names to evaluate (default: the training data's tasks)")
   flags.DEFINE_boolean("dynamic", True, "turntable (dynamic) variants of the tasks")
   flags.DEFINE_float("turntable_speed", None, "turntable speed in deg/s (default 22.5; "
                      f"at most {MAX_TURNTABLE_DEG_S}); needs --dynamic")
@@ -127,7 +128,7 @@ def restore(workdir: str, which: str):
 
 def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: int | None = None,
              n_steps: int = 10, threshold: float = math.inf, min_commit: int = 4, beta: float = 5.0,
-             suite: str | None = None, dynamic: bool = True, turntable_speed: float | None = None,
+             suite: str | None = None, tasks=None, dynamic: bool = True, turntable_speed: float | None = None,
              episodes_per_task: int = 50, seed: int = 0, split: str = "test", max_steps: int = 0,
              latency_iters: int = 50, which: str = "best", label: str | None = None) -> dict:
   """One latency-aware evaluation; returns the result dict (sjax/results.py + "latency")."""
@@ -136,21 +137,19 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
   import envs  # pylint: disable=g-import-not-at-top
   from sjax import latency as latency_lib, results, rollout  # pylint: disable=g-import-not-at-top
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
-  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
   kind, ms = latency_lib.parse_latency(latency)
   expert = workdir == "expert"
   if expert and (suite is None or kind == "measured"):
     raise ValueError("--workdir=expert (the scripted expert, no model) needs --suite and --latency=<ms>")
   restored = None if expert else restore(workdir, which)
   cfg = None if expert else restored.config
+  if not expert and not workdir.startswith("init:") and (suite is None or tasks is None):
+    train_suite, train_names = training_tasks(workdir)  # as experiments.eval: the data's tasks
+    if tasks is None and suite in (None, train_suite):
+      tasks = train_names
+    suite = suite or train_suite
   if suite is None:
-    if workdir.startswith("init:"):
-      raise ValueError(f"--workdir={workdir} has no training data: pass --suite")
-    from envs import dataset  # pylint: disable=g-import-not-at-top
-    data = checkpoint.read_config(workdir).get("data")
-    if not data:
-      raise ValueError(f"{workdir}/config.json names no training data: pass --suite")
-    suite = dataset.load_meta(data).suite
+    raise ValueError(f"--workdir={workdir} has no training data: pass --suite")
   env = envs.make(suite, dynamic=dynamic, image_size=16 if expert else cfg.image_size,
                   **({"max_steps": max_steps} if max_steps else {}))
   if not expert and len(env.cameras) != cfg.num_cameras:
@@ -183,7 +182,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
   logging.info("%s on %s: %s, delays %s steps (%s)", lp.policy.name, suite, latency, tuple(delays),
                lp.execution)
   n_tasks = len(env.tasks)
-  task_ids = np.repeat(np.arange(n_tasks, dtype=np.int32), episodes_per_task)
+  task_ids = np.repeat(np.asarray(task_indices(env, tasks), np.int32), episodes_per_task)
   keys = episode_keys(seed, split, task_ids.shape[0])
   tokens = lp.policy.tokenize([t.instruction for t in env.tasks])[task_ids]
   out = latency_lib.latency_rollout(env, lp, params, task_ids, keys, tokens=tokens,
@@ -323,7 +322,7 @@ def main(argv):
   try:
     result = evaluate(workdir=F.workdir, schedule=F.schedule, latency=F.latency,
                       h_exec=F.h_exec, n_steps=F.n_steps, threshold=F.threshold,
-                      min_commit=F.min_commit, beta=F.beta, suite=F.suite,
+                      min_commit=F.min_commit, beta=F.beta, suite=F.suite, tasks=F.tasks,
                       dynamic=F.dynamic, turntable_speed=F.turntable_speed,
                       episodes_per_task=F.episodes_per_task, seed=F.seed, split=F.split,
                       max_steps=F.max_steps, latency_iters=F.latency_iters,
