@@ -13,6 +13,7 @@
 #   speed4  what the third session's numbers ask next (issue 3): lawam-2.3b's split rung with XLA's
 #           default flags (is it the CUDA graphs that cost 4 ms a proceed call?), the pi05-3.5b row,
 #           and flower-1.0b's stages (why it is slower than lawam-2.3b)
+#   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
 #           FLOPs of the base preset (issue 4), closed-loop eval throughput of small and base (issue 5)
@@ -69,6 +70,15 @@ case $stage in
     run pi05_fused 170 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
       --rungs=fused --warmup=10 --out="$out/bench_pi05_fused.json"
     run flower_stages 140 python3 -m experiments.bench --preset=flower-1.0b --stages \
+      --schedules=staircase --rungs=fused --warmup=10 --out="$out/bench_flower_stages.json"
+    ;;
+  short)  # a short lease: the base preset's eval throughput (issue 5), then the pi05-3.5b row and
+    # flower-1.0b's stages (issue 3)
+    run bench_eval_base 220 python3 -m experiments.bench_eval --workdirs=init:base --schedule=staircase \
+      --suite=spatial --batch_sizes=1024,4096 --max_steps=200 --out="$out/bench_eval_base.json"
+    run pi05_fused 170 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
+      --rungs=fused --warmup=10 --out="$out/bench_pi05_fused.json"
+    run flower_stages 130 python3 -m experiments.bench --preset=flower-1.0b --stages \
       --schedules=staircase --rungs=fused --warmup=10 --out="$out/bench_flower_stages.json"
     ;;
   eval_base)
