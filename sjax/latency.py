@@ -18,6 +18,10 @@ What the robot does during the d steps (LatencyPolicy.execution):
   async      async_vanilla / rtc (sjax.schedules.rtc): inference starts every s = h_exec steps and
              the previous chunk keeps executing meanwhile; positions [d, s + d) of each chunk run.
 The first call of an episode has nothing queued, so every schedule holds through its first d_plan.
+An async schedule then runs that first chunk from position 0 (positions [0, s + d)): the robot has
+not moved, and the actions are position deltas, so skipping the first d would drop d steps of
+motion (it did: 0% on a task that vanilla solves in 38% of episodes, at d = 2). Inference starts
+d + s steps after the first, then every s steps.
 
 Per call the rollout observes, calls the policy (batched, not vmapped), then scans over at most
 d_max + emit env steps (vmapped); steps past an episode's count for this call are masked, so the
@@ -187,14 +191,15 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
   emit = policy.emit
   span = max(d_plan, d_other) + emit  # the most env steps one call can take
   queue_len = {"hold": 1, "pipelined": emit, "async": emit}[execution]
-  if execution == "async":
-    span, calls = lp.period, math.ceil(max_steps / lp.period)
+  if execution == "async":  # the first call takes d_plan + s steps, the others s (docstring)
+    span, calls = lp.period + d_plan, math.ceil(max_steps / lp.period)
   elif execution == "pipelined":  # steps a call >= min d + G - min(max d, G); two calls take >= G
     least = min(d_plan, d_other) + emit - min(max(d_plan, d_other), emit)
     calls = math.ceil(max_steps / least) if least > 0 else 2 * math.ceil(max_steps / emit) + 1
   else:
     calls = math.ceil(max_steps / emit)
   freeze = max_steps < int(getattr(env, "max_steps", max_steps))
+  masked = freeze or span > emit or (execution == "async" and d_plan > 0)
 
   def ended(s):
     return s.done | s.success | s.unstable | (s.t >= max_steps)
@@ -226,8 +231,10 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
       elif execution == "pipelined":
         d_next = jnp.where(carry.j == 0, d_plan, d_other)  # StaircaseCarry: j == 0 plans next
         skip, n_new = zeros, emit - jnp.minimum(d_next, emit)
-      else:
-        skip, n_new = d, lp.period - d
+      else:  # after the first call d queued actions run in the delay; the first call held
+        queued_before = qlen > 0
+        skip = jnp.where(queued_before, d, 0)
+        n_new = jnp.where(queued_before, lp.period - d, lp.period)
 
       def env_step(c, k):
         s, last, delay, held = c
@@ -238,7 +245,7 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
                       jnp.where(fresh[:, None], _take(actions, skip + k - d), _hold(last)))
         go = in_delay | fresh
         nxt = jax.vmap(env.step)(s, a)
-        if freeze or span > emit:  # masked steps and a step limit shorter than the env's
+        if masked:  # steps past this call's, and a step limit shorter than the env's
           stop = ended(s) | ~go
           nxt = jax.tree.map(lambda old, new: _select(stop, old, new), s, nxt)
         live = go & ~ended(s)

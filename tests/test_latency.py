@@ -189,17 +189,21 @@ def test_hold_and_pipelined_execute_every_action_once_in_order(env):
       assert abs(held - (4 + held_per_refresh * refreshes)) <= held_per_refresh  # the last call may be cut
 
 
-def test_async_runs_positions_d_to_s_plus_d_of_every_chunk(env):
+def test_async_runs_positions_d_to_s_plus_d_of_every_chunk_and_all_of_the_first(env):
   H, s, d = 30, 12, 4
   lp = latency.LatencyPolicy(_tagged_policy(H, 1), "async", latency.Delays(d, 0), s, 0)
   out = latency.latency_rollout(env, lp, {}, np.zeros(1, np.int32), _keys(1), max_steps=LIMIT,
                                 with_state=True)
   chunk, pos = _tags(out["state"].hist[0])
   np.testing.assert_array_equal(chunk[:d], -1)  # nothing queued yet: the robot holds
-  for t in range(d, LIMIT):  # then chunk c runs its positions [d, s + d) from time c s + d on
-    c = (t - d) // s
-    assert (chunk[t], pos[t]) == (c, d + (t - d) - c * s), t
-  np.testing.assert_array_equal(np.diff(out["t_obs"][0][out["t_obs"][0] >= 0]), s)
+  for t in range(d, LIMIT):
+    # The first chunk runs from position 0 (the robot has not moved); chunk c >= 1 starts at
+    # u = c s + d after the first action, once chunk c-1's queued positions [s, s + d) ran.
+    u = t - d
+    c = max(0, (u - d) // s)
+    assert (chunk[t], pos[t]) == (c, u - c * s), t
+  t_obs = out["t_obs"][0][out["t_obs"][0] >= 0]
+  assert t_obs[1] == d + s and np.all(np.diff(t_obs[1:]) == s)
   assert out["held_steps"][0] == d and out["delay_steps"][0] == d * out["backbone_calls"][0]
 
 
