@@ -8,6 +8,7 @@ real-robot dynamic table). Keys (percent success, mean over all suites evaluated
 
   libero_vanilla10, libero_vanilla50, libero_staircase50   static tasks, no perturbation, no latency
   plus_vanilla10, plus_vanilla50, plus_staircase50         mean over the perturbation families
+                                                           that all three were evaluated on
   dynamic_vanilla20, dynamic_vanilla50, dynamic_staircase50  turntable tasks, under measured latency
                                                            when such results exist, else without
 
@@ -145,7 +146,14 @@ def _verdict(pairs, numbers) -> str | bool | None:
 
 def build_summary(results: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
   """{key: {ours, paper, holds, claim, ...}} for every key in KEYS (ours null where unmeasured)."""
-  numbers = {k: _number(k, c) for k, c in _select(results).items()}
+  selected = _select(results)
+  # Perturbed numbers are compared over the families that every perturbed policy has.
+  fams = [{r["config"]["perturbation"] for _, r in c} for k, c in selected.items() if k.startswith("plus_") and c]
+  common = set.intersection(*fams) if fams else set()
+  for k in selected:
+    if k.startswith("plus_"):
+      selected[k] = [(n, r) for n, r in selected[k] if r["config"]["perturbation"] in common]
+  numbers = {k: _number(k, c) for k, c in selected.items()}
   summary = {}
   for key in KEYS:
     pairs, claim = CLAIMS[key]

@@ -51,7 +51,9 @@ def test_summary_calls_a_reversed_ordering_false_and_averages_perturbation_famil
     files[f"p10_{fam}"] = _result("vanilla", a, h_exec=10, perturbation=fam)
     files[f"p50_{fam}"] = _result("vanilla", b, perturbation=fam)
     files[f"pst_{fam}"] = _result("staircase", c, perturbation=fam)
+  files["pst_noise"] = _result("staircase", 0, perturbation="noise")  # a family the others lack
   s = summary.build_summary(files)
+  assert s["plus_staircase50"]["source"] == ["pst_camera", "pst_light"]
   assert s["libero_vanilla50"]["holds"] is False and s["libero_staircase50"]["holds"] is False
   assert s["plus_vanilla10"]["ours"] == 70.0 and s["plus_vanilla10"]["n"] == 200
   assert s["plus_staircase50"]["holds"] is True  # 70 vs 40 (significant), 70 vs 70 (matches)
