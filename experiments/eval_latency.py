@@ -234,7 +234,7 @@ def plot(results_list, out_dir: str) -> list[str]:
     raise ValueError("--results holds no latency result files (experiments.eval_latency --out)")
   os.makedirs(out_dir, exist_ok=True)
   written = []
-  # One line per (schedule, the other axis's value), so points that differ in it are not pooled.
+  # One line per (policy, the other axis's value), so points that differ in it are not pooled.
   for name, xkey, xlabel, other, fmt in (
       ("sr_vs_latency", "plan_ms", "plan latency (ms)", "turntable_speed_deg_s", "{:g} deg/s"),
       ("sr_vs_turntable_speed", "turntable_speed_deg_s", "turntable speed (deg/s)", "plan_ms", "{:g} ms")):
@@ -244,7 +244,7 @@ def plot(results_list, out_dir: str) -> list[str]:
       x = r["latency"].get(xkey)
       if x is None:
         continue
-      line = lines.setdefault((r["config"]["schedule"], r["latency"].get(other)), {})
+      line = lines.setdefault((_line_name(r), r["latency"].get(other)), {})
       s, e = line.get(x, (0, 0))
       line[x] = (s + r["successes"], e + r["episodes"])
     for (sched, value), pts in sorted(lines.items(), key=lambda kv: (kv[0][0], str(kv[0][1]))):
@@ -266,6 +266,19 @@ def plot(results_list, out_dir: str) -> list[str]:
     os.replace(tmp, path)
     written.append(path)
   return written
+
+
+def _line_name(r) -> str:
+  """vanilla(10), async_vanilla(H-d), rtc(10), staircase: a policy's name with its call period
+  where it has one (async/RTC default to H - d, which moves with the delay: one line for all)."""
+  c, lat = r["config"], r.get("latency", {})
+  sched, h = c.get("schedule", "?"), c.get("h_exec")
+  if sched == "vanilla" and h is not None:
+    return f"vanilla({h})"
+  if sched in ("async_vanilla", "rtc") and h is not None:
+    default = c.get("H") is not None and h == c["H"] - int(lat.get("d_plan") or 0)
+    return f"{sched}({'H-d' if default else h})"
+  return sched
 
 
 def measure_presets(presets, schedules, *, h_exec: int | None, n_steps: int, iters: int,

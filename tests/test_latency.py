@@ -251,3 +251,11 @@ def test_turntable_speed_needs_the_dynamic_scene_and_the_actuator_range():
     eval_latency.with_turntable_speed(dyn, 90)
   spun = eval_latency.with_turntable_speed(dyn, 45.0)
   assert spun.max_steps == dyn.max_steps and spun.step == dyn.step  # everything else is the env's
+
+
+def test_latency_plot_lines_name_the_call_period():
+  from experiments import eval_latency
+  name = lambda sched, h, d: eval_latency._line_name(  # pylint: disable=protected-access
+      {"config": {"schedule": sched, "h_exec": h, "H": 50}, "latency": {"d_plan": d}})
+  assert name("vanilla", 10, 6) == "vanilla(10)" and name("staircase", 50, 6) == "staircase"
+  assert name("rtc", 44, 6) == name("rtc", 48, 2) == "rtc(H-d)" and name("async_vanilla", 10, 6) == "async_vanilla(10)"
