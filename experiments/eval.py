@@ -92,6 +92,17 @@ def training_tasks(workdir: str) -> tuple[str, tuple[str, ...]]:
   return meta.suite, tuple(t["name"] for t in meta.tasks)
 
 
+def suite_and_tasks(workdir: str, suite: str | None, tasks):
+  """(suite, tasks) with the defaults of both launchers: the training data's suite, and its tasks
+  when evaluating that suite (tasks None: every task). An untrained init:PRESET has no data."""
+  if not workdir.startswith("init:") and (suite is None or tasks is None):
+    train_suite, train_names = training_tasks(workdir)
+    if tasks is None and suite in (None, train_suite):
+      tasks = train_names
+    suite = suite or train_suite
+  return suite, tasks
+
+
 def default_suite(workdir: str) -> str:
   return training_tasks(workdir)[0]
 
@@ -258,11 +269,7 @@ def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps:
   cfg = restored.config
   h_exec = policy_lib.check_schedule(cfg, schedule, h_exec=h_exec, n_steps=n_steps,
                                      threshold=threshold, min_commit=min_commit)
-  if not workdir.startswith("init:") and (suite is None or tasks is None):
-    train_suite, train_names = training_tasks(workdir)
-    if tasks is None and suite in (None, train_suite):
-      tasks = train_names
-    suite = suite or train_suite
+  suite, tasks = suite_and_tasks(workdir, suite, tasks)
   if suite is None:
     raise EvalError("--suite is required with --workdir=init:PRESET")
   env = get_env(suite, dynamic, cfg.image_size)

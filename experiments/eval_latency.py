@@ -29,7 +29,7 @@ from absl import app, flags, logging
 from sjax import runtime  # XLA flags before jax is imported
 
 # Both launchers score the same held-out episodes (experiments.eval defines flags only as a program).
-from experiments.eval import SPLIT_TAGS, episode_keys, task_indices, training_tasks  # noqa: E402
+from experiments.eval import SPLIT_TAGS, episode_keys, suite_and_tasks, task_indices  # noqa: E402
 SCHEDULES = ("vanilla", "staircase", "gated", "async_vanilla", "rtc")
 MAX_TURNTABLE_DEG_S = 57.29  # the turntable's velocity actuator is limited to 1 rad/s (envs/scene.py)
 
@@ -143,11 +143,8 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
     raise ValueError("--workdir=expert (the scripted expert, no model) needs --suite and --latency=<ms>")
   restored = None if expert else restore(workdir, which)
   cfg = None if expert else restored.config
-  if not expert and not workdir.startswith("init:") and (suite is None or tasks is None):
-    train_suite, train_names = training_tasks(workdir)  # as experiments.eval: the data's tasks
-    if tasks is None and suite in (None, train_suite):
-      tasks = train_names
-    suite = suite or train_suite
+  if not expert:
+    suite, tasks = suite_and_tasks(workdir, suite, tasks)
   if suite is None:
     raise ValueError(f"--workdir={workdir} has no training data: pass --suite")
   env = envs.make(suite, dynamic=dynamic, image_size=16 if expert else cfg.image_size,
