@@ -28,20 +28,23 @@ PAPER = {
     "plus_vanilla10": 87.2, "plus_vanilla50": 70.6, "plus_staircase50": 87.9,
     "dynamic_vanilla20": 10.8, "dynamic_vanilla50": 25.8, "dynamic_staircase50": 44.2,
 }
-# (key, [(better, worse), ...], claim): the orderings each key's claim asserts.
+_Z95 = 1.959964  # two-sided 5%
+
+
+def _horizon_claims(prefix: str, where: str) -> dict[str, tuple[list[tuple[str, str]], str]]:
+  """The static claims (LIBERO, LIBERO-Plus): vanilla(10) > vanilla(50); the staircase beats
+  vanilla(50) and matches or beats vanilla(10)."""
+  v10, v50, st = f"{prefix}_vanilla10", f"{prefix}_vanilla50", f"{prefix}_staircase50"
+  return {v10: ([(v10, v50)], f"{where}replanning every 10 actions beats executing 50 open loop"),
+          v50: ([(v10, v50)], f"{where}executing 50 actions open loop loses against replanning every 10"),
+          st: ([(st, v50), (st, v10)],
+               f"{where}the staircase at H_exec=50 beats vanilla at 50 and matches or beats vanilla at 10")}
+
+
+# key -> ([(better, worse), ...], claim): the orderings each key's claim asserts.
 CLAIMS = {
-    "libero_vanilla10": ([("libero_vanilla10", "libero_vanilla50")],
-                         "replanning every 10 actions beats executing 50 open loop"),
-    "libero_vanilla50": ([("libero_vanilla10", "libero_vanilla50")],
-                         "executing 50 actions open loop loses success against replanning every 10"),
-    "libero_staircase50": ([("libero_staircase50", "libero_vanilla50"), ("libero_staircase50", "libero_vanilla10")],
-                           "the staircase at H_exec=50 beats vanilla at 50 and matches or beats vanilla at 10"),
-    "plus_vanilla10": ([("plus_vanilla10", "plus_vanilla50")],
-                       "under perturbations, replanning every 10 beats executing 50"),
-    "plus_vanilla50": ([("plus_vanilla10", "plus_vanilla50")],
-                       "under perturbations, executing 50 open loop loses against replanning every 10"),
-    "plus_staircase50": ([("plus_staircase50", "plus_vanilla50"), ("plus_staircase50", "plus_vanilla10")],
-                         "under perturbations, the staircase beats vanilla at 50 and matches vanilla at 10"),
+    **_horizon_claims("libero", ""),
+    **_horizon_claims("plus", "under perturbations, "),
     "dynamic_vanilla20": ([("dynamic_vanilla50", "dynamic_vanilla20")],
                           "in a moving scene under latency, replanning every 20 does worse than every 50"),
     "dynamic_vanilla50": ([("dynamic_staircase50", "dynamic_vanilla50")],
@@ -51,7 +54,7 @@ CLAIMS = {
 }
 KEYS = tuple(PAPER)
 # "Matches or beats": the comparison with vanilla(10) holds unless the staircase is significantly worse.
-_MATCH = {("libero_staircase50", "libero_vanilla10"), ("plus_staircase50", "plus_vanilla10")}
+_MATCH = {(f"{p}_staircase50", f"{p}_vanilla10") for p in ("libero", "plus")}
 
 
 def _policy(r: Mapping[str, Any]) -> str | None:
@@ -73,15 +76,12 @@ def _select(results: Mapping[str, Mapping[str, Any]]) -> dict[str, list[tuple[st
   out: dict[str, list] = {k: [] for k in KEYS}
   for name, r in sorted(results.items()):
     policy, c = _policy(r), r["config"]
-    if policy is None:
-      continue
-    if c.get("dynamic"):
-      out.setdefault(f"dynamic_{policy}", []).append((name, r))
-    elif c.get("perturbation"):
-      out.setdefault(f"plus_{policy}", []).append((name, r))
-    elif _latency(r) == "none":
-      out.setdefault(f"libero_{policy}", []).append((name, r))
-  return {k: v for k, v in out.items() if k in PAPER}
+    if policy is None or not (c.get("dynamic") or c.get("perturbation") or _latency(r) == "none"):
+      continue  # a static evaluation under latency answers none of the claims
+    prefix = "dynamic" if c.get("dynamic") else ("plus" if c.get("perturbation") else "libero")
+    if f"{prefix}_{policy}" in out:  # e.g. libero_vanilla20 is no claim
+      out[f"{prefix}_{policy}"].append((name, r))
+  return out
 
 
 def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None:
@@ -134,9 +134,9 @@ def _verdict(pairs, numbers) -> str | bool | None:
       return None
     z = two_proportion_z(a["successes"], a["n"], b["successes"], b["n"])
     if (better, worse) in _MATCH:
-      outcomes.append("yes" if z > -1.959964 else "no")  # not significantly worse
+      outcomes.append("yes" if z > -_Z95 else "no")  # not significantly worse
     else:
-      outcomes.append("yes" if z > 1.959964 else ("lean" if z > 0 else "no"))
+      outcomes.append("yes" if z > _Z95 else ("lean" if z > 0 else "no"))
   if all(o == "yes" for o in outcomes):
     return True
   if all(o == "no" for o in outcomes):
