@@ -46,6 +46,9 @@ def define_flags() -> None:
   flags.DEFINE_float("beta", 5.0, "rtc: maximum guidance weight")
   flags.DEFINE_string("latency", "measured", "none | measured | <ms> | <plan_ms>/<refresh_ms>")
   flags.DEFINE_integer("latency_iters", 50, "measured: timed chunks per call kind")
+  flags.DEFINE_enum("latency_rounding", "round", ["round", "ceil"],
+                    "ms -> control steps: round, or ceil (a periodic controller: an action late for "
+                    "its tick waits for the next)")
   flags.DEFINE_string("suite", None, "task suite (required with --workdir=init:PRESET)")
   flags.DEFINE_list("tasks", None, "task names to evaluate (default: the training data's tasks)")
   flags.DEFINE_boolean("dynamic", True, "turntable (dynamic) variants of the tasks")
@@ -56,7 +59,7 @@ def define_flags() -> None:
   flags.DEFINE_enum("split", "test", list(SPLIT_TAGS), "seed split (as experiments.eval)")
   flags.DEFINE_integer("max_steps", 0, "episode step limit, also the env's (0: the suite's)")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
-  flags.DEFINE_string("label", None, "row label (default: schedule@latency)")
+  flags.DEFINE_string("label", None, "row label (default: policy(h_exec)@latency)")
   flags.DEFINE_string("out", None, "result JSON path")
   flags.DEFINE_string("plot", None, "plot mode: write sr_vs_latency.png and "
                       "sr_vs_turntable_speed.png into this directory from --results")
@@ -130,12 +133,13 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
              n_steps: int = 10, threshold: float = math.inf, min_commit: int = 4, beta: float = 5.0,
              suite: str | None = None, tasks=None, dynamic: bool = True, turntable_speed: float | None = None,
              episodes_per_task: int = 50, seed: int = 0, split: str = "test", max_steps: int = 0,
-             latency_iters: int = 50, which: str = "best", label: str | None = None) -> dict:
+             latency_iters: int = 50, latency_rounding: str = "round", which: str = "best",
+             label: str | None = None) -> dict:
   """One latency-aware evaluation; returns the result dict (sjax/results.py + "latency")."""
   import jax  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
   import envs  # pylint: disable=g-import-not-at-top
-  from sjax import latency as latency_lib, results, rollout  # pylint: disable=g-import-not-at-top
+  from sjax import latency as latency_lib, report, results, rollout  # pylint: disable=g-import-not-at-top
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   kind, ms = latency_lib.parse_latency(latency)
   expert = workdir == "expert"
@@ -155,7 +159,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
     env = with_turntable_speed(env, turntable_speed)
   if expert:  # synchronous: every action is one call that takes d_plan steps, robot held
     plan_ms, refresh_ms = ms
-    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz)
+    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz, latency_rounding)
     lp = latency_lib.LatencyPolicy(policy_lib.expert_policy(env), "hold", delays, 1, delays.plan)
     speed, params = {}, {}
   else:
@@ -167,7 +171,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
     logging.info("measured on %s: plan %.2f ms, refresh %.2f ms", jax.devices()[0].device_kind,
                  timed["plan_ms"], timed["refresh_ms"])
     plan_ms, refresh_ms = (timed["plan_ms"], timed["refresh_ms"]) if kind == "measured" else ms
-    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz)
+    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz, latency_rounding)
     lp = latency_lib.make_latency_policy(restored, schedule, delays, beta=beta, **kw)
     chunk_ms = timed["plan_ms"] + timed["refresh_ms"] * (
         cfg.K - 1 if schedule in ("staircase", "gated") else 0)
@@ -186,7 +190,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
                                     max_steps=max_steps or None)
   logging.info("%d episodes in %.1f s (compile %.1f s)", task_ids.shape[0], out["wall_s"], out["compile_s"])
   speed_deg = 22.5 if turntable_speed is None and dynamic else turntable_speed
-  lat = {"spec": latency, "kind": kind, "plan_ms": plan_ms, "refresh_ms": refresh_ms,
+  lat = {"spec": latency, "kind": kind, "rounding": latency_rounding, "plan_ms": plan_ms, "refresh_ms": refresh_ms,
          "control_hz": env.control_hz, "d_plan": delays.plan, "d_refresh": delays.refresh,
          "execution": lp.execution, "mean_delay_steps": float(np.mean(out["delay_steps"])),
          "mean_held_steps": float(np.mean(out["held_steps"])), "turntable_speed_deg_s": speed_deg}
@@ -196,8 +200,10 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
                 objective="scripted" if expert else restored.objective, suite=suite,
                 dynamic=dynamic, perturbation=None, level=None, seed=seed, split=split,
                 episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
-                latency=latency, turntable_speed=speed_deg,
-                label=label or f"{lp.policy.name}@{latency}")
+                latency=latency, turntable_speed=speed_deg)
+  # vanilla(10)@measured, not vanilla@measured: the report's rows must tell the horizons apart.
+  config["label"] = label or "%s@%s" % (report.latency_line_name({"config": config, "latency": lat}),
+                                        results.latency_spec({"config": config, "latency": lat}))
   if isinstance(config.get("threshold"), float) and not math.isfinite(config["threshold"]):
     config["threshold"] = "inf" if config["threshold"] > 0 else "-inf"  # JSON has no infinities
   result = results.summarize([t.name for t in env.tasks], [suite] * n_tasks, out["task_id"],
@@ -219,63 +225,19 @@ def _result_paths(specs):
 
 
 def plot(results_list, out_dir: str) -> list[str]:
-  """PNG plots from latency result dicts: SR vs plan latency (a line per schedule and turntable
-  speed), SR vs turntable speed (a line per schedule and plan latency); files at the same point are
-  pooled, with the Wilson 95% interval. Returns the paths."""
-  import matplotlib  # pylint: disable=g-import-not-at-top
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
-  from sjax import results as results_lib  # pylint: disable=g-import-not-at-top
-  rows = [r for r in results_list if "latency" in r]
+  """The report's latency plots (sjax/report.py) from latency result dicts: SR vs plan latency and
+  SR vs turntable speed. Returns the paths."""
+  from sjax import report  # pylint: disable=g-import-not-at-top
+  rows = {str(i): r for i, r in enumerate(results_list) if "latency" in r}
   if not rows:
     raise ValueError("--results holds no latency result files (experiments.eval_latency --out)")
   os.makedirs(out_dir, exist_ok=True)
   written = []
-  # One line per (policy, the other axis's value), so points that differ in it are not pooled.
-  for name, xkey, xlabel, other, fmt in (
-      ("sr_vs_latency", "plan_ms", "plan latency (ms)", "turntable_speed_deg_s", "{:g} deg/s"),
-      ("sr_vs_turntable_speed", "turntable_speed_deg_s", "turntable speed (deg/s)", "plan_ms", "{:g} ms")):
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    lines = {}
-    for r in rows:
-      x = r["latency"].get(xkey)
-      if x is None:
-        continue
-      line = lines.setdefault((_line_name(r), r["latency"].get(other)), {})
-      s, e = line.get(x, (0, 0))
-      line[x] = (s + r["successes"], e + r["episodes"])
-    for (sched, value), pts in sorted(lines.items(), key=lambda kv: (kv[0][0], str(kv[0][1]))):
-      xs = sorted(pts)
-      sr = [pts[x][0] / pts[x][1] for x in xs]
-      ci = [results_lib.wilson_interval(*pts[x]) for x in xs]
-      label = sched if value is None else f"{sched}, {fmt.format(round(value, 1))}"
-      ax.errorbar(xs, sr, yerr=[[p - c[0] for p, c in zip(sr, ci)], [c[1] - p for p, c in zip(sr, ci)]],
-                  marker="o", capsize=3, label=label)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = os.path.join(out_dir, name + ".png")
-    tmp = os.path.join(out_dir, f".tmp-{name}.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    written.append(path)
+  for name, fn in (("sr_vs_latency.png", report.plot_sr_vs_latency),
+                   ("sr_vs_turntable_speed.png", report.plot_sr_vs_turntable_speed)):
+    if fn(rows, os.path.join(out_dir, name)):
+      written.append(os.path.join(out_dir, name))
   return written
-
-
-def _line_name(r) -> str:
-  """vanilla(10), async_vanilla(H-d), rtc(10), staircase: a policy's name with its call period
-  where it has one (async/RTC default to H - d, which moves with the delay: one line for all)."""
-  c, lat = r["config"], r.get("latency", {})
-  sched, h = c.get("schedule", "?"), c.get("h_exec")
-  if sched == "vanilla" and h is not None:
-    return f"vanilla({h})"
-  if sched in ("async_vanilla", "rtc") and h is not None:
-    default = c.get("H") is not None and h == c["H"] - int(lat.get("d_plan") or 0)
-    return f"{sched}({'H-d' if default else h})"
-  return sched
 
 
 def measure_presets(presets, schedules, *, h_exec: int | None, n_steps: int, iters: int,
@@ -336,7 +298,7 @@ def main(argv):
                       dynamic=F.dynamic, turntable_speed=F.turntable_speed,
                       episodes_per_task=F.episodes_per_task, seed=F.seed, split=F.split,
                       max_steps=F.max_steps, latency_iters=F.latency_iters,
-                      which=F.which, label=F.label)
+                      latency_rounding=F.latency_rounding, which=F.which, label=F.label)
   except ValueError as err:  # PolicyError, CheckpointError, unknown suite, bad speed: one line
     raise SystemExit(f"eval_latency: {err}") from None
   results.write(F.out, result)

@@ -6,16 +6,22 @@ Writes OUT/report.md (main comparison, hosts, perturbation categories, speed lad
 and OUT/sr_vs_speed.png, sr_vs_h_exec.png, gate_curve.png, k_by_g.png. Everything is computed from
 the result files (sjax/results.py); a table or plot whose inputs are absent is skipped with a note.
 With --summary=FILE it also writes the reproduction study's verdicts (sjax/summary.py): each paper
-claim with our number, the paper's and whether it holds, and prints them as a table.
+claim with our number, the paper's and whether it holds, and prints them as a table. The claims
+come from --summary_results (directories in order of preference, default --results): each claim
+group is answered by the first directory that measured all of its policies.
 """
 
 from __future__ import annotations
+
+import os
 
 from absl import app, flags, logging
 
 _RESULTS = flags.DEFINE_string("results", None, "directory of result JSON files (searched recursively)")
 _OUT = flags.DEFINE_string("out", None, "output directory for report.md and the plots")
 _SUMMARY = flags.DEFINE_string("summary", None, "also write the claims summary JSON here")
+_SUMMARY_RESULTS = flags.DEFINE_list("summary_results", None,
+                                     "result directories for --summary, preferred first (default: --results)")
 
 
 def main(argv):
@@ -33,7 +39,14 @@ def main(argv):
   if _SUMMARY.value:
     from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
     from sjax import summary  # pylint: disable=g-import-not-at-top
-    claims = summary.build_summary(loaded)
+    studies = []
+    for d in _SUMMARY_RESULTS.value or [_RESULTS.value]:
+      try:  # names carry their directory, so every "source" says which study answered
+        studies.append({os.path.join(d, n): r for n, r in (loaded if d == _RESULTS.value
+                                                           else results.load_dir(d)).items()})
+      except results.ResultError as err:
+        raise SystemExit(f"report: --summary_results: {err}") from None
+    claims = summary.build_summary(*studies)
     write_json(_SUMMARY.value, claims)
     print(summary.summary_table(claims))
 

@@ -60,9 +60,13 @@ def define_flags() -> None:
   flags.DEFINE_integer("max_steps", 0, "episode step limit (0: the suite's)")
   flags.DEFINE_boolean("bench", True, "attach the bench's act/s and TTFA to every result")
   flags.DEFINE_integer("bench_calls", 200, "timed calls of the speed protocol")
+  flags.DEFINE_enum("which", "best", ["best", "latest"],
+                    "checkpoint of every workdir: best (W/best.json's validation step) or latest")
   flags.DEFINE_list("latencies", ["none", "measured"],
                     "latency group: none | measured | MS | PLAN_MS/REFRESH_MS per point")
   flags.DEFINE_list("turntable_speeds", ["22.5"], "latency group: turntable speeds in deg/s")
+  flags.DEFINE_enum("latency_rounding", "round", ["round", "ceil"],
+                    "latency group: ms -> control steps (experiments.eval_latency --latency_rounding)")
 
   flags.register_validator("groups", lambda v: all(g in GROUPS for g in v), f"--groups must be from {GROUPS}")
   flags.register_validator("workdirs", lambda v: all("=" in x for x in v), "--workdirs entries are NAME=W")
@@ -137,7 +141,7 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
   from experiments import eval_latency  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
-  latency_keys = ("episodes_per_task", "suite", "seed", "max_steps")
+  latency_keys = ("episodes_per_task", "suite", "seed", "max_steps", "which", "latency_rounding")
   status = {}
   t0 = time.perf_counter()
   for i, (name, kw) in enumerate(jobs):
@@ -150,7 +154,8 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
       if "latency" in kw:  # the latency loop takes no perturbation/bench settings
         r = eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))
       else:
-        r = eval_lib.evaluate(**dict(common, **kw), label=None)
+        r = eval_lib.evaluate(**{k: v for k, v in dict(common, **kw).items() if k != "latency_rounding"},
+                              label=None)
     except ValueError as err:  # one bad setting (e.g. h_exec > H) must not stop the sweep
       logging.warning("%s failed: %s", name, err)
       status[name] = f"error: {err}"
@@ -181,7 +186,8 @@ def main(argv):
                    latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds)
   status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                      seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,
-                     bench=FLAGS.bench, bench_calls=FLAGS.bench_calls)
+                     bench=FLAGS.bench, bench_calls=FLAGS.bench_calls, which=FLAGS.which,
+                     latency_rounding=FLAGS.latency_rounding)
   for name, s in status.items():
     print(f"{name}: {s}")
   if any(s.startswith("error") for s in status.values()):

@@ -56,6 +56,18 @@ run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per
        [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; } \
   && run sweep_latency 600 $PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van --groups=latency \
     --latencies=measured --turntable_speeds=22.5 --out=$root/latency $ev
+# The same table with a periodic controller's delays (ceil: a call of 12-22 ms costs one 50-ms
+# control step, where round, the default, makes it free).
+[ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_ceil 600 $PY -m experiments.sweep --workdir=$st \
+  --vanilla_workdir=$van --groups=latency --latencies=measured --latency_rounding=ceil \
+  --turntable_speeds=22.5 --out=$root/latency_ceil $ev
+# The static rows (libero_* of summary.json) on the same checkpoints, then vanilla's last checkpoint:
+# best.json picks vanilla's step by its sampled-chunk MSE, which stops falling long before the
+# flow-matching loss does (fifth session: step 2000 of 5000), so the final weights are scored too.
+[ -e "$root/logs/sweep_latency.ok" ] && run sweep_static 400 $PY -m experiments.sweep --workdir=$st \
+  --vanilla_workdir=$van --groups=vanilla,staircase --out=$root/static --nobench $ev
+[ -e "$root/logs/sweep_latency.ok" ] && run vanilla_latest 400 $PY -m experiments.sweep --workdir=$van \
+  --vanilla_workdir=$van --groups=vanilla --which=latest --out=$root/static_latest --nobench $ev
 [ "$SPEED" = 1 ] && run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base \
   --schedule=staircase --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
 # The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips

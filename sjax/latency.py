@@ -80,11 +80,21 @@ def parse_latency(spec: str) -> tuple[str, tuple[float, float] | None]:
   return "ms", (plan, float(m.group(2)) if m.group(2) else plan)
 
 
-def delays_from_ms(plan_ms: float, refresh_ms: float, control_hz: float) -> Delays:
-  """Step delays round(latency_s x control_hz) per call kind."""
+ROUNDINGS = ("round", "ceil")
+
+
+def delays_from_ms(plan_ms: float, refresh_ms: float, control_hz: float, rounding: str = "round") -> Delays:
+  """Step delays per call kind: round(latency_s x control_hz), or with rounding="ceil" the ticks
+  of a periodic controller, where an action computed after its tick waits for the next one (any
+  latency > 0 costs at least one step; the issue's rule lets a GPU's 20 ms cost none at 20 Hz)."""
   if plan_ms < 0 or refresh_ms < 0 or not math.isfinite(plan_ms + refresh_ms):
     raise ValueError(f"latencies must be finite and >= 0 ms, got plan {plan_ms}, refresh {refresh_ms}")
-  return Delays(int(round(plan_ms * 1e-3 * control_hz)), int(round(refresh_ms * 1e-3 * control_hz)))
+  if rounding not in ROUNDINGS:
+    raise ValueError(f"--latency_rounding={rounding!r}: expected one of {ROUNDINGS}")
+  # ceil with a relative tolerance, so that 100 ms at 20 Hz is 2 steps, not 3 from float error
+  to_steps = ((lambda ms: int(round(ms * 1e-3 * control_hz))) if rounding == "round" else
+              (lambda ms: int(math.ceil(ms * 1e-3 * control_hz - 1e-9))))
+  return Delays(to_steps(plan_ms), to_steps(refresh_ms))
 
 
 def measure_call_ms(cfg, params, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,

@@ -13,6 +13,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from envs.dataset import atomic_write
+from sjax.results import latency_spec
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 FAMILY_TITLES = {"background": "Background", "robot_init": "Robot", "camera": "Camera",
@@ -50,8 +51,9 @@ def _md(header: list[str], rows: list[list[str]]) -> str:
 
 
 def _clean(r: Mapping[str, Any]) -> bool:
+  """Static, unperturbed and synchronous (the world paused while the policy computes)."""
   c = r["config"]
-  return not c.get("perturbation") and not c.get("dynamic")
+  return not c.get("perturbation") and not c.get("dynamic") and latency_spec(r) == "none"
 
 
 def _sort_key(r: Mapping[str, Any]):
@@ -130,6 +132,103 @@ def dynamic_table(results: Results) -> str | None:
   tasks = sorted({t for r in dyn for t in r["per_task"]})
   rows = [[label(r)] + [_pct(r["per_task"].get(t)) for t in tasks] + [_pct(r["mean_sr"])] for r in dyn]
   return _md(["Policy"] + tasks + ["Avg."], rows)
+
+
+def latency_line_name(r: Mapping[str, Any]) -> str:
+  """vanilla(10), async_vanilla(H-d), rtc(10), staircase: a policy's name with its call period
+  where it has one (async/RTC default to H - d, which moves with the delay: one line for all)."""
+  c, lat = r["config"], r.get("latency", {})
+  sched, h = c.get("schedule", "?"), c.get("h_exec")
+  if sched == "vanilla" and h is not None:
+    return f"vanilla({h})"
+  if sched in ("async_vanilla", "rtc") and h is not None:
+    default = c.get("H") is not None and h == c["H"] - int(lat.get("d_plan") or 0)
+    return f"{sched}({'H-d' if default else h})"
+  return sched
+
+
+_LATENCY_ORDER = {"vanilla": 0, "async_vanilla": 1, "rtc": 2, "staircase": 3, "gated": 4}
+
+
+def latency_table(results: Results) -> str | None:
+  """SR per policy (columns: each latency setting) for every scene and turntable speed evaluated
+  under a latency model, then the delays each setting meant, in control steps."""
+  rows_in = [r for r in results.values() if "latency" in r and not r["config"].get("perturbation")]
+  if not rows_in:
+    return None
+  scene = lambda r: ("dynamic, %g deg/s" % r["latency"].get("turntable_speed_deg_s")
+                     if r["config"].get("dynamic") else "static")
+  specs = sorted({latency_spec(r) for r in rows_in}, key=lambda v: (v != "none", v != "measured", v))
+  cells: dict[tuple[str, str], dict[str, Mapping[str, Any]]] = {}
+  for r in rows_in:
+    cells.setdefault((scene(r), latency_line_name(r)), {})[latency_spec(r)] = r
+  order = lambda k: (k[0], _LATENCY_ORDER.get(k[1].split("(")[0], 9), k[1])
+  rows = []
+  for key in sorted(cells, key=order):
+    row = [key[0], key[1]]
+    for v in specs:
+      r = cells[key].get(v)
+      row.append("-" if r is None else "%s [%s, %s]" % (_pct(r["mean_sr"]), *map(_pct, r["mean_sr_ci"])))
+    rows.append(row)
+  out = _md(["Scene", "Policy"] + [f"SR @ {v}" for v in specs], rows)
+  delays = []
+  for key in sorted(cells, key=order):
+    for v in specs:
+      lat = (cells[key].get(v) or {}).get("latency")
+      if lat:
+        delays.append([key[0], key[1], v, _num(lat.get("plan_ms"), "{:.2f}"),
+                       _num(lat.get("refresh_ms"), "{:.2f}"), f"{lat.get('d_plan')}/{lat.get('d_refresh')}",
+                       _num(lat.get("mean_held_steps")), str(lat.get("execution", "-"))])
+  out += ("\nDelays (plan / refresh latency in ms, and in control steps at "
+          f"{rows_in[0]['latency'].get('control_hz', '?')} Hz; held: control steps per episode the "
+          "robot waited):\n\n")
+  out += _md(["Scene", "Policy", "Latency", "Plan ms", "Refresh ms", "Delay steps", "Held steps",
+              "During a call"], delays)
+  return out
+
+
+def _plot_latency_axis(results: Results, path: str, xkey: str, xlabel: str, other: str, fmt: str) -> bool:
+  """SR against one latency-model quantity, a line per (policy, value of `other`), files at the
+  same point pooled, with Wilson 95% intervals."""
+  from sjax.results import wilson_interval  # pylint: disable=g-import-not-at-top
+  lines: dict[tuple[str, Any], dict[float, tuple[int, int]]] = {}
+  for r in results.values():
+    x = (r.get("latency") or {}).get(xkey)
+    if x is None or r["config"].get("perturbation"):
+      continue
+    line = lines.setdefault((latency_line_name(r), r["latency"].get(other)), {})
+    s, e = line.get(x, (0, 0))
+    line[x] = (s + r["successes"], e + r["episodes"])
+  if not lines:
+    return False
+  plt = _plt()
+  fig, ax = plt.subplots(figsize=(5, 3.5))
+  for (sched, value), pts in sorted(lines.items(), key=lambda kv: (kv[0][0], str(kv[0][1]))):
+    xs = sorted(pts)
+    sr = [pts[x][0] / pts[x][1] for x in xs]
+    ci = [wilson_interval(*pts[x]) for x in xs]
+    ax.errorbar(xs, sr, yerr=[[p - c[0] for p, c in zip(sr, ci)], [c[1] - p for p, c in zip(sr, ci)]],
+                marker="o", capsize=3,
+                label=sched if value is None else f"{sched}, {fmt.format(round(value, 1))}")
+  ax.set_xlabel(xlabel)
+  ax.set_ylabel("success rate")
+  ax.set_ylim(-0.02, 1.02)
+  ax.legend(fontsize=8)
+  ax.grid(alpha=0.3)
+  _save(fig, path)
+  return True
+
+
+def plot_sr_vs_latency(results: Results, path: str) -> bool:
+  """SR against the plan latency (ms), a line per policy and turntable speed."""
+  return _plot_latency_axis(results, path, "plan_ms", "plan latency (ms)", "turntable_speed_deg_s",
+                            "{:g} deg/s")
+
+
+def plot_sr_vs_turntable_speed(results: Results, path: str) -> bool:
+  """SR against the turntable speed (deg/s), a line per policy and plan latency."""
+  return _plot_latency_axis(results, path, "turntable_speed_deg_s", "turntable speed (deg/s)",
+                            "plan_ms", "{:g} ms")
 
 
 def _plt():
@@ -229,9 +328,11 @@ def plot_k_by_g(results: Results, path: str) -> bool:
 
 TABLES = (("Main comparison", main_table), ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),
-          ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table))
+          ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table),
+          ("Latency (the world moves while the policy computes)", latency_table))
 PLOTS = (("sr_vs_speed.png", plot_sr_vs_speed), ("sr_vs_h_exec.png", plot_sr_vs_h_exec),
-         ("gate_curve.png", plot_gate), ("k_by_g.png", plot_k_by_g))
+         ("gate_curve.png", plot_gate), ("k_by_g.png", plot_k_by_g),
+         ("sr_vs_latency.png", plot_sr_vs_latency), ("sr_vs_turntable_speed.png", plot_sr_vs_turntable_speed))
 
 
 def write_report(results: Results, out_dir: str) -> dict[str, list[str]]:

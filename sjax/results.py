@@ -154,6 +154,14 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
   }
 
 
+def latency_spec(result: Mapping[str, Any]) -> str:
+  """The latency setting a result ran under: none, measured, 300/60, ...; "measured (ceil)" when
+  its milliseconds became control steps by ceil instead of the default round."""
+  lat = result.get("latency") or {}
+  spec = str(lat.get("spec") or result["config"].get("latency") or "none")
+  return f"{spec} (ceil)" if lat.get("rounding") == "ceil" else spec
+
+
 def validate(result: Mapping[str, Any], where: str = "result") -> None:
   """Raises ResultError naming the first field of the contract that is missing or malformed."""
   missing = [f for f in REQUIRED_FIELDS if f not in result]

@@ -1,9 +1,12 @@
 """The reproduction study's verdicts: each paper claim, our number, the paper's, and whether it holds.
 
   summary = build_summary(results)   # {key: {ours, paper, holds, claim, n, ci, source}}
+  summary = build_summary(base_study, cpu_study)   # several studies, in order of preference
 
-`results` maps result-file names to loaded result dicts (sjax/results.load_dir). Every "ours" comes
-from those files; the paper's numbers are the constants below (LaWAM host, paper Tables 1, 2 and the
+`results` maps result-file names to loaded result dicts (sjax/results.load_dir). With several
+studies, each claim group (libero_*, plus_*, dynamic_*) is answered by one study only: the first
+that measured all three of the group's policies (else the first that measured any), so that no
+ordering compares two different models. Every "ours" comes from those files; the paper's numbers are the constants below (LaWAM host, paper Tables 1, 2 and the
 real-robot dynamic table). Keys (percent success, mean over all suites evaluated):
 
   libero_vanilla10, libero_vanilla50, libero_staircase50   static tasks, no perturbation, no latency
@@ -22,6 +25,8 @@ from __future__ import annotations
 
 import math
 from typing import Any, Mapping
+
+from sjax.results import latency_spec
 
 PAPER = {
     "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
@@ -67,16 +72,12 @@ def _policy(r: Mapping[str, Any]) -> str | None:
   return None
 
 
-def _latency(r: Mapping[str, Any]) -> str:
-  return str((r.get("latency") or {}).get("spec") or r["config"].get("latency") or "none")
-
-
 def _select(results: Mapping[str, Mapping[str, Any]]) -> dict[str, list[tuple[str, Mapping]]]:
   """Candidate (file name, result) pairs for each key."""
   out: dict[str, list] = {k: [] for k in KEYS}
   for name, r in sorted(results.items()):
     policy, c = _policy(r), r["config"]
-    if policy is None or not (c.get("dynamic") or c.get("perturbation") or _latency(r) == "none"):
+    if policy is None or not (c.get("dynamic") or c.get("perturbation") or latency_spec(r) == "none"):
       continue  # a static evaluation under latency answers none of the claims
     prefix = "dynamic" if c.get("dynamic") else ("plus" if c.get("perturbation") else "libero")
     if f"{prefix}_{policy}" in out:  # e.g. libero_vanilla20 is no claim
@@ -89,8 +90,8 @@ def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None
   if not cands:
     return None
   if key.startswith("dynamic_"):
-    measured = [c for c in cands if _latency(c[1]) == "measured"]
-    cands = measured or [c for c in cands if _latency(c[1]) == "none"] or cands
+    measured = [c for c in cands if latency_spec(c[1]) == "measured"]
+    cands = measured or [c for c in cands if latency_spec(c[1]) == "none"] or cands
     cands = [max(cands, key=lambda c: c[1]["episodes"])]
   elif key.startswith("plus_"):
     by_family: dict[str, tuple[str, Mapping]] = {}
@@ -109,7 +110,7 @@ def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None
   lo, hi = wilson_interval(successes, episodes)
   return {"ours": round(ours, 2), "successes": successes, "n": episodes,
           "ci": [round(100 * lo, 2), round(100 * hi, 2)],
-          "latency": _latency(cands[0][1]), "source": [c[0] for c in cands]}
+          "latency": latency_spec(cands[0][1]), "source": [c[0] for c in cands]}
 
 
 def _suite_mean(r: Mapping[str, Any]) -> float:
@@ -144,9 +145,21 @@ def _verdict(pairs, numbers) -> str | bool | None:
   return "partly"
 
 
-def build_summary(results: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+def _group(key: str) -> str:
+  return key.split("_", 1)[0]
+
+
+def build_summary(*studies: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
   """{key: {ours, paper, holds, claim, ...}} for every key in KEYS (ours null where unmeasured)."""
-  selected = _select(results)
+  if not studies:
+    raise ValueError("build_summary needs at least one study (a mapping of result names to results)")
+  per_study = [_select(s) for s in studies]
+  selected: dict[str, list] = {}
+  for group in dict.fromkeys(_group(k) for k in KEYS):
+    keys = [k for k in KEYS if _group(k) == group]
+    chosen = next((sel for sel in per_study if all(sel[k] for k in keys)),
+                  next((sel for sel in per_study if any(sel[k] for k in keys)), per_study[0]))
+    selected.update({k: chosen[k] for k in keys})
   # Perturbed numbers are compared over the families that every perturbed policy has.
   fams = [{r["config"]["perturbation"] for _, r in c} for k, c in selected.items() if k.startswith("plus_") and c]
   common = set.intersection(*fams) if fams else set()

@@ -14,6 +14,7 @@ from sjax import config as config_lib
 from sjax import latency
 from sjax import models
 from sjax import policy as policy_lib
+from sjax import report
 from sjax import rollout as rollout_lib
 
 LIMIT = 40
@@ -216,6 +217,12 @@ def test_parse_latency_and_step_conversion():
     latency.parse_latency("fast")
   assert latency.delays_from_ms(300.0, 40.0, 20.0) == latency.Delays(6, 1)
   assert latency.delays_from_ms(26.0, 20.0, 20.0) == latency.Delays(1, 0)
+  # A periodic controller: anything late for its tick waits for the next; exact multiples stay.
+  assert latency.delays_from_ms(18.6, 11.5, 20.0, "ceil") == latency.Delays(1, 1)
+  assert latency.delays_from_ms(18.6, 11.5, 20.0) == latency.Delays(0, 0)
+  assert latency.delays_from_ms(100.0, 0.0, 20.0, "ceil") == latency.Delays(2, 0)
+  with pytest.raises(ValueError, match="--latency_rounding='floor'"):
+    latency.delays_from_ms(1.0, 1.0, 20.0, "floor")
 
 
 def test_rtc_that_cannot_cover_its_delay_fails_naming_the_flag(tiny):
@@ -254,8 +261,22 @@ def test_turntable_speed_needs_the_dynamic_scene_and_the_actuator_range():
 
 
 def test_latency_plot_lines_name_the_call_period():
-  from experiments import eval_latency
-  name = lambda sched, h, d: eval_latency._line_name(  # pylint: disable=protected-access
+  name = lambda sched, h, d: report.latency_line_name(
       {"config": {"schedule": sched, "h_exec": h, "H": 50}, "latency": {"d_plan": d}})
   assert name("vanilla", 10, 6) == "vanilla(10)" and name("staircase", 50, 6) == "staircase"
   assert name("rtc", 44, 6) == name("rtc", 48, 2) == "rtc(H-d)" and name("async_vanilla", 10, 6) == "async_vanilla(10)"
+
+
+def test_eval_latency_end_to_end_on_the_turntable_names_horizon_and_delays():
+  """experiments.eval_latency on the real MJX turntable with an untrained tiny model: the result
+  records the fixed delays it ran under, counts them, and labels the row with its horizon."""
+  from experiments import eval_latency  # pylint: disable=g-import-not-at-top
+  r = eval_latency.evaluate(workdir="init:tiny", schedule="vanilla", h_exec=10, latency="100/20",
+                            suite="spatial", tasks=["lift_left_cube"], episodes_per_task=2,
+                            max_steps=24, latency_iters=2)
+  lat, c = r["latency"], r["config"]
+  assert c["label"] == "vanilla(10)@100/20" and c["dynamic"] and c["turntable_speed"] == 22.5
+  assert (lat["d_plan"], lat["d_refresh"], lat["control_hz"]) == (2, 0, 20.0)  # round(ms * hz / 1e3)
+  assert lat["execution"] == "hold" and lat["mean_delay_steps"] > 0 and lat["rounding"] == "round"
+  assert lat["mean_held_steps"] == lat["mean_delay_steps"]  # the synchronous robot holds through each
+  assert r["episodes"] == 2 and r["speed"]["ttfa_ms"] > 0

@@ -102,3 +102,30 @@ def test_report_skips_everything_with_a_note_when_results_are_absent(tmp_path):
   out = report.write_report({}, str(tmp_path))
   assert out["written"] == ["report.md"]
   assert "Skipped" in (tmp_path / "report.md").read_text()
+
+
+def test_latency_rows_get_their_own_table_and_plots_never_the_synchronous_main_table(tmp_path):
+  def lat(schedule, sr, spec, plan_ms, d, h_exec=10, dynamic=True, seed=0):
+    r = _result(schedule, sr, h_exec=h_exec, dynamic=dynamic, seed=seed)
+    r["config"]["latency"] = spec
+    r["latency"] = {"spec": spec, "plan_ms": plan_ms, "refresh_ms": 0.0, "d_plan": d, "d_refresh": 0,
+                    "control_hz": 20.0, "mean_held_steps": 3.0 * d, "execution": "hold",
+                    "turntable_speed_deg_s": 22.5 if dynamic else None}
+    return r
+  files = {"v10_none": lat("vanilla", 0.9, "none", 0.0, 0), "v10_300": lat("vanilla", 0.3, "300/60", 300.0, 6),
+           "v20_300": lat("vanilla", 0.2, "300/60", 300.0, 6, h_exec=20, seed=1),
+           "st_300": lat("staircase", 0.7, "300/60", 300.0, 6, h_exec=50, seed=2),
+           "static_300": lat("vanilla", 0.5, "300/60", 300.0, 6, dynamic=False, seed=3)}
+  files["st_ceil"] = lat("staircase", 0.6, "300/60", 300.0, 6, h_exec=50, seed=4)
+  files["st_ceil"]["latency"]["rounding"] = "ceil"
+  table = report.latency_table(files)
+  head = table.splitlines()[0]
+  assert head == "| Scene | Policy | SR @ none | SR @ 300/60 | SR @ 300/60 (ceil) |"
+  rows = [l for l in table.splitlines() if l.startswith("| dynamic") and "[" in l]
+  assert [l.split(" | ")[1] for l in rows] == ["vanilla(10)", "vanilla(20)", "staircase"]
+  assert rows[1].split(" | ")[2] == "-"  # vanilla(20) was not run synchronously
+  assert "| static | vanilla(10) | - |" in table and "| 6/0 | 18.0 | hold |" in table
+  # A static result under latency is not a synchronous main-table row.
+  assert report.main_table({"static_300": files["static_300"]}) is None
+  out = report.write_report(files, str(tmp_path))
+  assert {"sr_vs_latency.png", "sr_vs_turntable_speed.png"} <= set(out["written"])

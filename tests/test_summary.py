@@ -62,3 +62,19 @@ def test_summary_calls_a_reversed_ordering_false_and_averages_perturbation_famil
 def test_two_proportion_z_is_zero_without_evidence_and_signed():
   assert summary.two_proportion_z(0, 0, 5, 10) == 0.0 and summary.two_proportion_z(10, 10, 10, 10) == 0.0
   assert summary.two_proportion_z(60, 100, 40, 100) > 1.96 > summary.two_proportion_z(52, 100, 48, 100) > 0
+
+
+def test_each_claim_group_comes_from_one_study_the_first_that_measured_all_its_policies():
+  base = {"v10": _result("vanilla", 13, h_exec=10), "v50": _result("vanilla", 12),
+          "st": _result("staircase", 33),
+          "dyn_v20": _result("vanilla", 13, h_exec=20, dynamic=True, latency="measured")}  # no dyn v50/st
+  cpu = {"v10": _result("vanilla", 64, h_exec=10), "v50": _result("vanilla", 38),
+         "st": _result("staircase", 36), "p10": _result("vanilla", 20, h_exec=10, perturbation="light"),
+         "p50": _result("vanilla", 19, perturbation="light"), "pst": _result("staircase", 18, perturbation="light")}
+  s = summary.build_summary(base, cpu)
+  assert s["libero_vanilla10"]["ours"] == 13.0 and s["libero_staircase50"]["ours"] == 33.0
+  assert s["plus_vanilla10"]["ours"] == 20.0 and s["plus_staircase50"]["source"] == ["pst"]
+  # Only the base study has any dynamic result: its vanilla(20) stands alone, never mixed with cpu.
+  assert s["dynamic_vanilla20"]["ours"] == 13.0 and s["dynamic_staircase50"]["ours"] is None
+  assert s["dynamic_staircase50"]["holds"] is None
+  assert summary.build_summary(cpu, base)["libero_vanilla10"]["ours"] == 64.0
