@@ -4,7 +4,8 @@
       [--batch_size=1] [--platforms=cpu,cuda] --out=DIR
 
 Writes DIR/init.jaxexp, DIR/step.jaxexp, DIR/params.npz and DIR/signature.json (see sjax/export.py
-for the format and the ~15-line loader). The step includes the un-normalisation of actions.
+for the format and the ~15-line loader), and with --split (default) DIR/start.jaxexp and
+DIR/proceed.jaxexp, the step without its lax.cond. Every step includes the un-normalisation of actions.
 """
 
 from __future__ import annotations
@@ -24,13 +25,16 @@ _PLATFORMS = flags.DEFINE_list("platforms", None, "lowering platforms (default: 
 _SUITE = flags.DEFINE_string("suite", None, "suite whose instructions are pre-tokenised into "
                              "signature.json (default: the training data's; '' for none)")
 _WHICH = flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+_SPLIT = flags.DEFINE_boolean("split", True, "also export start/proceed: the step without its "
+                              "lax.cond, for a controller that knows where the chunk is (lower TTFA)")
 _OUT = flags.DEFINE_string("out", None, "output directory")
 
 flags.register_validator("batch_size", lambda v: v >= 1, "--batch_size must be >= 1")
 
 
 def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int = 1,
-                   platforms=None, instructions=(), which: str = "best", **schedule_kw) -> dict:
+                   platforms=None, instructions=(), which: str = "best", split: bool = True,
+                   **schedule_kw) -> dict:
   """Exports the policy of one workdir; returns the signature (also written to out_dir)."""
   import jax  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
@@ -48,18 +52,19 @@ def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int
   def init(params, images, proprio, tokens, keys):
     return pol.init(params, {"images": images, "proprio": proprio}, tokens, keys)
 
-  def step(params, carry, images, proprio):
-    return pol.step(params, carry, {"images": images, "proprio": proprio})
+  def as_exported(fn):
+    return lambda params, carry, images, proprio: fn(params, carry, {"images": images, "proprio": proprio})
 
   texts = list(instructions)
   meta = {"batch_size": b, "emit": pol.emit, "settings": pol.settings, "instructions": texts,
           "tokens": {t: row.tolist() for t, row in zip(texts, pol.tokenize(texts))} if texts else {},
           "workdir": workdir, "checkpoint_step": restored.step,
           "keys": "uint32 (B, 2) raw PRNG key data, e.g. np.stack([[0, seed] for each episode])"}
-  return export.export_pair(init, step, restored.params,
+  return export.export_pair(init, as_exported(pol.step), restored.params,
                             {"images": images, "proprio": proprio, "tokens": tokens, "keys": keys},
                             {"images": images, "proprio": proprio}, out_dir, platforms=platforms,
-                            meta=meta)
+                            meta=meta, extra={"start": as_exported(pol.start),
+                                              "proceed": as_exported(pol.proceed)} if split else None)
 
 
 def main(argv):
@@ -83,7 +88,8 @@ def main(argv):
       import envs  # pylint: disable=g-import-not-at-top
       instructions = [t.instruction for t in envs.make(suite).tasks]
     sig = export_workdir(_WORKDIR.value, _SCHEDULE.value, _OUT.value, batch_size=_BATCH.value,
-                         platforms=_PLATFORMS.value, instructions=instructions, which=_WHICH.value, **kw)
+                         platforms=_PLATFORMS.value, instructions=instructions, which=_WHICH.value,
+                         split=_SPLIT.value, **kw)
   except ValueError as err:
     raise SystemExit(f"export: {err}") from None
   logging.info("exported %d params leaves, emit %d, to %s", len(sig["params"]["order"]),

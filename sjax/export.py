@@ -5,6 +5,9 @@
   DIR/init.jaxexp     serialized jax.export.Exported of init(params, *init_args) -> carry
   DIR/step.jaxexp     serialized Exported of step(params, carry, *step_args) -> (carry, *outputs)
   DIR/params.npz      the params pytree flattened, keys = tree paths (jax.tree_util.keystr)
+  DIR/start.jaxexp, DIR/proceed.jaxexp   (policies, optional) the split path: step without its
+                      lax.cond, for a controller that reads info["next_plans"] and calls start at
+                      a chunk start (backbone + first boundary) and proceed otherwise
   DIR/signature.json  argument names in call order ("order"), shapes and dtypes, the params' flattening order, the carry's
                       shapes, and any extra metadata (for a policy: schedule, emit, pre-tokenised
                       instructions of the training tasks, norm stats already folded into the step)
@@ -35,6 +38,12 @@ Loading and calling (jax and numpy only; this is what the README shows):
     keys = np.zeros(sig["init"]["args"]["keys"]["shape"], np.uint32)
     carry = init.call(params, images, proprio, tokens, keys)   # the order of sig["init"]["order"]
     carry, actions, info = step.call(params, carry, images, proprio)   # actions: (B, emit, 7)
+
+    # The split path (lower TTFA: no lax.cond; exported policies have it): start at a chunk start
+    start, proceed = load("start"), load("proceed")
+    carry = init.call(params, images, proprio, tokens, keys)
+    carry, actions, info = start.call(params, carry, images, proprio)
+    fn = start if np.all(info["next_plans"]) else proceed   # then per call, from the last info
 """
 
 from __future__ import annotations
@@ -85,8 +94,12 @@ def flatten_params(params) -> tuple[list[str], list[np.ndarray], Any]:
 
 def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping[str, Any],
                 step_args: Mapping[str, Any], out_dir: str, *, platforms: Sequence[str] | None = None,
-                meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                meta: Mapping[str, Any] | None = None,
+                extra: Mapping[str, Callable] | None = None) -> dict[str, Any]:
   """Exports init and step of a pure (params, ...) policy and writes the four files to out_dir.
+
+  `extra` adds functions of step's signature, each to DIR/NAME.jaxexp and signature[NAME] (a
+  policy's split path: start and proceed, `step` without its lax.cond; load_function reads one).
 
   Args:
     init_fn: init_fn(params, *init_args) -> carry (any pytree of arrays).
@@ -112,37 +125,45 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
   carry_shape = jax.eval_shape(init_fn, jax.tree_util.tree_unflatten(treedef, flat_specs), *init_specs)
   carry_leaves, carry_def = jax.tree_util.tree_flatten(carry_shape)
 
-  def step_flat(flat_params, flat_carry, *args):
-    carry = jax.tree_util.tree_unflatten(carry_def, flat_carry)
-    out = step_fn(jax.tree_util.tree_unflatten(treedef, flat_params), carry, *args)
-    return (jax.tree_util.tree_leaves(out[0]),) + tuple(out[1:])
+  def flat_step(fn):
+    def step_flat(flat_params, flat_carry, *args):
+      carry = jax.tree_util.tree_unflatten(carry_def, flat_carry)
+      out = fn(jax.tree_util.tree_unflatten(treedef, flat_params), carry, *args)
+      return (jax.tree_util.tree_leaves(out[0]),) + tuple(out[1:])
+    return step_flat
 
   platforms = tuple(platforms or (jax.default_backend(),))
   carry_specs = [jax.ShapeDtypeStruct(c.shape, c.dtype) for c in carry_leaves]
   exp_init = jax.export.export(jax.jit(init_flat), platforms=platforms)(flat_specs, *init_specs)
-  exp_step = jax.export.export(jax.jit(step_flat), platforms=platforms)(flat_specs, carry_specs,
-                                                                          *step_specs)
-  out_shapes = jax.eval_shape(step_flat, flat_specs, carry_specs, *step_specs)[1:]
-  blobs = [serialize(e) for e in (exp_init, exp_step)]
+  steps = {"step": step_fn, **dict(extra or {})}
+  if set(steps) & {"init", "params", "carry", "meta"}:
+    raise ValueError(f"export_pair: extra function names {sorted(extra)} clash with the signature's keys")
+  step_sig, blobs = {}, {"init": serialize(exp_init)}
+  for name, fn in steps.items():
+    exp = jax.export.export(jax.jit(flat_step(fn)), platforms=platforms)(flat_specs, carry_specs, *step_specs)
+    blobs[name] = serialize(exp)
+    out_shapes = jax.eval_shape(flat_step(fn), flat_specs, carry_specs, *step_specs)[1:]
+    step_sig[name] = {"order": list(step_args),
+                      "args": {k: _spec(v) for k, v in zip(step_args, step_specs)},
+                      "outputs": jax.tree_util.tree_map(_spec, list(out_shapes)),
+                      "call": f"{name}.call(params_list, carry_list, " + ", ".join(step_args) +
+                              ") -> (carry_list, *outputs)"}
   signature = {
       "format": "sjax.export/1",
-      "serialization": blobs[0][1],
+      "serialization": blobs["init"][1],
+      "functions": ["init"] + list(steps),
       "platforms": list(platforms),
       "params": {"order": keys, "specs": [_spec(a) for a in arrays]},
       "init": {"order": list(init_args),
                "args": {k: _spec(v) for k, v in zip(init_args, init_specs)},
                "call": "init.call(params_list, " + ", ".join(init_args) + ") -> carry_list"},
-      "step": {"order": list(step_args),
-               "args": {k: _spec(v) for k, v in zip(step_args, step_specs)},
-               "outputs": jax.tree_util.tree_map(_spec, list(out_shapes)),
-               "call": "step.call(params_list, carry_list, " + ", ".join(step_args) +
-                       ") -> (carry_list, *outputs)"},
+      **step_sig,
       "carry": [_spec(c) for c in carry_leaves],
       "meta": dict(meta or {}),
   }
   os.makedirs(out_dir, exist_ok=True)
-  for name, (blob, _) in zip(("init.jaxexp", "step.jaxexp"), blobs):
-    atomic_write(os.path.join(out_dir, name), lambda f, b=blob: f.write(b))
+  for name, (blob, _) in blobs.items():
+    atomic_write(os.path.join(out_dir, f"{name}.jaxexp"), lambda f, b=blob: f.write(b))
   atomic_write(os.path.join(out_dir, "params.npz"),
                 lambda f: np.savez(f, **dict(zip(keys, arrays))))
   write_json(os.path.join(out_dir, "signature.json"), signature)
@@ -156,10 +177,20 @@ def load(out_dir: str):
     raise ValueError(f"export directory {out_dir!r} lacks {missing}")
   with open(os.path.join(out_dir, "signature.json")) as f:
     sig = json.load(f)
-  exps = []
-  for name in ("init", "step"):
-    with open(os.path.join(out_dir, f"{name}.jaxexp"), "rb") as f:
-      exps.append(deserialize(f.read(), sig["serialization"]))
+  exps = [load_function(out_dir, name, sig) for name in ("init", "step")]
   with np.load(os.path.join(out_dir, "params.npz")) as z:
     params = [z[k] for k in sig["params"]["order"]]
   return exps[0], exps[1], params, sig
+
+
+def load_function(out_dir: str, name: str, signature: Mapping[str, Any] | None = None):
+  """One exported function by name (init, step, or an `extra` one such as start / proceed)."""
+  if signature is None:
+    with open(os.path.join(out_dir, "signature.json")) as f:
+      signature = json.load(f)
+  names = signature.get("functions", ["init", "step"])
+  if name not in names:
+    raise ValueError(f"export directory {out_dir!r} has no function {name!r} (it has {names}; "
+                     "re-export with experiments.export to get the split start/proceed path)")
+  with open(os.path.join(out_dir, f"{name}.jaxexp"), "rb") as f:
+    return deserialize(f.read(), signature["serialization"])

@@ -45,6 +45,11 @@ class Policy(NamedTuple):
   needs_state: bool = False  # True for the scripted expert: it reads the env State, not pixels
   init_plans: bool = False  # True when init already runs the backbone once (counted by the rollout)
   has_delta: bool = False  # info["delta"] is the gate signal delta_j (defined on non-planning calls)
+  # `step` without its lax.cond, for a controller that knows where the chunk is: start plans and
+  # runs the chunk's first call, proceed any other; both add info["next_plans"] bool (B,), whether
+  # the next call starts a chunk (so the caller needs nothing but the outputs). None: no split.
+  start: Callable[..., Any] | None = None
+  proceed: Callable[..., Any] | None = None
 
 
 class PolicyError(ValueError):
@@ -177,13 +182,24 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     carry, actions, info = sched.step(params, carry, prep(obs))
     return carry, unnormalize(actions), info
 
+  def _split_out(out):
+    carry, actions, info = out
+    return carry, unnormalize(actions), dict(info, next_plans=sched.chunk_start(carry))
+
+  def start(params, carry, obs):  # every episode at a chunk start (the caller checked next_plans)
+    obs = prep(obs)
+    return _split_out(sched.begin(params, carry, obs, host.plan(params, obs, carry.tokens)))
+
+  def proceed(params, carry, obs):  # no episode at a chunk start
+    return _split_out(sched.proceed(params, carry, prep(obs)))
+
   settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
               "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
               "threshold": None if schedule != "gated" else float(threshold),
               "min_commit": min_commit if schedule == "gated" else None}
   return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
                 tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
-                settings=settings, has_delta=schedule != "vanilla")
+                settings=settings, has_delta=schedule != "vanilla", start=start, proceed=proceed)
 
 
 def expert_policy(env) -> Policy:

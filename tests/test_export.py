@@ -122,3 +122,39 @@ def test_exported_staircase_policy_matches_the_in_process_policy(tmp_path, stair
                                       "step_images": images, "step_proprio": proprio}, tmp_path)
   assert got.shape == (3, b, cfg.G, 7)
   np.testing.assert_allclose(got, np.stack(expected), rtol=1e-4, atol=1e-5)
+
+
+def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, staircase_tiny):
+  """start / proceed (the step without its lax.cond), driven only by their own info["next_plans"],
+  emit the step's actions call by call, across a chunk boundary, with fresh observations."""
+  cfg, params, pol, init, step = staircase_tiny
+  b, rng = 2, np.random.default_rng(2)
+  shape = (b, cfg.num_cameras, cfg.image_size, cfg.image_size, 3)
+  frames = [(rng.integers(0, 255, shape, dtype=np.uint8), rng.normal(size=(b, 7)).astype(np.float32))
+            for _ in range(cfg.K + 1)]
+  tokens = pol.tokenize(["pick up the red block"] * b)
+  keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(7), b)))
+  wrap = lambda fn: (lambda p, c, i, pr: fn(p, c, {"images": i, "proprio": pr}))
+  images, proprio = frames[0]
+  sig = export.export_pair(lambda p, i, pr, t, k: pol.init(p, {"images": i, "proprio": pr}, t, k),
+                           wrap(pol.step), params,
+                           {"images": images, "proprio": proprio, "tokens": tokens, "keys": keys},
+                           {"images": images, "proprio": proprio}, str(tmp_path / "exp"),
+                           extra={"start": wrap(pol.start), "proceed": wrap(pol.proceed)})
+  assert sig["functions"] == ["init", "step", "start", "proceed"]
+  assert sig["start"]["outputs"][1]["next_plans"]["dtype"] == "bool"
+  init_e, _, flat, _ = export.load(str(tmp_path / "exp"))
+  start, proceed = (export.load_function(str(tmp_path / "exp"), n) for n in ("start", "proceed"))
+  with pytest.raises(ValueError, match="no function 'stepp'"):
+    export.load_function(str(tmp_path / "exp"), "stepp")
+  ref = init(params, {"images": images, "proprio": proprio}, tokens, keys)
+  carry = init_e.call(flat, images, proprio, tokens, keys)
+  plans, next_plans = [], True
+  for images, proprio in frames:
+    ref, a_ref, info_ref = step(params, ref, {"images": images, "proprio": proprio})
+    carry, a, info = (start if next_plans else proceed).call(flat, carry, images, proprio)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(a_ref), rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(info["did_plan"]), np.asarray(info_ref["did_plan"]))
+    plans.append(bool(np.all(info["did_plan"])))
+    next_plans = bool(np.all(info["next_plans"]))
+  assert plans == [True] + [False] * (cfg.K - 1) + [True]
