@@ -108,9 +108,13 @@ def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None
   ours = 100.0 * sum(_suite_mean(c[1]) for c in cands) / len(cands)
   from sjax.results import wilson_interval  # pylint: disable=g-import-not-at-top
   lo, hi = wilson_interval(successes, episodes)
+  # Which weights answered (a verdict between a 2000-step and a 5000-step model should say so).
+  steps = sorted({(c[1]["config"].get("preset"), c[1]["config"].get("objective"),
+                   c[1]["config"].get("checkpoint_step")) for c in cands}, key=str)
   return {"ours": round(ours, 2), "successes": successes, "n": episodes,
           "ci": [round(100 * lo, 2), round(100 * hi, 2)],
-          "latency": latency_spec(cands[0][1]), "source": [c[0] for c in cands]}
+          "latency": latency_spec(cands[0][1]), "source": [c[0] for c in cands],
+          "checkpoints": [{"preset": p, "objective": o, "step": st} for p, o, st in steps]}
 
 
 def _suite_mean(r: Mapping[str, Any]) -> float:

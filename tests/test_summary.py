@@ -73,6 +73,7 @@ def test_each_claim_group_comes_from_one_study_the_first_that_measured_all_its_p
          "p50": _result("vanilla", 19, perturbation="light"), "pst": _result("staircase", 18, perturbation="light")}
   s = summary.build_summary(base, cpu)
   assert s["libero_vanilla10"]["ours"] == 13.0 and s["libero_staircase50"]["ours"] == 33.0
+  assert s["libero_vanilla10"]["checkpoints"] == [{"preset": None, "objective": None, "step": None}]
   assert s["plus_vanilla10"]["ours"] == 20.0 and s["plus_staircase50"]["source"] == ["pst"]
   # Only the base study has any dynamic result: its vanilla(20) stands alone, never mixed with cpu.
   assert s["dynamic_vanilla20"]["ours"] == 13.0 and s["dynamic_staircase50"]["ours"] is None
