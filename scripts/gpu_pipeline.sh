@@ -15,7 +15,12 @@ set -u
 root=$1; mkdir -p "$root/logs"
 PRESET=${PRESET:-base} SUITE=${SUITE:-spatial} TASKS=${TASKS:-}
 DATA_EPISODES=${DATA_EPISODES:-50} PRETRAIN_STEPS=${PRETRAIN_STEPS:-1500}
-VANILLA_STEPS=${VANILLA_STEPS:-5000} STAIRCASE_STEPS=${STAIRCASE_STEPS:-2000} BATCH=${BATCH:-64}
+# Compute-matched, as the paper compares: a streaming step costs 1.888x a vanilla step's FLOPs at the
+# base preset, so 2000 staircase steps = 3776 vanilla steps. Both are scored at their last step
+# (WHICH): best.json picks vanilla's step by its sampled-chunk MSE, which stops falling long
+# before the flow-matching loss does (fifth session: step 2000 of 5000).
+VANILLA_STEPS=${VANILLA_STEPS:-3800} STAIRCASE_STEPS=${STAIRCASE_STEPS:-2000} BATCH=${BATCH:-64}
+WHICH=${WHICH:-latest}
 EVAL_EPISODES=${EVAL_EPISODES:-50} MAX_STEPS=${MAX_STEPS:-0} SPEED=${SPEED:-1}
 PY=${PY:-python3}
 if [ -d .whl ] && ! $PY -c "import mujoco.mjx" 2>/dev/null; then
@@ -44,7 +49,7 @@ run() {  # run NAME TIMEOUT CMD...: logs to ROOT/logs/NAME.log, marks ROOT/logs/
 }
 data=$root/data pre=$root/pretrain van=$root/train-vanilla st=$root/train-staircase
 image=$($PY -c "from sjax import config; print(config.get_preset('$PRESET').image_size)")
-ev="--episodes_per_task=$EVAL_EPISODES --suite=$SUITE --max_steps=$MAX_STEPS"
+ev="--episodes_per_task=$EVAL_EPISODES --suite=$SUITE --max_steps=$MAX_STEPS --which=$WHICH"
 gen_max=; [ "$MAX_STEPS" != 0 ] && gen_max=--max_steps=$MAX_STEPS
 tr="--preset=$PRESET --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
 run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per_task=$DATA_EPISODES \
@@ -56,18 +61,14 @@ run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per
        [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; } \
   && run sweep_latency 600 $PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van --groups=latency \
     --latencies=measured --turntable_speeds=22.5 --out=$root/latency $ev
-# The same table with a periodic controller's delays (ceil: a call of 12-22 ms costs one 50-ms
+# The static rows (libero_* of summary.json) on the same checkpoints.
+[ -e "$root/logs/sweep_latency.ok" ] && run sweep_static 400 $PY -m experiments.sweep --workdir=$st \
+  --vanilla_workdir=$van --groups=vanilla,staircase --out=$root/static --nobench $ev
+# The latency table with a periodic controller's delays (ceil: a call of 12-22 ms costs one 50-ms
 # control step, where round, the default, makes it free).
 [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_ceil 600 $PY -m experiments.sweep --workdir=$st \
   --vanilla_workdir=$van --groups=latency --latencies=measured --latency_rounding=ceil \
   --turntable_speeds=22.5 --out=$root/latency_ceil $ev
-# The static rows (libero_* of summary.json) on the same checkpoints, then vanilla's last checkpoint:
-# best.json picks vanilla's step by its sampled-chunk MSE, which stops falling long before the
-# flow-matching loss does (fifth session: step 2000 of 5000), so the final weights are scored too.
-[ -e "$root/logs/sweep_latency.ok" ] && run sweep_static 400 $PY -m experiments.sweep --workdir=$st \
-  --vanilla_workdir=$van --groups=vanilla,staircase --out=$root/static --nobench $ev
-[ -e "$root/logs/sweep_latency.ok" ] && run vanilla_latest 400 $PY -m experiments.sweep --workdir=$van \
-  --vanilla_workdir=$van --groups=vanilla --which=latest --out=$root/static_latest --nobench $ev
 [ "$SPEED" = 1 ] && run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base \
   --schedule=staircase --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
 # The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips
