@@ -202,8 +202,8 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
                 episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
                 latency=latency, turntable_speed=speed_deg)
   # vanilla(10)@measured, not vanilla@measured: the report's rows must tell the horizons apart.
-  config["label"] = label or "%s@%s" % (report.latency_line_name({"config": config, "latency": lat}),
-                                        results.latency_spec({"config": config, "latency": lat}))
+  row = {"config": config, "latency": lat}
+  config["label"] = label or f"{report.latency_line_name(row)}@{results.latency_spec(row)}"
   if isinstance(config.get("threshold"), float) and not math.isfinite(config["threshold"]):
     config["threshold"] = "inf" if config["threshold"] > 0 else "-inf"  # JSON has no infinities
   result = results.summarize([t.name for t in env.tasks], [suite] * n_tasks, out["task_id"],

@@ -140,9 +140,10 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
     raise ValueError(f"export_pair: extra function names {sorted(extra)} clash with the signature's keys")
   step_sig, blobs = {}, {"init": serialize(exp_init)}
   for name, fn in steps.items():
-    exp = jax.export.export(jax.jit(flat_step(fn)), platforms=platforms)(flat_specs, carry_specs, *step_specs)
+    flat = flat_step(fn)
+    exp = jax.export.export(jax.jit(flat), platforms=platforms)(flat_specs, carry_specs, *step_specs)
     blobs[name] = serialize(exp)
-    out_shapes = jax.eval_shape(flat_step(fn), flat_specs, carry_specs, *step_specs)[1:]
+    out_shapes = jax.eval_shape(flat, flat_specs, carry_specs, *step_specs)[1:]
     step_sig[name] = {"order": list(step_args),
                       "args": {k: _spec(v) for k, v in zip(step_args, step_specs)},
                       "outputs": jax.tree_util.tree_map(_spec, list(out_shapes)),

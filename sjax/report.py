@@ -13,7 +13,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from envs.dataset import atomic_write
-from sjax.results import latency_spec
+from sjax.results import latency_spec, wilson_interval
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 FAMILY_TITLES = {"background": "Background", "robot_init": "Robot", "camera": "Camera",
@@ -163,22 +163,19 @@ def latency_table(results: Results) -> str | None:
   for r in rows_in:
     cells.setdefault((scene(r), latency_line_name(r)), {})[latency_spec(r)] = r
   order = lambda k: (k[0], _LATENCY_ORDER.get(k[1].split("(")[0], 9), k[1])
-  rows = []
+  rows, delays = [], []
   for key in sorted(cells, key=order):
     row = [key[0], key[1]]
     for v in specs:
       r = cells[key].get(v)
       row.append("-" if r is None else "%s [%s, %s]" % (_pct(r["mean_sr"]), *map(_pct, r["mean_sr_ci"])))
-    rows.append(row)
-  out = _md(["Scene", "Policy"] + [f"SR @ {v}" for v in specs], rows)
-  delays = []
-  for key in sorted(cells, key=order):
-    for v in specs:
-      lat = (cells[key].get(v) or {}).get("latency")
-      if lat:
+      if r is not None:
+        lat = r["latency"]
         delays.append([key[0], key[1], v, _num(lat.get("plan_ms"), "{:.2f}"),
                        _num(lat.get("refresh_ms"), "{:.2f}"), f"{lat.get('d_plan')}/{lat.get('d_refresh')}",
                        _num(lat.get("mean_held_steps")), str(lat.get("execution", "-"))])
+    rows.append(row)
+  out = _md(["Scene", "Policy"] + [f"SR @ {v}" for v in specs], rows)
   out += ("\nDelays (plan / refresh latency in ms, and in control steps at "
           f"{rows_in[0]['latency'].get('control_hz', '?')} Hz; held: control steps per episode the "
           "robot waited):\n\n")
@@ -190,7 +187,6 @@ def latency_table(results: Results) -> str | None:
 def _plot_latency_axis(results: Results, path: str, xkey: str, xlabel: str, other: str, fmt: str) -> bool:
   """SR against one latency-model quantity, a line per (policy, value of `other`), files at the
   same point pooled, with Wilson 95% intervals."""
-  from sjax.results import wilson_interval  # pylint: disable=g-import-not-at-top
   lines: dict[tuple[str, Any], dict[float, tuple[int, int]]] = {}
   for r in results.values():
     x = (r.get("latency") or {}).get(xkey)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from sjax.results import latency_spec
+from sjax.results import latency_spec, wilson_interval
 
 PAPER = {
     "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
@@ -106,7 +106,6 @@ def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None
   episodes = sum(int(c[1]["episodes"]) for c in cands)
   # The mean over suites (then over families) of the per-suite SR, as the paper's tables average.
   ours = 100.0 * sum(_suite_mean(c[1]) for c in cands) / len(cands)
-  from sjax.results import wilson_interval  # pylint: disable=g-import-not-at-top
   lo, hi = wilson_interval(successes, episodes)
   # Which weights answered (a verdict between a 2000-step and a 5000-step model should say so).
   steps = sorted({(c[1]["config"].get("preset"), c[1]["config"].get("objective"),
