@@ -22,6 +22,9 @@ DATA_EPISODES=${DATA_EPISODES:-50} PRETRAIN_STEPS=${PRETRAIN_STEPS:-1500}
 VANILLA_STEPS=${VANILLA_STEPS:-3800} STAIRCASE_STEPS=${STAIRCASE_STEPS:-2000} BATCH=${BATCH:-64}
 WHICH=${WHICH:-latest}
 EVAL_EPISODES=${EVAL_EPISODES:-50} MAX_STEPS=${MAX_STEPS:-0} SPEED=${SPEED:-1}
+# NONE=0 skips the synchronous latency rows (the fifth session measured them within 0.8 points of
+# the measured ones: every call rounds to 0 control steps).
+NONE=${NONE:-1}
 PY=${PY:-python3}
 if [ -d .whl ] && ! $PY -c "import mujoco.mjx" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
@@ -73,7 +76,7 @@ run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per
   --schedule=staircase --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
 # The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips
 # the measured results that exist.
-[ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_none 400 $PY -m experiments.sweep --workdir=$st \
+[ "$NONE" = 1 ] && [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_none 400 $PY -m experiments.sweep --workdir=$st \
   --vanilla_workdir=$van --groups=latency --latencies=measured,none --turntable_speeds=22.5 --out=$root/latency $ev
 [ "$SPEED" = 1 ] && run pi05_fused 170 $PY -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
   --rungs=fused --warmup=10 --out=$root/bench_pi05_fused.json
