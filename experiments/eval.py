@@ -4,6 +4,12 @@
       --episodes_per_task=50 [--suite=S] [--perturbation=NAME --level=L] [--dynamic] [--seed=0] \
       --out=FILE.json
 
+Several settings of one checkpoint that differ only in per-episode knobs (vanilla H_exec; the
+staircase/gated H_exec, gate threshold and min commit) run side by side in one compiled rollout,
+`evaluate_variants`, which returns one result per setting, each equal to its own `evaluate`: same
+episodes, same outcomes (tests/test_eval.py). experiments.sweep groups its jobs this way, so a
+sweep compiles once per program rather than once per result.
+
 The result file follows sjax/results.py (per_task, per_suite, mean_sr with Wilson 95% CIs, counters,
 the bench's act/s and TTFA, closed-loop throughput: env steps/s and episodes/s).
 
@@ -178,8 +184,12 @@ def task_indices(env, names) -> list[int]:
 
 def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, split: str,
                  perturbation: str | None, level: int, batch_size: int, max_steps: int,
-                 tasks=None):
-  """Runs episodes_per_task episodes of every task (or of the task indices `tasks`)."""
+                 tasks=None, knobs=None):
+  """Runs episodes_per_task episodes of every task (or of the task indices `tasks`).
+
+  knobs: {name: [value per variant]} (policy.knobs): the same episodes run once per variant, variant
+  v's as episodes [v * n, (v + 1) * n) of the output (n = tasks x episodes_per_task).
+  """
   import numpy as np  # pylint: disable=g-import-not-at-top
   import envs.perturb  # pylint: disable=g-import-not-at-top
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
@@ -195,17 +205,26 @@ def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, spli
   else:
     tokens = policy.tokenize([t.instruction for t in env.tasks])[task_ids]
     physical = (perturbation, int(level)) if perturbation else None
+  per_episode = None
+  if knobs:  # the same n episodes (keys, tasks, instructions) for every variant
+    v = len(next(iter(knobs.values())))
+    task_ids, tokens = np.tile(task_ids, v), np.tile(tokens, (v, 1))
+    keys = _cat_keys(keys, 0, repeat=v)
+    per_episode = {k: np.repeat(np.asarray(vals), n) for k, vals in knobs.items()}
+    n = n * v
   batch = batch_size or n
   parts = []
   for start in range(0, n, batch):  # batches of episodes, not time steps: one compiled program
     sl = slice(start, min(n, start + batch))
     ids, ks, tok = task_ids[sl], keys[sl], tokens[sl]
+    kn = None if per_episode is None else {k: a[sl] for k, a in per_episode.items()}
     if ids.shape[0] < batch and start > 0:  # pad the last batch to the compiled shape
       pad = batch - ids.shape[0]
       ids, tok = np.concatenate([ids, ids[:pad]]), np.concatenate([tok, tok[:pad]])
       ks = _cat_keys(ks, pad)
+      kn = None if kn is None else {k: np.concatenate([a, a[:pad]]) for k, a in kn.items()}
     out = rollout_lib.rollout(env, policy, params, ids, ks, tokens=tok,
-                              max_steps=max_steps or None, perturbation=physical)
+                              max_steps=max_steps or None, perturbation=physical, knobs=kn)
     m = sl.stop - sl.start
     parts.append({k: (v[:m] if isinstance(v, np.ndarray) else v) for k, v in out.items()})
     logging.info("episodes %d/%d: %d successes, %.1f s (compile %.1f s)", sl.stop, n,
@@ -216,25 +235,27 @@ def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, spli
   return merged
 
 
-def _cat_keys(keys, pad):
+def _cat_keys(keys, pad, repeat: int = 1):
+  """keys repeated `repeat` times, then its first `pad` keys appended."""
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  return jnp.concatenate([keys, keys[:pad]])
+  keys = jnp.concatenate([keys] * repeat) if repeat > 1 else keys
+  return jnp.concatenate([keys, keys[:pad]]) if pad else keys
 
 
-def calibrate_threshold(workdir: str, which: str, env, percentile: str, *, episodes_per_task: int,
-                        seed: int, batch_size: int, max_steps: int, min_commit: int,
-                        tasks=None) -> float:
-  """The gate threshold: a percentile of delta_j over validation episodes of the ungated staircase."""
+def calibrate_thresholds(workdir: str, which: str, env, percentiles, *, episodes_per_task: int,
+                         seed: int, batch_size: int, max_steps: int, tasks=None) -> dict[str, float]:
+  """Gate thresholds {"pX": X-th percentile of delta_j} over validation episodes of the ungated
+  staircase (one run for every percentile)."""
   import numpy as np  # pylint: disable=g-import-not-at-top
   restored = get_restored(workdir, which)
-  probe = get_policy(workdir, which, "gated", threshold=math.inf, min_commit=min_commit)
+  probe = get_policy(workdir, which, "gated", threshold=math.inf, min_commit=4)
   out = run_episodes(env, probe, restored.params, episodes_per_task=episodes_per_task, seed=seed,
                      split="validation", perturbation=None, level=0, batch_size=batch_size,
                      max_steps=max_steps, tasks=tasks)
   deltas = out["delta"][np.isfinite(out["delta"])]
   if deltas.size == 0:
     raise EvalError("gate calibration saw no finite delta_j on the validation episodes")
-  return float(np.percentile(deltas, float(percentile[1:])))
+  return {p: float(np.percentile(deltas, float(p[1:]))) for p in percentiles}
 
 
 def speed(restored, schedule: str, kw: dict[str, Any], calls: int) -> dict[str, Any]:
@@ -250,66 +271,138 @@ def speed(restored, schedule: str, kw: dict[str, Any], calls: int) -> dict[str, 
   return dict(out, device=jax.devices()[0].device_kind, rung="fused", iters=calls)
 
 
+VARIANT_KEYS = ("schedule", "h_exec", "threshold", "gate_percentile", "min_commit", "label")
+
+
 def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps: int = 10,
              threshold: float = math.inf, gate_percentile: str = "none", min_commit: int = 4,
-             episodes_per_task: int = 50, suite: str | None = None, perturbation: str | None = None,
-             level: int = 2, dynamic: bool = False, seed: int = 0, split: str = "test",
-             batch_size: int = 0, max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
-             preset: str | None = None, which: str = "best", label: str | None = None,
-             tasks=None) -> dict[str, Any]:
+             label: str | None = None, **common) -> dict[str, Any]:
   """Evaluates one (workdir, schedule, perturbation) setting; returns the result dict (not written).
 
-  tasks: task names to evaluate; default: the training data's tasks when evaluating its suite, else
-  every task of the suite.
+  `common` are evaluate_variants' keyword arguments.
+  """
+  variant = dict(schedule=schedule, h_exec=h_exec, threshold=threshold,
+                 gate_percentile=gate_percentile, min_commit=min_commit, label=label)
+  return evaluate_variants([variant], workdir=workdir, n_steps=n_steps, **common)[0]
+
+
+def _resolve(cfg, variants, n_steps: int):
+  """Checked variants (h_exec resolved, every key present) and the program they share."""
+  from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
+  from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
+  if not variants:
+    raise EvalError("evaluate_variants: no variants given")
+  out = []
+  for v in variants:
+    unknown = sorted(set(v) - set(VARIANT_KEYS))
+    if unknown:
+      raise EvalError(f"evaluate_variants: unknown variant keys {unknown}; use {VARIANT_KEYS}")
+    v = dict(dict(h_exec=None, threshold=math.inf, gate_percentile="none", min_commit=4, label=None), **v)
+    v["h_exec"] = policy_lib.check_schedule(cfg, v["schedule"], h_exec=v["h_exec"], n_steps=n_steps,
+                                            threshold=v["threshold"], min_commit=v["min_commit"])
+    out.append(v)
+  vanilla = {v["schedule"] == "vanilla" for v in out}
+  if len(vanilla) > 1:
+    raise EvalError("evaluate_variants: vanilla and staircase/gated variants need two programs")
+  emit = math.gcd(*[samplers.default_emit(cfg, v["h_exec"]) for v in out]) if vanilla == {True} else cfg.G
+  return out, emit
+
+
+def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per_task: int = 50,
+                      suite: str | None = None, perturbation: str | None = None, level: int = 2,
+                      dynamic: bool = False, seed: int = 0, split: str = "test", batch_size: int = 0,
+                      max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
+                      preset: str | None = None, which: str = "best", tasks=None) -> list[dict[str, Any]]:
+  """Evaluates several settings of one checkpoint in one compiled rollout; one result dict each.
+
+  Args:
+    variants: dicts with keys from VARIANT_KEYS: schedule ("vanilla" for all, or "staircase" /
+      "gated" for all), h_exec (default H), threshold, gate_percentile ("none" | "p50".."p95": the
+      threshold from validation deltas, calibrated once for all variants), min_commit, label.
+      Vanilla variants share emit = gcd of their default emits (samplers.default_emit), so a
+      variant's episodes are step for step those of its own program.
+    workdir ... tasks: as experiments.eval's flags; tasks: task names (default: the training data's
+      tasks when evaluating its suite, else every task of the suite).
+  Returns:
+    One result per variant, in order, each as `evaluate` returns it. The episodes, keys and outcomes
+    are those of the variant evaluated alone; throughput is the shared rollout's (config
+    "variants_in_rollout" says how many shared it).
   """
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
+  from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
   restored = get_restored(workdir, which)
   cfg = restored.config
-  h_exec = policy_lib.check_schedule(cfg, schedule, h_exec=h_exec, n_steps=n_steps,
-                                     threshold=threshold, min_commit=min_commit)
+  variants, emit = _resolve(cfg, variants, n_steps)
   suite, tasks = suite_and_tasks(workdir, suite, tasks)
   if suite is None:
     raise EvalError("--suite is required with --workdir=init:PRESET")
   env = get_env(suite, dynamic, cfg.image_size)
   check_inputs(cfg, env, perturbation, preset)
   ids = task_indices(env, tasks)
-  gate = None
-  if schedule == "gated":
-    if gate_percentile != "none":
-      threshold = calibrate_threshold(workdir, which, env, gate_percentile,
-                                      episodes_per_task=max(1, episodes_per_task // 2), seed=seed,
-                                      batch_size=batch_size, max_steps=max_steps, min_commit=min_commit,
-                                      tasks=ids)
-      gate = gate_percentile
-    elif threshold == -math.inf:
-      gate = f"commit-{min_commit}"
+  percentiles = sorted({v["gate_percentile"] for v in variants if v["schedule"] == "gated"} - {"none"})
+  calibrated = calibrate_thresholds(
+      workdir, which, env, percentiles, episodes_per_task=max(1, episodes_per_task // 2), seed=seed,
+      batch_size=batch_size, max_steps=max_steps, tasks=ids) if percentiles else {}
+  for v in variants:
+    v["gate"] = None
+    if v["schedule"] == "gated":
+      if v["gate_percentile"] != "none":
+        v["threshold"], v["gate"] = calibrated[v["gate_percentile"]], v["gate_percentile"]
+      elif v["threshold"] == -math.inf:
+        v["gate"] = f"commit-{v['min_commit']}"
+    elif v["schedule"] == "staircase":  # the gate that never fires
+      v["threshold"], v["min_commit"] = math.inf, cfg.K
+  first = variants[0]
   kw = {"n_steps": n_steps}
-  if schedule == "vanilla":
-    kw["h_exec"] = h_exec
-  if schedule == "gated":
-    kw.update(threshold=threshold, min_commit=min_commit)
-  policy = get_policy(workdir, which, schedule, **kw)
-  logging.info("evaluating %s on %s (%d tasks x %d episodes)", policy.settings, suite, len(ids),
-               episodes_per_task)
+  if first["schedule"] == "vanilla":
+    kw["h_exec"] = first["h_exec"]
+    if emit != samplers.default_emit(cfg, first["h_exec"]):
+      kw["emit"] = emit
+  if first["schedule"] == "gated":
+    kw.update(threshold=first["threshold"], min_commit=first["min_commit"])
+  policy = get_policy(workdir, which, first["schedule"], **kw)
+  knobs = {"h_exec": [v["h_exec"] for v in variants]}
+  if first["schedule"] != "vanilla":
+    knobs.update(threshold=[v["threshold"] for v in variants],
+                 min_commit=[v["min_commit"] for v in variants])
+  logging.info("evaluating %d setting(s) of %s on %s (%d tasks x %d episodes each): %s",
+               len(variants), policy.name, suite, len(ids), episodes_per_task,
+               [{k: v[k] for k in ("schedule", "h_exec", "threshold", "min_commit")} for v in variants])
   out = run_episodes(env, policy, restored.params, episodes_per_task=episodes_per_task, seed=seed,
                      split=split, perturbation=perturbation, level=level, batch_size=batch_size,
-                     max_steps=max_steps, tasks=ids)
-  spd = speed(restored, schedule, kw, bench_calls) if bench else {}
-  if spd:
-    logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
-                 spd["device"])
-  config = dict(policy.settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir), checkpoint_step=restored.step,
-                objective=restored.objective, suite=suite, dynamic=dynamic, perturbation=perturbation,
-                level=level if perturbation else None, seed=seed, split=split,
-                episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
-                gate=gate, label=label, threshold=None if schedule != "gated" else _finite(threshold))
-  return results.summarize(
-      [t.name for t in env.tasks], [suite] * len(env.tasks), out["task_id"], out["success"],
-      out["steps"], out["backbone_calls"], out["expert_calls"], out["unstable"], out["delta"],
-      config=config, speed=spd, throughput=rollout_lib.throughput(out),
-      perturbation=(perturbation, level) if perturbation else None)
+                     max_steps=max_steps, tasks=ids, knobs=knobs)
+  n = len(ids) * episodes_per_task
+  throughput = rollout_lib.throughput(out)
+  reports = []
+  for i, v in enumerate(variants):
+    part = {k: a[i * n:(i + 1) * n] for k, a in out.items() if isinstance(a, np.ndarray)}
+    vkw = {"n_steps": n_steps}
+    if v["schedule"] == "vanilla":
+      vkw["h_exec"] = v["h_exec"]
+    if v["schedule"] == "gated":
+      vkw.update(threshold=v["threshold"], min_commit=v["min_commit"])
+    spd = speed(restored, v["schedule"], vkw, bench_calls) if bench else {}
+    if spd:
+      logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
+                   spd["device"])
+    settings = policy_lib.schedule_settings(cfg, v["schedule"], n_steps, v["h_exec"], v["threshold"],
+                                            v["min_commit"])
+    config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
+                  checkpoint_step=restored.step, objective=restored.objective, suite=suite,
+                  dynamic=dynamic, perturbation=perturbation, level=level if perturbation else None,
+                  seed=seed, split=split, episodes_per_task=episodes_per_task,
+                  max_steps=max_steps or env.max_steps, gate=v["gate"], label=v["label"],
+                  threshold=None if v["schedule"] != "gated" else _finite(v["threshold"]),
+                  variants_in_rollout=len(variants))
+    reports.append(results.summarize(
+        [t.name for t in env.tasks], [suite] * len(env.tasks), part["task_id"], part["success"],
+        part["steps"], part["backbone_calls"], part["expert_calls"], part["unstable"], part["delta"],
+        config=config, speed=spd, throughput=throughput,
+        perturbation=(perturbation, level) if perturbation else None))
+  return reports
 
 
 def _finite(x: float):

@@ -6,7 +6,8 @@
       [--latencies=none,measured,150,300 --turntable_speeds=11.25,22.5,45]
 
 Groups (file names under DIR in brackets):
-  vanilla        the vanilla checkpoint at H_exec in {1, 5, 10, 20, 30, 50} (<= its H)  [vanilla_h{N}]
+  vanilla        the vanilla checkpoint at H_exec in --vanilla_h_exec (default {1, 5, 10, 20, 30,
+                 50}; those <= its H)                                                   [vanilla_h{N}]
   staircase      the staircase checkpoint, full chunk                                    [staircase]
   kg             staircase on each --workdirs checkpoint (one per chunking, e.g. K in {3,5,7,10}
                  at G=10 and G in {3,5,10,15,20} at K=5); K and G are read from each checkpoint
@@ -22,8 +23,10 @@ Groups (file names under DIR in brackets):
                  vanilla(20), vanilla(50), async vanilla, RTC and staircase at every --latencies x
                  --turntable_speeds point, then the SR-vs-latency and SR-vs-speed plots
                                                                     [lat_{policy}_{latency}_{speed}]
-Evaluations of one checkpoint and schedule share one compiled rollout (same episode shapes), so a
-group costs one compile per distinct policy, not one per result.
+Evaluations of one checkpoint that differ only in schedule knobs (vanilla H_exec; the staircase's
+H_exec, the gate's threshold and commit) run side by side in one compiled rollout
+(experiments.eval.evaluate_variants): the vanilla group is one compile, the staircase and gate
+groups together another, each perturbation family two (staircase; vanilla 10 and 50).
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ def define_flags() -> None:
   flags.DEFINE_list("workdirs", [], "NAME=W checkpoints for the K x G group, one per chunking")
   flags.DEFINE_list("host_workdirs", [], "HOST=W checkpoints for the hosts group")
   flags.DEFINE_list("groups", ["vanilla", "staircase", "gate"], f"groups to run, from {GROUPS}")
+  flags.DEFINE_list("vanilla_h_exec", [str(h) for h in VANILLA_H_EXEC],
+                    "vanilla group: the execution horizons to evaluate")
   flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
   flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
@@ -73,6 +78,8 @@ def define_flags() -> None:
   flags.register_validator("host_workdirs", lambda v: all("=" in x for x in v),
                            "--host_workdirs entries are HOST=W")
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+  flags.register_validator("vanilla_h_exec", lambda v: bool(v) and all(x.isdigit() and int(x) >= 1 for x in v),
+                           "--vanilla_h_exec entries are positive integers")
   flags.register_validator("turntable_speeds", lambda v: all(_is_float(x) for x in v),
                            "--turntable_speeds entries are numbers (deg/s)")
 
@@ -95,7 +102,7 @@ def _slug(text: str) -> str:
 
 def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
               level: int = 2, h_max: int = 50, latencies=("none",),
-              turntable_speeds=(22.5,)) -> list[tuple[str, dict]]:
+              turntable_speeds=(22.5,), vanilla_h_exec=VANILLA_H_EXEC) -> list[tuple[str, dict]]:
   """The sweep as (result name, evaluate kwargs) pairs, in a stable order.
 
   Latency jobs carry "latency" in their kwargs and run through experiments.eval_latency.
@@ -106,7 +113,7 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
   jobs = []
   if "vanilla" in groups:
     jobs += [(f"vanilla_h{h}", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=h))
-             for h in VANILLA_H_EXEC if h <= h_max]
+             for h in map(int, vanilla_h_exec) if h <= h_max]
   if "staircase" in groups:
     jobs.append(("staircase", dict(workdir=workdir, schedule="staircase")))
   if "kg" in groups:
@@ -136,33 +143,57 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
   return jobs
 
 
+def _program(kw: dict) -> tuple:
+  """Jobs with equal keys share one compiled rollout (experiments.eval.evaluate_variants)."""
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  family = "vanilla" if kw.get("schedule") == "vanilla" else "staircase"
+  rest = tuple(sorted((k, repr(v)) for k, v in kw.items() if k not in eval_lib.VARIANT_KEYS))
+  return (family,) + rest
+
+
 def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
-  """Runs each job not yet complete under out_dir; returns {name: "done" | "skipped" | error}."""
+  """Runs each job not yet complete under out_dir; returns {name: "done" | "skipped" | error}.
+
+  Non-latency jobs that differ only in schedule knobs (vanilla H_exec; staircase/gated H_exec, gate
+  threshold, commit) run as one evaluate_variants call: one compile for the lot.
+  """
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
   from experiments import eval_latency  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
   latency_keys = ("episodes_per_task", "suite", "seed", "max_steps", "which", "latency_rounding")
   status = {}
   t0 = time.perf_counter()
-  for i, (name, kw) in enumerate(jobs):
-    path = os.path.join(out_dir, f"{name}.json")
-    if results.is_complete(path):
+  pending = []
+  for name, kw in jobs:
+    if results.is_complete(os.path.join(out_dir, f"{name}.json")):
       status[name] = "skipped"
-      continue
-    logging.info("[%d/%d] %s (%.0f s so far)", i + 1, len(jobs), name, time.perf_counter() - t0)
+    else:
+      pending.append((name, kw))
+  groups: dict[tuple, list] = {}  # in order of first appearance
+  for name, kw in pending:
+    groups.setdefault(("latency", name) if "latency" in kw else _program(kw), []).append((name, kw))
+  for g, members in enumerate(groups.values()):
+    names = [n for n, _ in members]
+    logging.info("[%d/%d] %s (%.0f s so far)", g + 1, len(groups), ", ".join(names),
+                 time.perf_counter() - t0)
     try:
-      if "latency" in kw:  # the latency loop takes no perturbation/bench settings
-        r = eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))
+      if "latency" in members[0][1]:  # the latency loop takes no perturbation/bench settings
+        kw = members[0][1]
+        reports = [eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))]
       else:
-        r = eval_lib.evaluate(**{k: v for k, v in dict(common, **kw).items() if k != "latency_rounding"},
-                              label=None)
+        shared = {k: v for k, v in dict(common, **members[0][1]).items()
+                  if k not in eval_lib.VARIANT_KEYS and k != "latency_rounding"}
+        variants = [{k: v for k, v in kw.items() if k in eval_lib.VARIANT_KEYS} for _, kw in members]
+        reports = eval_lib.evaluate_variants(variants, **shared)
     except ValueError as err:  # one bad setting (e.g. h_exec > H) must not stop the sweep
-      logging.warning("%s failed: %s", name, err)
-      status[name] = f"error: {err}"
+      logging.warning("%s failed: %s", ", ".join(names), err)
+      status.update({n: f"error: {err}" for n in names})
       continue
-    results.write(path, r)
-    status[name] = "done"
-    logging.info("[%d/%d] %s: mean SR %.3f", i + 1, len(jobs), name, r["mean_sr"])
+    for name, r in zip(names, reports):
+      results.write(os.path.join(out_dir, f"{name}.json"), r)
+      status[name] = "done"
+      logging.info("[%d/%d] %s: mean SR %.3f", g + 1, len(groups), name, r["mean_sr"])
+  status = {name: status[name] for name, _ in jobs}  # in the jobs' order
   lat = [n for n, kw in jobs if "latency" in kw and results.is_complete(os.path.join(out_dir, f"{n}.json"))]
   if lat:
     eval_latency.plot([results.load(os.path.join(out_dir, f"{n}.json")) for n in lat], out_dir)
@@ -183,7 +214,8 @@ def main(argv):
   jobs = plan_jobs(workdir=FLAGS.workdir, vanilla_workdir=FLAGS.vanilla_workdir or FLAGS.workdir,
                    groups=FLAGS.groups, workdirs=_pairs(FLAGS.workdirs),
                    host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max,
-                   latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds)
+                   latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds,
+                   vanilla_h_exec=FLAGS.vanilla_h_exec)
   status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                      seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,
                      bench=FLAGS.bench, bench_calls=FLAGS.bench_calls, which=FLAGS.which,

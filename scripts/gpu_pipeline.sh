@@ -52,32 +52,43 @@ run() {  # run NAME TIMEOUT CMD...: logs to ROOT/logs/NAME.log, marks ROOT/logs/
 }
 data=$root/data pre=$root/pretrain van=$root/train-vanilla st=$root/train-staircase
 image=$($PY -c "from sjax import config; print(config.get_preset('$PRESET').image_size)")
-ev="--episodes_per_task=$EVAL_EPISODES --suite=$SUITE --max_steps=$MAX_STEPS --which=$WHICH"
+# SUITE=all trains on every suite jointly (as the paper mixes LIBERO's four) and evaluates each
+# suite on its own: the first of EVAL_SUITES with every group, the others with VANILLA_REST only.
+if [ "$SUITE" = all ]; then EVAL_SUITES=${EVAL_SUITES:-spatial goal object long}; else EVAL_SUITES=${EVAL_SUITES:-$SUITE}; fi
+first_suite=${EVAL_SUITES%% *}
+LATENCY_SUITE=${LATENCY_SUITE:-$first_suite} VANILLA_REST=${VANILLA_REST:-10,50}
+FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1}
+ev="--episodes_per_task=$EVAL_EPISODES --max_steps=$MAX_STEPS --which=$WHICH"
 gen_max=; [ "$MAX_STEPS" != 0 ] && gen_max=--max_steps=$MAX_STEPS
+data_limit=240; [ "$SUITE" = all ] && data_limit=600
 tr="--preset=$PRESET --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
-run data 240 $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per_task=$DATA_EPISODES \
+run data $data_limit $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per_task=$DATA_EPISODES \
     --image_size=$image --out=$data ${TASKS:+--tasks=$TASKS} $gen_max \
   && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET --data=$data --workdir=$pre \
     --steps=$PRETRAIN_STEPS --batch_size=32 --save_every=1000 \
-  && { run train_vanilla 330 $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
-       run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
-       [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; } \
-  && run sweep_latency 600 $PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van --groups=latency \
-    --latencies=measured --turntable_speeds=22.5 --out=$root/latency $ev
-# The static rows (libero_* of summary.json) on the same checkpoints.
-[ -e "$root/logs/sweep_latency.ok" ] && run sweep_static 400 $PY -m experiments.sweep --workdir=$st \
-  --vanilla_workdir=$van --groups=vanilla,staircase --out=$root/static --nobench $ev
-# The latency table with a periodic controller's delays (ceil: a call of 12-22 ms costs one 50-ms
-# control step, where round, the default, makes it free).
-[ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_ceil 600 $PY -m experiments.sweep --workdir=$st \
-  --vanilla_workdir=$van --groups=latency --latencies=measured --latency_rounding=ceil \
-  --turntable_speeds=22.5 --out=$root/latency_ceil $ev
+  && run train_vanilla 330 $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
+[ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
+trained() { [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; }
+sweep="$PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van $ev"
+# The static rows (libero_* of summary.json): every setting of one checkpoint that shares a program
+# runs in one rollout, so a suite costs about one compile per group of settings.
+for s in $EVAL_SUITES; do
+  if [ "$s" = "$first_suite" ]; then groups=$FIRST_GROUPS h=1,5,10,20,30,50; else groups=vanilla,staircase h=$VANILLA_REST; fi
+  trained && run "static_$s" 600 $sweep --groups=$groups --vanilla_h_exec=$h --suite=$s \
+    --out=$root/static/$s --nobench
+done
+# The dynamic rows under measured latency, then with a periodic controller's delays (ceil: a call
+# of 12-22 ms costs one 50-ms control step, where round, the default, makes it free).
+lat="--groups=latency --latencies=measured --turntable_speeds=22.5 --suite=$LATENCY_SUITE"
+[ "$LATENCY" = 1 ] && trained && run sweep_latency 600 $sweep $lat --out=$root/latency
+[ "$CEIL" = 1 ] && [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_ceil 600 $sweep $lat \
+  --latency_rounding=ceil --out=$root/latency_ceil
 [ "$SPEED" = 1 ] && run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base \
   --schedule=staircase --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
 # The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips
 # the measured results that exist.
-[ "$NONE" = 1 ] && [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_none 400 $PY -m experiments.sweep --workdir=$st \
-  --vanilla_workdir=$van --groups=latency --latencies=measured,none --turntable_speeds=22.5 --out=$root/latency $ev
+[ "$NONE" = 1 ] && [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_none 400 $sweep \
+  --groups=latency --latencies=measured,none --turntable_speeds=22.5 --suite=$LATENCY_SUITE --out=$root/latency
 [ "$SPEED" = 1 ] && run pi05_fused 170 $PY -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
   --rungs=fused --warmup=10 --out=$root/bench_pi05_fused.json
 echo "== pipeline finished $(date -u +%T)"; touch "$root/logs/finished"; pack

@@ -330,7 +330,7 @@ def latency_rollout(env, lp: LatencyPolicy, params, task_ids, keys, *, tokens=No
   """
   if env.action_dim != 7:
     raise ValueError(f"latency_rollout: the hold action needs the 7-D layout, env has {env.action_dim}")
-  task_ids, keys, tokens, max_steps, n = rollout_lib.prepare_episodes(
+  task_ids, keys, tokens, max_steps, n, _ = rollout_lib.prepare_episodes(
       "latency_rollout", env, task_ids, keys, tokens, max_steps)
   dev = jax.device_count()
   ckey = (id(env), id(lp.policy), with_state, lp.execution, tuple(lp.delays), lp.period, lp.other_delay, max_steps,

@@ -2,9 +2,11 @@
 
 A Policy has the schedules' step shape (DESIGN.md section 3) with params as the first argument:
 
-  init(params, obs, tokens, keys) -> carry
+  init(params, obs, tokens, keys, knobs=None) -> carry
       obs = {"images": uint8 (B, C, R, R, 3), "proprio": f32 (B, 7)}, tokens int32 (B, L),
-      keys: (B,) PRNG keys, one per episode (so an episode's actions do not depend on the batch).
+      keys: (B,) PRNG keys, one per episode (so an episode's actions do not depend on the batch);
+      knobs: per-episode settings {name: (B,)} from policy.knobs (sjax.schedules.samplers), so one
+      compiled program runs several settings side by side; None: the policy's own settings.
   step(params, carry, obs) -> (carry, actions f32 (B, emit, 7), info)
       actions are in the environment's units (un-normalised with the checkpoint's norm stats);
       info = {"did_plan": bool (B,), "expert_calls": int32 (B,), "delta": f32 (B,)}.
@@ -50,6 +52,7 @@ class Policy(NamedTuple):
   # the next call starts a chunk (so the caller needs nothing but the outputs). None: no split.
   start: Callable[..., Any] | None = None
   proceed: Callable[..., Any] | None = None
+  knobs: tuple[str, ...] = ()  # per-episode settings that init accepts (empty: init takes none)
 
 
 class PolicyError(ValueError):
@@ -134,6 +137,15 @@ def io_norm(cfg, norm) -> tuple[Callable[[dict], dict], Callable[[jax.Array], ja
   return prep, unnormalize
 
 
+def schedule_settings(cfg, schedule: str, n_steps: int, h_exec: int, threshold: float,
+                      min_commit: int) -> dict[str, Any]:
+  """The schedule settings a result file stores (Policy.settings)."""
+  gated = schedule == "gated"
+  return {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
+          "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
+          "threshold": float(threshold) if gated else None, "min_commit": min_commit if gated else None}
+
+
 def _as_batched_key(keys):
   """Per-episode keys (B,) typed or (B, 2) uint32 -> typed (B,)."""
   if jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
@@ -142,7 +154,7 @@ def _as_batched_key(keys):
 
 
 def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,
-                threshold: float = math.inf, min_commit: int = 4) -> Policy:
+                threshold: float = math.inf, min_commit: int = 4, emit: int | None = None) -> Policy:
   """A trained model + a schedule as a Policy.
 
   Args:
@@ -151,6 +163,8 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     schedule: "vanilla" | "staircase" | "gated".
     n_steps: vanilla's Euler steps per chunk. h_exec: vanilla's executed prefix (default H).
     threshold, min_commit: the gate (gated only).
+    emit: vanilla's actions per call (a divisor of h_exec; default: samplers.default_emit), so that
+      knob h_exec can take every multiple of it (experiments.eval.evaluate_variants).
   Returns:
     A Policy; the params to pass to its functions are the checkpoint's (`source.params`).
   Raises:
@@ -166,17 +180,23 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
   prep, unnormalize = io_norm(cfg, norm)
   host = models.make_host(cfg)
   kw = dict(n_steps=n_steps, h_exec=h_exec)
+  if emit is not None:
+    if schedule != "vanilla" or emit < 1 or h_exec % emit:
+      raise PolicyError(f"emit={emit} needs the vanilla schedule and must divide h_exec={h_exec}")
+    kw["emit"] = emit
   if schedule == "gated":
     kw.update(threshold=threshold, min_commit=min_commit)
   sched = schedules.make_schedule(schedule, host, cfg, **kw)
   tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
   b_img = (cfg.num_cameras, cfg.image_size, cfg.image_size, 3)
 
-  def init(params, obs, tokens, keys):
+  def init(params, obs, tokens, keys, knobs=None):
     chex.assert_shape(obs["images"], (None,) + b_img)
     chex.assert_shape(obs["proprio"], (None, cfg.proprio_dim))
     chex.assert_shape(tokens, (obs["images"].shape[0], None))
-    return sched.init(params, prep(obs), tokens, _as_batched_key(keys))
+    if knobs:
+      chex.assert_shape(list(knobs.values()), (obs["images"].shape[0],))
+    return sched.init(params, prep(obs), tokens, _as_batched_key(keys), knobs)
 
   def step(params, carry, obs):
     carry, actions, info = sched.step(params, carry, prep(obs))
@@ -193,13 +213,11 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
   def proceed(params, carry, obs):  # no episode at a chunk start
     return _split_out(sched.proceed(params, carry, prep(obs)))
 
-  settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
-              "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
-              "threshold": None if schedule != "gated" else float(threshold),
-              "min_commit": min_commit if schedule == "gated" else None}
   return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
                 tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
-                settings=settings, has_delta=schedule != "vanilla", start=start, proceed=proceed)
+                settings=schedule_settings(cfg, schedule, n_steps, h_exec, threshold, min_commit),
+                has_delta=schedule != "vanilla", start=start, proceed=proceed,
+                knobs=sched.knobs)
 
 
 def expert_policy(env) -> Policy:

@@ -72,7 +72,7 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
       return jax.vmap(env.observe)(state)
     return jax.vmap(env.observe)(state, perturb)
 
-  def run(params, task_ids, keys, tokens):
+  def run(params, task_ids, keys, tokens, knobs):
     b = task_ids.shape[0]
     # (reset, policy) = split(key) as in envs.expert.rollout, so an expert wrapped as a policy replays
     # the expert's own episodes; the perturbation key is a separate fold.
@@ -84,7 +84,10 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
       state = jax.vmap(env.reset)(reset_keys, task_ids)
     else:
       state = jax.vmap(env.reset)(reset_keys, task_ids, perturb)
-    carry = policy.init(params, observe(state, perturb), tokens, policy_keys)
+    if knobs is None:
+      carry = policy.init(params, observe(state, perturb), tokens, policy_keys)
+    else:
+      carry = policy.init(params, observe(state, perturb), tokens, policy_keys, knobs)
     zeros = jnp.zeros((b,), jnp.int32)
     backbone = zeros + int(policy.init_plans)
     trace = jnp.full((b, calls), jnp.nan, jnp.float32)
@@ -136,16 +139,33 @@ def _compiled(env, policy, max_steps, perturbation):
     mesh = _mesh()
     batch = NamedSharding(mesh, P("batch"))
     replicated = NamedSharding(mesh, P())
-    fn = jax.jit(run, in_shardings=(replicated, batch, batch, batch), out_shardings=batch)
+    fn = jax.jit(run, in_shardings=(replicated, batch, batch, batch, batch), out_shardings=batch)
     _CACHE[key] = (env, policy, fn, {})  # holding env and policy keeps their ids valid
   return _CACHE[key][2], _CACHE[key][3]
 
 
-def prepare_episodes(who: str, env, task_ids, keys, tokens, max_steps):
+def check_knobs(who: str, allowed: tuple[str, ...], knobs, n: int):
+  """Per-episode knobs {name: (N,)} among `allowed`, as numpy arrays (None or {} -> None)."""
+  if not knobs:
+    return None
+  unknown = sorted(set(knobs) - set(allowed))
+  if unknown:
+    raise ValueError(f"{who}: this policy takes the knobs {allowed}, not {unknown}")
+  out = {}
+  for name, value in knobs.items():
+    value = np.asarray(value)
+    if value.shape != (n,):
+      raise ValueError(f"{who}: knob {name!r} must be one value per episode ({n},), got {value.shape}")
+    out[name] = value.astype(np.float32 if name == "threshold" else np.int32)
+  return out
+
+
+def prepare_episodes(who: str, env, task_ids, keys, tokens, max_steps, knobs=None, allowed=()):
   """Checks a rollout's per-episode inputs and pads them to a multiple of the device count.
 
-  Returns (task_ids (M,), keys (M,) typed, tokens int32 (M, L), max_steps, n) with M >= n; the copies
-  of episode 0 that pad the batch are cut from the outputs by the caller (outputs[:n]).
+  Returns (task_ids (M,), keys (M,) typed, tokens int32 (M, L), max_steps, n, knobs {name: (M,)} or
+  None) with M >= n; the copies of episode 0 that pad the batch are cut from the outputs by the caller
+  (outputs[:n]).
   """
   task_ids = np.asarray(task_ids, np.int32)
   n = int(task_ids.shape[0]) if task_ids.ndim == 1 else 0
@@ -159,16 +179,19 @@ def prepare_episodes(who: str, env, task_ids, keys, tokens, max_steps):
   tokens = np.zeros((n, 1), np.int32) if tokens is None else np.asarray(tokens, np.int32)
   if tokens.ndim != 2 or tokens.shape[0] != n:
     raise ValueError(f"{who}: tokens must be int32 (N={n}, L), got shape {tokens.shape}")
+  knobs = check_knobs(who, allowed, knobs, n)
   pad = (-n) % jax.device_count()
   if pad:  # repeat the first episode; its copies are cut from the outputs
     task_ids = np.concatenate([task_ids, np.repeat(task_ids[:1], pad)])
     keys = jnp.concatenate([keys, jnp.repeat(keys[:1], pad)])
     tokens = np.concatenate([tokens, np.repeat(tokens[:1], pad, axis=0)])
-  return task_ids, keys, tokens, int(max_steps or env.max_steps), n
+    if knobs:
+      knobs = {k: np.concatenate([v, np.repeat(v[:1], pad)]) for k, v in knobs.items()}
+  return task_ids, keys, tokens, int(max_steps or env.max_steps), n, knobs
 
 
 def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_steps: int | None = None,
-            perturbation: tuple[str, float] | None = None) -> dict[str, np.ndarray]:
+            perturbation: tuple[str, float] | None = None, knobs=None) -> dict[str, np.ndarray]:
   """Runs N episodes closed-loop in one compiled program.
 
   Args:
@@ -183,23 +206,27 @@ def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_ste
       instruction); None for policies that ignore them.
     max_steps: the step limit (default env.max_steps).
     perturbation: (family, level) from envs.perturb.FAMILIES, sampled per episode, or None.
+    knobs: per-episode schedule settings {name: (N,)} from policy.knobs (e.g. h_exec, threshold), so
+      that several settings run in one program; episodes with equal keys and knobs equal to a
+      policy's own settings reproduce that policy's episodes. None: the policy's settings.
   Returns:
     numpy dict: success bool (N,), steps int32 (N,), unstable bool (N,), backbone_calls int32 (N,),
     expert_calls int32 (N,), delta f32 (N, calls) (delta_j of each call; NaN on planning calls, after
     the episode ended, and for policies without a gate signal), task_id int32 (N,), plus "wall_s" (seconds of the compiled run, excluding
     compilation) and "compile_s".
   """
-  task_ids, keys, tokens, max_steps, n = prepare_episodes("rollout", env, task_ids, keys, tokens,
-                                                          max_steps)
+  task_ids, keys, tokens, max_steps, n, knobs = prepare_episodes(
+      "rollout", env, task_ids, keys, tokens, max_steps, knobs, policy.knobs)
   fn, by_shape = _compiled(env, policy, max_steps, perturbation)
-  shapes = (task_ids.shape, tokens.shape, jax.tree.map(lambda a: (a.shape, str(a.dtype)), params))
+  shapes = (task_ids.shape, tokens.shape, jax.tree.map(lambda a: (a.shape, str(a.dtype)), params),
+            None if knobs is None else sorted(knobs))
   shapes = repr(shapes)
   t0 = time.perf_counter()
   if shapes not in by_shape:
-    by_shape[shapes] = fn.lower(params, task_ids, keys, tokens).compile()
+    by_shape[shapes] = fn.lower(params, task_ids, keys, tokens, knobs).compile()
   compiled = by_shape[shapes]
   t1 = time.perf_counter()
-  out = jax.block_until_ready(compiled(params, task_ids, keys, tokens))
+  out = jax.block_until_ready(compiled(params, task_ids, keys, tokens, knobs))
   t2 = time.perf_counter()
   out = {k: np.asarray(v)[:n] for k, v in out.items()}
   out["wall_s"] = t2 - t1

@@ -7,7 +7,8 @@
 studies, each claim group (libero_*, plus_*, dynamic_*) is answered by one study only: the first
 that measured all three of the group's policies (else the first that measured any), so that no
 ordering compares two different models. Every "ours" comes from those files; the paper's numbers are the constants below (LaWAM host, paper Tables 1, 2 and the
-real-robot dynamic table). Keys (percent success, mean over all suites evaluated):
+real-robot dynamic table). Keys (percent success, mean over the suites that all three policies of
+the group were evaluated on; one result per suite, the one with the most episodes):
 
   libero_vanilla10, libero_vanilla50, libero_staircase50   static tasks, no perturbation, no latency
   plus_vanilla10, plus_vanilla50, plus_staircase50         mean over the perturbation families
@@ -85,23 +86,33 @@ def _select(results: Mapping[str, Mapping[str, Any]]) -> dict[str, list[tuple[st
   return out
 
 
+def _cell(r: Mapping[str, Any]) -> str:
+  """What a key averages over: the perturbation family (plus_*) or the suite (libero_*, dynamic_*)."""
+  c = r["config"]
+  return str(c.get("perturbation") or c.get("suite"))
+
+
+def _latency_preferred(cands):
+  """Dynamic keys: results under measured latency where they exist, else without latency."""
+  measured = [c for c in cands if latency_spec(c[1]) == "measured"]
+  return measured or [c for c in cands if latency_spec(c[1]) == "none"] or cands
+
+
+def _one_per_cell(cands: list[tuple[str, Mapping]]) -> list[tuple[str, Mapping]]:
+  """One result per suite or family (the one with the most episodes), in cell order."""
+  by_cell: dict[str, tuple[str, Mapping]] = {}
+  for c in cands:
+    cell = _cell(c[1])
+    if cell not in by_cell or c[1]["episodes"] > by_cell[cell][1]["episodes"]:
+      by_cell[cell] = c
+  return [by_cell[k] for k in sorted(by_cell)]
+
+
 def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None:
-  """Our number for a key: successes and episodes pooled over the chosen results."""
+  """Our number for a key: the mean over its suites (or families) of the per-suite SR, with the
+  successes and episodes pooled over the chosen results (one per suite or family)."""
   if not cands:
     return None
-  if key.startswith("dynamic_"):
-    measured = [c for c in cands if latency_spec(c[1]) == "measured"]
-    cands = measured or [c for c in cands if latency_spec(c[1]) == "none"] or cands
-    cands = [max(cands, key=lambda c: c[1]["episodes"])]
-  elif key.startswith("plus_"):
-    by_family: dict[str, tuple[str, Mapping]] = {}
-    for c in cands:  # one result per family: the one with the most episodes
-      fam = c[1]["config"]["perturbation"]
-      if fam not in by_family or c[1]["episodes"] > by_family[fam][1]["episodes"]:
-        by_family[fam] = c
-    cands = [by_family[f] for f in sorted(by_family)]
-  else:
-    cands = [max(cands, key=lambda c: c[1]["episodes"])]
   successes = sum(int(c[1]["successes"]) for c in cands)
   episodes = sum(int(c[1]["episodes"]) for c in cands)
   # The mean over suites (then over families) of the per-suite SR, as the paper's tables average.
@@ -163,12 +174,17 @@ def build_summary(*studies: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     chosen = next((sel for sel in per_study if all(sel[k] for k in keys)),
                   next((sel for sel in per_study if any(sel[k] for k in keys)), per_study[0]))
     selected.update({k: chosen[k] for k in keys})
-  # Perturbed numbers are compared over the families that every perturbed policy has.
-  fams = [{r["config"]["perturbation"] for _, r in c} for k, c in selected.items() if k.startswith("plus_") and c]
-  common = set.intersection(*fams) if fams else set()
+  # One result per suite (per family for plus_*), and each group compared over the suites or
+  # families that all of its policies were evaluated on.
   for k in selected:
-    if k.startswith("plus_"):
-      selected[k] = [(n, r) for n, r in selected[k] if r["config"]["perturbation"] in common]
+    cands = _latency_preferred(selected[k]) if k.startswith("dynamic_") else selected[k]
+    selected[k] = _one_per_cell(cands)
+  for group in dict.fromkeys(_group(k) for k in KEYS):
+    cells = [{_cell(r) for _, r in selected[k]} for k in KEYS if _group(k) == group and selected[k]]
+    common = set.intersection(*cells) if cells else set()
+    for k in KEYS:
+      if _group(k) == group:
+        selected[k] = [(n, r) for n, r in selected[k] if _cell(r) in common]
   numbers = {k: _number(k, c) for k, c in selected.items()}
   summary = {}
   for key in KEYS:

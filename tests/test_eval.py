@@ -48,6 +48,30 @@ def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_pat
   assert loaded["counters"]["actions_per_backbone_call"] == pytest.approx(30.0)
 
 
+def test_settings_in_one_rollout_equal_their_own_evaluations(tiny, pixel_env):  # noqa: F811
+  """evaluate_variants runs several settings in one program; each result equals its own evaluate."""
+  cfg, params, norm = tiny
+  eval_lib._RESTORED[("init:tiny", "best")] = types.SimpleNamespace(
+      config=cfg, params=params, norm=norm, objective="init", step=0)
+  eval_lib._ENVS[("fake", False, cfg.image_size)] = pixel_env
+  common = dict(workdir="init:tiny", episodes_per_task=2, suite="fake", max_steps=30, bench=False)
+  stair = [dict(schedule="staircase"), dict(schedule="gated", threshold=-math.inf, min_commit=1),
+           dict(schedule="staircase", h_exec=20)]
+  vanilla = [dict(schedule="vanilla", h_exec=5), dict(schedule="vanilla", h_exec=10)]
+  shared = eval_lib.evaluate_variants(stair, **common) + eval_lib.evaluate_variants(vanilla, **common)
+  # 30 steps: the staircase plans once, commit-1 at each of its 3 calls, h_exec=20 twice;
+  # vanilla(5) six times and vanilla(10) three times (shared emit 5, so twice the calls).
+  assert [r["counters"]["backbone_calls"] for r in shared] == [1.0, 3.0, 2.0, 6.0, 3.0]
+  assert [r["config"]["variants_in_rollout"] for r in shared] == [3, 3, 3, 2, 2]
+  assert shared[1]["config"]["gate"] == "commit-1" and shared[2]["config"]["h_exec"] == 20
+  for variant, r in ((stair[0], shared[0]), (stair[1], shared[1]), (vanilla[1], shared[4])):
+    own = eval_lib.evaluate(**variant, **common)
+    assert (r["per_task"], r["counters"], r["mean_sr"]) == (own["per_task"], own["counters"], own["mean_sr"])
+    assert dict(r["config"], variants_in_rollout=1) == own["config"]
+  with pytest.raises(eval_lib.EvalError, match="need two programs"):
+    eval_lib.evaluate_variants(stair + vanilla, **common)
+
+
 def test_evaluation_seeds_are_disjoint_between_splits_and_stable():
   test = np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "test", 50)))
   val = np.asarray(jax.random.key_data(eval_lib.episode_keys(0, "validation", 50)))
@@ -78,18 +102,28 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   assert lat["lat_staircase_none_22p5"]["workdir"] == "S"
 
 
-def test_sweep_resumes_by_skipping_complete_results(tmp_path, monkeypatch):
+def test_sweep_resumes_by_skipping_complete_results_and_groups_settings_into_one_program(
+    tmp_path, monkeypatch):
   calls = []
 
-  def fake_evaluate(**kw):
-    calls.append(kw["schedule"])
-    return results.summarize(["a"], ["s"], np.zeros(2, np.int32), np.ones(2, bool), np.ones(2), np.ones(2),
-                             np.ones(2), np.zeros(2, bool), None, config=kw)
-  monkeypatch.setattr(eval_lib, "evaluate", fake_evaluate)
+  def fake_variants(variants, **kw):
+    calls.append([v.get("h_exec", v["schedule"]) for v in variants])
+    return [results.summarize(["a"], ["s"], np.zeros(2, np.int32), np.ones(2, bool), np.ones(2),
+                              np.ones(2), np.ones(2), np.zeros(2, bool), None, config=dict(kw, **v))
+            for v in variants]
+  monkeypatch.setattr(eval_lib, "evaluate_variants", fake_variants)
   jobs = [("vanilla_h10", dict(workdir="V", schedule="vanilla", h_exec=10)),
-          ("staircase", dict(workdir="S", schedule="staircase"))]
+          ("staircase", dict(workdir="S", schedule="staircase")),
+          ("vanilla_h50", dict(workdir="V", schedule="vanilla", h_exec=50)),
+          ("gated_commit3", dict(workdir="S", schedule="gated", threshold=-math.inf, min_commit=3)),
+          ("pert_noise_vanilla10", dict(workdir="V", schedule="vanilla", h_exec=10, perturbation="noise"))]
   (tmp_path / "staircase.json").write_text("{truncated")  # a partial file is redone
-  assert sweep_lib.run_sweep(jobs, str(tmp_path)) == {"vanilla_h10": "done", "staircase": "done"}
-  assert sweep_lib.run_sweep(jobs, str(tmp_path)) == {"vanilla_h10": "skipped", "staircase": "skipped"}
-  assert calls == ["vanilla", "staircase"]
-
+  done = {n: "done" for n, _ in jobs}
+  assert sweep_lib.run_sweep(jobs, str(tmp_path)) == done
+  assert calls == [[10, 50], ["staircase", "gated"], [10]]  # three programs for five results
+  assert json.load(open(tmp_path / "vanilla_h50.json"))["config"]["h_exec"] == 50
+  assert sweep_lib.run_sweep(jobs, str(tmp_path)) == {n: "skipped" for n in done}
+  (tmp_path / "vanilla_h50.json").unlink()
+  calls.clear()
+  sweep_lib.run_sweep(jobs, str(tmp_path))
+  assert calls == [[50]]  # only what is missing reruns

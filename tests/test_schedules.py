@@ -226,3 +226,56 @@ def test_threshold_from_deltas_is_the_percentile():
   assert schedules.threshold_from_deltas(np.array([1.0, np.nan, 3.0]), 50) == pytest.approx(2.0)
   with pytest.raises(ValueError, match="no finite"):
     schedules.threshold_from_deltas(np.array([np.nan]))
+
+
+def _calls(sched, params, obs, knobs=None):
+  """Every call of a closed loop over obs (B, n, ...): (actions (B, n * emit, A), did_plan (B, n))."""
+  def loop(p, o):
+    c = sched.init(p, jax.tree.map(lambda a: a[:, 0], o), TOKENS, jax.random.PRNGKey(3), knobs)
+    def body(c, oi):
+      c, a, info = sched.step(p, c, oi)
+      return c, (a, info["did_plan"])
+    return jax.lax.scan(body, c, jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), o))[1]
+  acts, plans = jax.jit(loop)(params, obs)
+  return np.asarray(jnp.moveaxis(acts, 0, 1).reshape(B, -1, A)), np.asarray(plans).T
+
+
+def test_per_episode_knobs_reproduce_each_settings_own_program():
+  """One program with knobs per episode = each episode under a schedule made with its settings.
+
+  This is what lets experiments.eval.evaluate_variants run a sweep's settings side by side.
+  """
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(15), 3 * cfg.K)
+  # A threshold inside the deltas' range, so that this gate fires on some boundaries only.
+  _, info = schedules.run_chunk(schedules.make_schedule("gated", host, cfg), params,
+                                jax.tree.map(lambda a: a[:, :cfg.K], obs), TOKENS, jax.random.PRNGKey(3))
+  mid = float(np.median(np.asarray(info["delta"])[:, 1:]))
+  rows = [("staircase", dict(h_exec=50)), ("gated", dict(threshold=mid, min_commit=2)),
+          ("gated", dict(threshold=-np.inf, min_commit=3))]
+  knobs = {"h_exec": jnp.array([50, 50, 50]), "threshold": jnp.array([np.inf, mid, -np.inf]),
+           "min_commit": jnp.array([5, 2, 3])}
+  shared = schedules.make_schedule("staircase", host, cfg)
+  acts, plans = _calls(shared, params, obs, knobs)
+  assert len({tuple(p) for p in plans}) == 3  # three different chunkings in one program
+  for b, (name, kw) in enumerate(rows):
+    own_acts, own_plans = _calls(schedules.make_schedule(name, host, cfg, **kw), params, obs)
+    np.testing.assert_array_equal(plans[b], own_plans[b])
+    np.testing.assert_allclose(acts[b], own_acts[b], atol=1e-6)
+  # Vanilla: knob h_exec on a schedule of emit 10 and of emit 5 (twice the calls, same actions).
+  for emit, n_calls in ((10, 3 * cfg.K), (5, 6 * cfg.K)):
+    o = _obs_seq(jax.random.PRNGKey(16), n_calls)
+    shared = schedules.make_schedule("vanilla", host, cfg, n_steps=3, h_exec=10, emit=emit)
+    acts, plans = _calls(shared, params, o, {"h_exec": jnp.array([10, 20, 50])})
+    for b, h in enumerate((10, 20, 50)):
+      own = schedules.make_schedule("vanilla", host, cfg, n_steps=3, h_exec=h, emit=emit)
+      own_acts, own_plans = _calls(own, params, o)
+      np.testing.assert_array_equal(plans[b], own_plans[b])
+      np.testing.assert_allclose(acts[b], own_acts[b], atol=1e-6)
+      assert plans[b].sum() == -(-n_calls * emit // h)  # a plan at every chunk start
+  with pytest.raises(ValueError, match="unknown knobs"):
+    shared.init(params, jax.tree.map(lambda a: a[:, 0], o), TOKENS, jax.random.PRNGKey(3),
+                {"threshold": jnp.zeros(B)})
+  with pytest.raises(ValueError, match="emit=4 must divide h_exec=10"):
+    schedules.make_schedule("vanilla", host, cfg, h_exec=10, emit=4)

@@ -5,11 +5,12 @@ import numpy as np
 from sjax import results, summary
 
 
-def _result(schedule, successes, *, n=100, h_exec=50, dynamic=False, perturbation=None, latency=None):
+def _result(schedule, successes, *, n=100, h_exec=50, dynamic=False, perturbation=None, latency=None,
+            suite="spatial"):
   success = np.arange(n) < successes
   config = {"schedule": schedule, "h_exec": h_exec, "K": 5, "G": 10, "H": 50, "dynamic": dynamic,
-            "perturbation": perturbation}
-  r = results.summarize(["a"], ["spatial"], np.zeros(n, int), success, np.full(n, 100), np.ones(n),
+            "perturbation": perturbation, "suite": suite}
+  r = results.summarize(["a"], [suite], np.zeros(n, int), success, np.full(n, 100), np.ones(n),
                         np.ones(n), np.zeros(n, bool), None, config=config,
                         perturbation=(perturbation, successes / n) if perturbation else None)
   if latency:
@@ -79,3 +80,17 @@ def test_each_claim_group_comes_from_one_study_the_first_that_measured_all_its_p
   assert s["dynamic_vanilla20"]["ours"] == 13.0 and s["dynamic_staircase50"]["ours"] is None
   assert s["dynamic_staircase50"]["holds"] is None
   assert summary.build_summary(cpu, base)["libero_vanilla10"]["ours"] == 64.0
+
+
+def test_summary_averages_over_the_suites_that_all_three_policies_were_evaluated_on():
+  files = {}
+  for suite, (a, b, c) in {"spatial": (40, 20, 60), "goal": (60, 40, 80)}.items():
+    files[f"{suite}/vanilla_h10.json"] = _result("vanilla", a, h_exec=10, suite=suite)
+    files[f"{suite}/vanilla_h50.json"] = _result("vanilla", b, suite=suite)
+    files[f"{suite}/staircase.json"] = _result("staircase", c, suite=suite)
+  files["long/staircase.json"] = _result("staircase", 0, suite="long")  # vanilla never ran there
+  files["spatial/staircase_small.json"] = _result("staircase", 0, n=20)  # fewer episodes: not chosen
+  s = summary.build_summary(files)
+  assert s["libero_staircase50"]["source"] == ["goal/staircase.json", "spatial/staircase.json"]
+  assert s["libero_staircase50"]["ours"] == 70.0 and s["libero_staircase50"]["n"] == 200
+  assert s["libero_vanilla10"]["ours"] == 50.0 and s["libero_vanilla50"]["ours"] == 30.0

@@ -29,6 +29,17 @@ then launched on an idle device) by calling the two halves of `step` itself:
   carry, actions, info = schedule.begin(params, carry, obs, plan_out)  # when chunk_start(carry) all
   carry, actions, info = schedule.proceed(params, carry, obs)          # when no chunk_start(carry)
 which return exactly what `step` returns in those two cases.
+
+Knobs. The settings that change no shape live in the carry, one value per episode, so one compiled
+program evaluates several settings side by side (experiments.eval.evaluate_variants):
+  carry = schedule.init(params, obs, tokens, key, knobs={"h_exec": int32 (B,), ...})
+  vanilla    h_exec          a multiple of emit in [emit, H] (emit is fixed when the schedule is made)
+  staircase  h_exec          a multiple of G in [G, H]
+  / gated    threshold       f32; +inf never gates (the staircase), -inf is commit-X
+             min_commit      int32 in [1, K]
+Omitted knobs take the values the schedule was made with, so `schedule.knobs` of the staircase and
+of the gated schedule are one program: the staircase is the gate at threshold +inf. Knob values are
+traced, hence not checked here; experiments.eval checks them on the host.
 """
 
 from __future__ import annotations
@@ -63,23 +74,27 @@ class Schedule(NamedTuple):
   begin: Callable[..., Any]
   proceed: Callable[..., Any]
   chunk_start: Callable[..., Any]
+  knobs: tuple[str, ...] = ()  # per-episode settings init accepts (module docstring)
 
 
 @flax.struct.dataclass
 class VanillaCarry:
   """tokens (B, L) or Prefix; key uint32 (B, 2); buffer f32 (B, H, A) the denoised chunk;
-  count int32 (B,) calls served from the buffer (0 = plan on the next call)."""
+  count int32 (B,) calls served from the buffer (0 = plan on the next call); calls int32 (B,) the
+  serving calls per chunk (knob h_exec / emit)."""
   tokens: Any
   key: jax.Array
   buffer: jax.Array
   count: jax.Array
+  calls: jax.Array
 
 
 @flax.struct.dataclass
 class StaircaseCarry:
   """tokens (B, L) or Prefix; key uint32 (B, 2); e (B, N_e, d_e), z (B, d_z) fixed per chunk;
   x f32 (B, H, A) the buffer at flow time tau (B,); j int32 (B,) the next boundary (0 = plan);
-  f_prev (B, N_h, d_h) the previous boundary's f_hat, for delta_j."""
+  f_prev (B, N_h, d_h) the previous boundary's f_hat, for delta_j; knobs n_sub int32 (B,)
+  (h_exec / G), threshold f32 (B,), min_commit int32 (B,)."""
   tokens: Any
   key: jax.Array
   e: jax.Array
@@ -88,6 +103,9 @@ class StaircaseCarry:
   tau: jax.Array
   j: jax.Array
   f_prev: jax.Array
+  n_sub: jax.Array
+  threshold: jax.Array
+  min_commit: jax.Array
 
 
 def example_keys(key: jax.Array, batch: int) -> jax.Array:
@@ -139,22 +157,36 @@ def _check_tokens(cfg: ModelConfig, tokens, batch: int) -> None:
       raise ValueError(f"tokens must be int (B={batch}, L<={cfg.max_tokens}), got {tuple(tokens.shape)}")
 
 
+def _knob(knobs, name: str, default, batch: int, dtype) -> jax.Array:
+  """knobs[name] as a (B,) array of dtype, or the schedule's own setting for every episode."""
+  value = (knobs or {}).get(name, default)
+  return jnp.broadcast_to(jnp.asarray(value, dtype), (batch,))
+
+
+def _check_knobs(knobs, allowed: tuple[str, ...], who: str) -> None:
+  unknown = sorted(set(knobs or {}) - set(allowed))
+  if unknown:
+    raise ValueError(f"{who}: unknown knobs {unknown}; this schedule takes {allowed}")
+
+
 def _plan_shapes(host: Host, params, obs, tokens):
   return jax.eval_shape(lambda: (host.plan(params, obs, tokens), host.encode(params, obs)))
 
 
-def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unroll: bool) -> Schedule:
-  emit = cfg.G if h_exec % cfg.G == 0 else h_exec
+def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unroll: bool,
+                  emit: int) -> Schedule:
   calls = h_exec // emit
   grid = flow.tau_grid(n_steps)
 
-  def init(params, obs, tokens, key):
+  def init(params, obs, tokens, key, knobs=None):
     check_obs(cfg, obs)
+    _check_knobs(knobs, ("h_exec",), "vanilla")
     b = obs["proprio"].shape[0]
     _check_tokens(cfg, tokens, b)
     return VanillaCarry(tokens=tokens, key=example_keys(key, b),
                         buffer=jnp.zeros((b, cfg.H, cfg.action_dim), jnp.float32),
-                        count=jnp.zeros((b,), jnp.int32))
+                        count=jnp.zeros((b,), jnp.int32),
+                        calls=_knob(knobs, "h_exec", h_exec, b, jnp.int32) // emit)
 
   def fresh(params, c, obs, plan_out):
     """c with a new key and the chunk denoised from new noise under plan_out = (e, z)."""
@@ -173,7 +205,7 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unrol
     actions = _slice(c.buffer, c.count * emit, emit)
     info = {"did_plan": need, "expert_calls": jnp.where(need, n_steps, 0).astype(jnp.int32),
             "delta": jnp.zeros(need.shape, jnp.float32)}
-    return c.replace(count=(c.count + 1) % calls), actions, info
+    return c.replace(count=(c.count + 1) % c.calls), actions, info
 
   def step(params, carry, obs):
     carry = _strong(carry)
@@ -192,16 +224,20 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unrol
     return serve(carry, jnp.zeros_like(carry.count, bool))
 
   return Schedule("vanilla", init, step, emit, calls, h_exec, begin, proceed,
-                  lambda c: c.count == 0)
+                  lambda c: c.count == 0, ("h_exec",))
 
 
 def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, threshold: float,
                     min_commit: int) -> Schedule:
   K, G = cfg.K, cfg.G
   n_sub = h_exec // G
+  knob_names = ("h_exec", "threshold", "min_commit")
+  if not gated:  # the staircase is the gate that never fires
+    threshold, min_commit = math.inf, K
 
-  def init(params, obs, tokens, key):
+  def init(params, obs, tokens, key, knobs=None):
     check_obs(cfg, obs)
+    _check_knobs(knobs, knob_names, "staircase/gated")
     b = obs["proprio"].shape[0]
     _check_tokens(cfg, tokens, b)
     (e, z), h = _plan_shapes(host, params, obs, tokens)
@@ -209,7 +245,10 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
     return StaircaseCarry(tokens=tokens, key=example_keys(key, b), e=zeros(e), z=zeros(z),
                           x=jnp.zeros((b, cfg.H, cfg.action_dim), jnp.float32),
                           tau=jnp.zeros((b,), jnp.float32), j=jnp.zeros((b,), jnp.int32),
-                          f_prev=zeros(h))
+                          f_prev=zeros(h),
+                          n_sub=_knob(knobs, "h_exec", h_exec, b, jnp.int32) // G,
+                          threshold=_knob(knobs, "threshold", threshold, b, jnp.float32),
+                          min_commit=_knob(knobs, "min_commit", min_commit, b, jnp.int32))
 
   def fresh(c, plan_out):
     """c at the start of a chunk: (e, z) = plan_out, the buffer new noise at tau = 0."""
@@ -225,9 +264,7 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
     actions = _slice(flow.readout(carry.x, v, carry.tau), carry.j * G, G)
     delta = jnp.where(carry.j >= 1, jnp.mean(jnp.square(carry.f_prev - h), axis=(1, 2)), 0.0)
     j_next = carry.j + 1
-    end = j_next >= n_sub
-    if gated:
-      end = end | ((delta > threshold) & (j_next >= min_commit))
+    end = (j_next >= carry.n_sub) | ((delta > carry.threshold) & (j_next >= carry.min_commit))
     carry = carry.replace(x=flow.euler_step(carry.x, v, 1.0 / K), tau=carry.tau + 1.0 / K,
                           j=jnp.where(end, 0, j_next), f_prev=f_hat)
     info = {"did_plan": need, "expert_calls": jnp.ones(need.shape, jnp.int32), "delta": delta}
@@ -247,12 +284,12 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
     return boundary(params, _strong(carry), obs)
 
   return Schedule("gated" if gated else "staircase", init, step, G, n_sub, h_exec, begin, proceed,
-                  lambda c: c.j == 0)
+                  lambda c: c.j == 0, knob_names)
 
 
 def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
                   h_exec: int | None = None, threshold: float = math.inf,
-                  min_commit: int = 4, unroll: bool = False) -> Schedule:
+                  min_commit: int = 4, unroll: bool = False, emit: int | None = None) -> Schedule:
   """A schedule over `host`; settings are checked here, before anything is traced.
 
   Args:
@@ -262,6 +299,9 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
     threshold: gate threshold on delta_j (inf: never ends early; see threshold_from_deltas).
     min_commit: sub-chunks the gate always executes before it may end a chunk (1..K).
     unroll: unroll vanilla's n_steps Euler loop (longer compiles; no loop on the device).
+    emit: vanilla's actions per call (a divisor of h_exec; default G where G divides h_exec, else
+      h_exec). A smaller emit serves the same actions in more calls: knob h_exec may then take any
+      multiple of it. Staircase and gated emit G.
   """
   if name not in SCHEDULES:
     raise ValueError(f"unknown schedule {name!r}; choose from {SCHEDULES}{did_you_mean(name, SCHEDULES)}")
@@ -273,7 +313,10 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
   if name == "vanilla":
     if n_steps < 1:
       raise ValueError(f"n_steps={n_steps} must be >= 1")
-    return _make_vanilla(host, cfg, int(n_steps), h_exec, bool(unroll))
+    emit = default_emit(cfg, h_exec) if emit is None else int(emit)
+    if emit < 1 or h_exec % emit:
+      raise ValueError(f"vanilla: emit={emit} must divide h_exec={h_exec}")
+    return _make_vanilla(host, cfg, int(n_steps), h_exec, bool(unroll), emit)
   if h_exec % cfg.G:
     raise ValueError(f"{name}: h_exec={h_exec} must be a multiple of G={cfg.G}")
   if name == "gated" and not 1 <= min_commit <= cfg.K:
@@ -281,6 +324,11 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
   if math.isnan(threshold):
     raise ValueError("threshold must not be NaN")
   return _make_staircase(host, cfg, h_exec, name == "gated", float(threshold), int(min_commit))
+
+
+def default_emit(cfg: ModelConfig, h_exec: int) -> int:
+  """Vanilla's actions per call: G where G divides h_exec (a call per sub-chunk), else h_exec."""
+  return cfg.G if h_exec % cfg.G == 0 else h_exec
 
 
 def run_chunk(schedule: Schedule, params, obs_seq: dict, tokens, key):
