@@ -370,7 +370,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
                  min_commit=[v["min_commit"] for v in variants])
   logging.info("evaluating %d setting(s) of %s on %s (%d tasks x %d episodes each): %s",
                len(variants), policy.name, suite, len(ids), episodes_per_task,
-               [{k: v[k] for k in ("schedule", "h_exec", "threshold", "min_commit")} for v in variants])
+               [{k: v[k] for k in ("schedule", "h_exec") + (("threshold", "min_commit") if "threshold" in knobs else ())}
+                for v in variants])
   out = run_episodes(env, policy, restored.params, episodes_per_task=episodes_per_task, seed=seed,
                      split=split, perturbation=perturbation, level=level, batch_size=batch_size,
                      max_steps=max_steps, tasks=ids, knobs=knobs)

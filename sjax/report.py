@@ -33,7 +33,7 @@ def label(result: Mapping[str, Any]) -> str:
     return f"Vanilla, H_exec={c.get('h_exec')}"
   if schedule == "gated":
     return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}"
-  return f"Staircase, H_exec={c.get('H', c.get('h_exec'))} (K={c.get('K')}, G={c.get('G')})"
+  return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')})"
 
 
 def _pct(x: float | None) -> str:
@@ -63,20 +63,35 @@ def _sort_key(r: Mapping[str, Any]):
 
 
 def main_table(results: Results) -> str | None:
-  """Main comparison: SR per suite, average, act/s and TTFA for every unperturbed static result."""
+  """Main comparison: SR per suite, average, act/s and TTFA for every unperturbed static result.
+
+  Results of one checkpoint and policy on different suites (one file per suite) share a row; its
+  average is the mean over the row's suites, as the paper's tables average, with the Wilson interval
+  of the pooled episodes.
+  """
   rows_in = sorted((r for r in results.values() if _clean(r)), key=_sort_key)
   if not rows_in:
     return None
   suites = [s for s in SUITE_ORDER if any(s in r["per_suite"] for r in rows_in)]
   suites += sorted({s for r in rows_in for s in r["per_suite"]} - set(suites))
   header = ["Host", "Policy"] + [s.capitalize() for s in suites] + ["Avg. [95% CI]", "Act/s", "TTFA (ms)"]
-  rows = []
+  merged: dict[tuple, list] = {}
   for r in rows_in:
-    lo, hi = r["mean_sr_ci"]
-    rows.append([str(r["config"].get("host", "-")), label(r)] +
-                [_pct(r["per_suite"].get(s)) for s in suites] +
-                [f"{_pct(r['mean_sr'])} [{_pct(lo)}, {_pct(hi)}]", _num(r["actions_per_second"]),
-                 _num(r["ttfa_ms"])])
+    c = r["config"]
+    merged.setdefault((c.get("host", "-"), label(r), c.get("workdir"), c.get("checkpoint_step")), []).append(r)
+  rows = []
+  for (host, name, _, _), group in merged.items():
+    per_suite: dict[str, float] = {}
+    for r in sorted(group, key=lambda r: -r["episodes"]):  # a suite twice: the larger evaluation
+      for s, sr in r["per_suite"].items():
+        per_suite.setdefault(s, sr)
+    successes, episodes = sum(r["successes"] for r in group), sum(r["episodes"] for r in group)
+    avg = group[0]["mean_sr"] if len(group) == 1 else float(np.mean(list(per_suite.values())))
+    lo, hi = group[0]["mean_sr_ci"] if len(group) == 1 else wilson_interval(successes, episodes)
+    first = lambda key: next((r[key] for r in group if r[key] is not None), None)
+    rows.append([str(host), name] + [_pct(per_suite.get(s)) for s in suites] +
+                [f"{_pct(avg)} [{_pct(lo)}, {_pct(hi)}]", _num(first("actions_per_second")),
+                 _num(first("ttfa_ms"))])
   return _md(header, rows)
 
 

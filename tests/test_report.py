@@ -22,13 +22,13 @@ def test_wilson_interval_matches_known_values_and_brackets_estimate():
 
 
 def _result(schedule, sr, *, h_exec=10, K=5, G=10, aps=100.0, host="lawam", gate=None,
-            perturbation=None, dynamic=False, n=20, seed=0):
+            perturbation=None, dynamic=False, n=20, seed=0, suite="spatial"):
   rng = np.random.default_rng(seed)
   task_id = np.repeat(np.arange(2), n // 2)
   success = rng.random(n) < sr
   config = {"schedule": schedule, "h_exec": h_exec, "K": K, "G": G, "H": K * G, "host": host,
-            "gate": gate, "perturbation": perturbation, "dynamic": dynamic}
-  r = results.summarize(["a", "b"], ["spatial", "spatial"], task_id, success, np.full(n, 100),
+            "gate": gate, "perturbation": perturbation, "dynamic": dynamic, "suite": suite}
+  r = results.summarize(["a", "b"], [suite, suite], task_id, success, np.full(n, 100),
                         np.full(n, 10), np.full(n, 50), np.zeros(n, bool),
                         np.where(rng.random((n, 5)) < 0.5, rng.random((n, 5)), np.nan),
                         config=config, speed={"actions_per_second": aps, "ttfa_ms": 10.0,
@@ -129,3 +129,14 @@ def test_latency_rows_get_their_own_table_and_plots_never_the_synchronous_main_t
   assert report.main_table({"static_300": files["static_300"]}) is None
   out = report.write_report(files, str(tmp_path))
   assert {"sr_vs_latency.png", "sr_vs_turntable_speed.png"} <= set(out["written"])
+
+
+def test_one_policy_evaluated_suite_by_suite_is_one_row_averaged_over_its_suites():
+  files = {"spatial/v10.json": _result("vanilla", 1.0, suite="spatial"),
+           "goal/v10.json": _result("vanilla", 0.0, suite="goal"),
+           "spatial/v50.json": _result("vanilla", 1.0, h_exec=50, suite="spatial")}
+  rows = [line for line in report.main_table(files).splitlines() if "H_exec=" in line]
+  assert len(rows) == 2  # vanilla(10) on two suites is one row; vanilla(50) another
+  # | host | policy | spatial | goal | avg [ci] | ...: the mean over suites of 100 and 0
+  assert rows[0].split(" | ")[2:5] == ["100.0", "0.0", "50.0 [35.2, 64.8]"]  # 20 of 40 pooled
+  assert rows[1].split(" | ")[2:4] == ["100.0", "-"]
