@@ -58,11 +58,13 @@ if [ "$SUITE" = all ]; then EVAL_SUITES=${EVAL_SUITES:-spatial goal object long}
 first_suite=${EVAL_SUITES%% *}
 LATENCY_SUITE=${LATENCY_SUITE:-$first_suite} VANILLA_REST=${VANILLA_REST:-10,50}
 FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1}
+# DYNAMIC=1: demonstrations on the turntable (the dynamic rows); DYNAMIC=0: still scenes, as LIBERO.
+DYNAMIC=${DYNAMIC:-1}; scenes=--dynamic; [ "$DYNAMIC" = 0 ] && scenes=--nodynamic
 ev="--episodes_per_task=$EVAL_EPISODES --max_steps=$MAX_STEPS --which=$WHICH"
 gen_max=; [ "$MAX_STEPS" != 0 ] && gen_max=--max_steps=$MAX_STEPS
 data_limit=240; [ "$SUITE" = all ] && data_limit=600
 tr="--preset=$PRESET --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
-run data $data_limit $PY -m experiments.gen_data --suite=$SUITE --dynamic --episodes_per_task=$DATA_EPISODES \
+run data $data_limit $PY -m experiments.gen_data --suite=$SUITE $scenes --episodes_per_task=$DATA_EPISODES \
     --image_size=$image --out=$data ${TASKS:+--tasks=$TASKS} $gen_max \
   && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET --data=$data --workdir=$pre \
     --steps=$PRETRAIN_STEPS --batch_size=32 --save_every=1000 \
