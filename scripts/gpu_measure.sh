@@ -67,6 +67,9 @@ case $stage in
   speed4)
     run lawam_split_default 280 python3 -m experiments.bench --preset=lawam-2.3b --stages \
       --schedules=staircase --rungs=split --out="$out/bench_lawam_split_default.json"
+    # The shipped artifact (bf16 params, deserialised start/proceed and step) under the protocol.
+    run export_lawam 420 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
+      --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
     run pi05_fused 170 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
       --rungs=fused --warmup=10 --out="$out/bench_pi05_fused.json"
     run flower_stages 140 python3 -m experiments.bench --preset=flower-1.0b --stages \

@@ -243,3 +243,59 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
       if on_update is not None:
         on_update(out)
   return out
+
+
+def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str = "split",
+                 seed: int = 0) -> dict[str, Any]:
+  """The speed protocol on an export directory (sjax.export), as a robot controller runs it.
+
+  The functions are the deserialised artifacts (what `experiments.export` ships), called with numpy
+  inputs at the export's batch size; every call's actions are copied to the host before the next
+  call, as a controller must. path "split" calls start at a chunk start and proceed until its
+  info["next_plans"]; path "step" calls the fused step calls_per_chunk times per chunk. Inputs are
+  fixed random frames (speed does not depend on their values).
+  Returns the protocol's latency_ms_p50 (a chunk), actions_per_second (h_exec / p50), ttfa_ms (a
+  chunk's first call), plus calls_per_chunk, h_exec, path and device.
+  """
+  from sjax import export  # pylint: disable=g-import-not-at-top
+  init, step, flat, sig = export.load(out_dir)
+  if path not in ("split", "step"):
+    raise ValueError(f"bench_export: path must be 'split' or 'step', got {path!r}")
+  fns = ({"start": export.load_function(out_dir, "start", sig),
+          "proceed": export.load_function(out_dir, "proceed", sig)} if path == "split" else {})
+  settings, emit = sig["meta"]["settings"], int(sig["meta"]["emit"])
+  h_exec = int(settings.get("h_exec") or settings["H"])
+  rng = np.random.default_rng(seed)
+  args = sig["step"]["args"]
+  images = rng.integers(0, 255, args["images"]["shape"], dtype=np.uint8)
+  proprio = rng.normal(size=args["proprio"]["shape"]).astype(np.float32)
+  init_args = sig["init"]["args"]
+  tokens = np.zeros(init_args["tokens"]["shape"], np.int32)
+  keys = np.zeros(init_args["keys"]["shape"], np.uint32)
+  flat = [jax.device_put(p) for p in flat]  # weights stay on the device, as on the robot
+  state = {"carry": init.call(flat, images, proprio, tokens, keys), "calls": None}
+
+  def timed(fn):
+    t0 = time.perf_counter()
+    carry, actions, info = fn.call(flat, state["carry"], images, proprio)
+    np.asarray(actions)  # the controller needs the actions on the host
+    dt = time.perf_counter() - t0
+    state["carry"] = carry
+    return info, dt
+
+  def chunk(*_):
+    if path == "step":
+      return None, [timed(step)[1] for _ in range(h_exec // emit)]
+    info, dt = timed(fns["start"])
+    times = [dt]
+    while not bool(np.all(np.asarray(info["next_plans"]))):
+      info, dt = timed(fns["proceed"])
+      times.append(dt)
+    state["calls"] = len(times)
+    return None, times
+
+  out = measure(chunk, None, None, None, None, h_exec, warmup=warmup, iters=iters)
+  calls = state["calls"] if path == "split" else h_exec // emit
+  return dict(out, calls_per_chunk=calls, h_exec=h_exec, path=path, warmup=warmup, iters=iters,
+              device=jax.devices()[0].device_kind, schedule=settings["schedule"],
+              preset=settings.get("preset"))

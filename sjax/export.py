@@ -4,7 +4,8 @@
 
   DIR/init.jaxexp     serialized jax.export.Exported of init(params, *init_args) -> carry
   DIR/step.jaxexp     serialized Exported of step(params, carry, *step_args) -> (carry, *outputs)
-  DIR/params.npz      the params pytree flattened, keys = tree paths (jax.tree_util.keystr)
+  DIR/params.npz      the params pytree flattened, keys = tree paths (jax.tree_util.keystr);
+                      leaves of dtypes numpy lacks (bfloat16) as the bits, viewed back on load
   DIR/start.jaxexp, DIR/proceed.jaxexp   (policies, optional) the split path: step without its
                       lax.cond, for a controller that reads info["next_plans"] and calls start at
                       a chunk start (backbone + first boundary) and proceed otherwise
@@ -29,8 +30,8 @@ Loading and calling (jax and numpy only; this is what the README shows):
     load = lambda n: (export.deserialize(bytearray(raw(n))) if sig["serialization"] == "jax.export"
                       else pickle.loads(raw(n)))
     init, step = load("init"), load("step")
-    z = np.load(f"{d}/params.npz")
-    params = [z[k] for k in sig["params"]["order"]]
+    z = np.load(f"{d}/params.npz")   # bfloat16 leaves are stored as their bits: view them back
+    params = [z[k].view(s["dtype"]) for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
     b = sig["meta"]["batch_size"]
     images = np.zeros(sig["step"]["args"]["images"]["shape"], np.uint8)   # from the cameras
     proprio = np.zeros(sig["step"]["args"]["proprio"]["shape"], np.float32)
@@ -81,6 +82,14 @@ def deserialize(blob: bytes, method: str) -> jax.export.Exported:
 
 def _spec(x) -> dict[str, Any]:
   return {"shape": [int(d) for d in x.shape], "dtype": np.dtype(x.dtype).name}
+
+
+def _storable(a: np.ndarray) -> np.ndarray:
+  """npz keeps numpy's own dtypes only: bfloat16 and the like travel as unsigned ints of their
+  width (the loader views them back with the dtype in signature["params"]["specs"])."""
+  if a.dtype.kind == "V" or a.dtype.name not in np.sctypeDict:
+    return a.view(f"u{a.dtype.itemsize}")
+  return a
 
 
 def flatten_params(params) -> tuple[list[str], list[np.ndarray], Any]:
@@ -166,7 +175,7 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
   for name, (blob, _) in blobs.items():
     atomic_write(os.path.join(out_dir, f"{name}.jaxexp"), lambda f, b=blob: f.write(b))
   atomic_write(os.path.join(out_dir, "params.npz"),
-                lambda f: np.savez(f, **dict(zip(keys, arrays))))
+                lambda f: np.savez(f, **{k: _storable(a) for k, a in zip(keys, arrays)}))
   write_json(os.path.join(out_dir, "signature.json"), signature)
   return signature
 
@@ -180,7 +189,7 @@ def load(out_dir: str):
     sig = json.load(f)
   exps = [load_function(out_dir, name, sig) for name in ("init", "step")]
   with np.load(os.path.join(out_dir, "params.npz")) as z:
-    params = [z[k] for k in sig["params"]["order"]]
+    params = [z[k].view(s["dtype"]) for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
   return exps[0], exps[1], params, sig
 
 

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sjax import export
+from sjax import bench, export
 from test_policy import staircase_tiny, tiny  # noqa: F401  (shared compiled policy)
 
 LOADER = textwrap.dedent("""
@@ -24,7 +24,7 @@ LOADER = textwrap.dedent("""
                       else pickle.loads(raw(n)))
     init, step = load("init"), load("step")
     z = np.load(f"{d}/params.npz")
-    params = [z[k] for k in sig["params"]["order"]]
+    params = [z[k].view(s["dtype"]) for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
     x = np.load(inputs)
     carry = init.call(params, *[x["init_" + k] for k in sig["init"]["order"]])
     actions = []
@@ -77,7 +77,7 @@ def run_loader(out_dir, inputs, tmp_path):
 def test_exported_pure_step_matches_in_process_calls_without_sjax(tmp_path):
   rng = np.random.default_rng(0)
   params = {"w": {"kernel": rng.normal(size=(3, 3)).astype(np.float32)},
-            "b": rng.normal(size=(3,)).astype(np.float32)}
+            "b": rng.normal(size=(3,)).astype(jnp.bfloat16)}  # a leaf npz cannot store as is
   obs = rng.normal(size=(2, 3)).astype(np.float32)
   key = np.asarray(jax.random.PRNGKey(3))
   sig = export.export_pair(_init, _step, params, {"obs": obs, "key": key}, {"obs": obs},
@@ -140,6 +140,7 @@ def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, st
                            wrap(pol.step), params,
                            {"images": images, "proprio": proprio, "tokens": tokens, "keys": keys},
                            {"images": images, "proprio": proprio}, str(tmp_path / "exp"),
+                           meta={"emit": pol.emit, "settings": pol.settings, "batch_size": b},
                            extra={"start": wrap(pol.start), "proceed": wrap(pol.proceed)})
   assert sig["functions"] == ["init", "step", "start", "proceed"]
   assert sig["start"]["outputs"][1]["next_plans"]["dtype"] == "bool"
@@ -158,3 +159,10 @@ def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, st
     plans.append(bool(np.all(info["did_plan"])))
     next_plans = bool(np.all(info["next_plans"]))
   assert plans == [True] + [False] * (cfg.K - 1) + [True]
+  # The speed protocol on the deserialised artifacts: a chunk is start + K - 1 proceeds, found
+  # through next_plans alone; the fused step runs K calls.
+  for path in ("split", "step"):
+    m = bench.bench_export(str(tmp_path / "exp"), warmup=1, iters=2, path=path)
+    assert (m["calls_per_chunk"], m["h_exec"], m["schedule"]) == (cfg.K, cfg.H, "staircase")
+    assert 0 < m["ttfa_ms"] <= m["latency_ms_p50"]
+    assert m["actions_per_second"] == pytest.approx(cfg.H / (m["latency_ms_p50"] / 1e3))
