@@ -6,9 +6,11 @@
 
 Several settings of one checkpoint that differ only in per-episode knobs (vanilla H_exec; the
 staircase/gated H_exec, gate threshold and min commit) run side by side in one compiled rollout,
-`evaluate_variants`, which returns one result per setting, each equal to its own `evaluate`: same
-episodes, same outcomes (tests/test_eval.py). experiments.sweep groups its jobs this way, so a
-sweep compiles once per program rather than once per result.
+`evaluate_variants`, which returns one result per setting: the same episodes as its own
+`evaluate`, with outcomes equal up to floating point that depends on the batch (XLA tiles kernels
+by batch size, so a delta_j within ~1e-6 of the gate threshold can flip; tests/test_eval.py checks
+equality where none is that close). experiments.sweep groups its jobs this way, so a sweep
+compiles once per program rather than once per result.
 
 The result file follows sjax/results.py (per_task, per_suite, mean_sr with Wilson 95% CIs, counters,
 the bench's act/s and TTFA, closed-loop throughput: env steps/s and episodes/s).
@@ -324,8 +326,9 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
     workdir ... tasks: as experiments.eval's flags; tasks: task names (default: the training data's
       tasks when evaluating its suite, else every task of the suite).
   Returns:
-    One result per variant, in order, each as `evaluate` returns it. The episodes, keys and outcomes
-    are those of the variant evaluated alone; throughput is the shared rollout's (config
+    One result per variant, in order, each as `evaluate` returns it. The episodes and keys are those
+    of the variant evaluated alone, and so are the outcomes up to batch-dependent floating point
+    (module docstring); throughput is the shared rollout's (config
     "variants_in_rollout" says how many shared it).
   """
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
