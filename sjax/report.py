@@ -296,9 +296,17 @@ def plot_sr_vs_h_exec(results: Results, path: str) -> bool:
 
 
 def plot_gate(results: Results, path: str) -> bool:
-  """The gate curve: SR against act/s for fixed commit-X and percentile gates pX."""
-  pts = [(r["config"].get("gate", ""), r["actions_per_second"], 100 * r["mean_sr"])
-         for r in results.values() if r["config"].get("schedule") == "gated" and _clean(r)]
+  """The gate curve: SR against act/s for fixed commit-X and percentile gates pX.
+
+  Without the bench's act/s (a sweep run with --nobench) the x axis is the closed loop's own
+  actions per backbone call, the cost the gate trades against success.
+  """
+  gated = [r for r in results.values() if r["config"].get("schedule") == "gated" and _clean(r)]
+  speed = all(r["actions_per_second"] is not None for r in gated)
+  xlabel = "executed actions per second" if speed else "executed actions per backbone call"
+  pts = [(r["config"].get("gate", ""),
+          r["actions_per_second"] if speed else r["counters"].get("actions_per_backbone_call"),
+          100 * r["mean_sr"]) for r in gated]
   pts = [p for p in pts if p[1] is not None]
   if len(pts) < 2:
     return False
@@ -310,7 +318,7 @@ def plot_gate(results: Results, path: str) -> bool:
       ax.plot([s[0] for s in sel], [s[1] for s in sel], marker, label="commit-X" if kind == "commit" else "pX")
       for x, y, g in sel:
         ax.annotate(g, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
-  ax.set_xlabel("executed actions per second")
+  ax.set_xlabel(xlabel)
   ax.set_ylabel("success rate (%)")
   ax.legend(fontsize=8)
   ax.grid(alpha=0.3)
