@@ -140,3 +140,12 @@ def test_one_policy_evaluated_suite_by_suite_is_one_row_averaged_over_its_suites
   # | host | policy | spatial | goal | avg [ci] | ...: the mean over suites of 100 and 0
   assert rows[0].split(" | ")[2:5] == ["100.0", "0.0", "50.0 [35.2, 64.8]"]  # 20 of 40 pooled
   assert rows[1].split(" | ")[2:4] == ["100.0", "-"]
+
+
+def test_gate_curve_without_bench_speeds_uses_actions_per_backbone_call(tmp_path):
+  files = {f"g{i}": _result("gated", 0.5, gate=g) for i, g in enumerate(("p50", "p80", "commit-3"))}
+  for r in files.values():
+    r["actions_per_second"] = None  # a sweep run with --nobench
+  assert not report.plot_sr_vs_speed(files, str(tmp_path / "speed.png"))
+  assert report.plot_gate(files, str(tmp_path / "gate.png"))
+  assert os.path.getsize(tmp_path / "gate.png") > 0
