@@ -82,9 +82,13 @@ def main_table(results: Results) -> str | None:
   rows = []
   for (host, name, _, _), group in merged.items():
     per_suite: dict[str, float] = {}
-    for r in sorted(group, key=lambda r: -r["episodes"]):  # a suite twice: the larger evaluation
-      for s, sr in r["per_suite"].items():
-        per_suite.setdefault(s, sr)
+    taken = []  # a suite evaluated twice (e.g. a rerun): the larger evaluation, never both
+    for r in sorted(group, key=lambda r: -r["episodes"]):
+      if set(r["per_suite"]) - set(per_suite):
+        taken.append(r)
+        for s, sr in r["per_suite"].items():
+          per_suite.setdefault(s, sr)
+    group = taken
     successes, episodes = sum(r["successes"] for r in group), sum(r["episodes"] for r in group)
     avg = group[0]["mean_sr"] if len(group) == 1 else float(np.mean(list(per_suite.values())))
     lo, hi = group[0]["mean_sr_ci"] if len(group) == 1 else wilson_interval(successes, episodes)

@@ -149,3 +149,9 @@ def test_gate_curve_without_bench_speeds_uses_actions_per_backbone_call(tmp_path
   assert not report.plot_sr_vs_speed(files, str(tmp_path / "speed.png"))
   assert report.plot_gate(files, str(tmp_path / "gate.png"))
   assert os.path.getsize(tmp_path / "gate.png") > 0
+
+
+def test_a_suite_evaluated_twice_counts_once_in_its_row():
+  files = {"a/st.json": _result("staircase", 1.0, h_exec=50), "b/st.json": _result("staircase", 1.0, h_exec=50)}
+  row = [line for line in report.main_table(files).splitlines() if "Staircase" in line]
+  assert len(row) == 1 and "100.0 [83.9, 100.0]" in row[0]  # 20 of 20, not 40 of 40
