@@ -60,13 +60,15 @@ LATENCY_SUITE=${LATENCY_SUITE:-$first_suite} VANILLA_REST=${VANILLA_REST:-10,50}
 FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1}
 # DYNAMIC=1: demonstrations on the turntable (the dynamic rows); DYNAMIC=0: still scenes, as LIBERO.
 DYNAMIC=${DYNAMIC:-1}; scenes=--dynamic; [ "$DYNAMIC" = 0 ] && scenes=--nodynamic
+# HOST=pi05|flower trains that host at PRESET's sizes (ModelConfig override), as the hosts study.
+HOST=${HOST:-}; host_override=${HOST:+--override=host=$HOST}
 ev="--episodes_per_task=$EVAL_EPISODES --max_steps=$MAX_STEPS --which=$WHICH"
 gen_max=; [ "$MAX_STEPS" != 0 ] && gen_max=--max_steps=$MAX_STEPS
 data_limit=240; [ "$SUITE" = all ] && data_limit=600
-tr="--preset=$PRESET --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
+tr="--preset=$PRESET $host_override --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
 run data $data_limit $PY -m experiments.gen_data --suite=$SUITE $scenes --episodes_per_task=$DATA_EPISODES \
     --image_size=$image --out=$data ${TASKS:+--tasks=$TASKS} $gen_max \
-  && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET --data=$data --workdir=$pre \
+  && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET $host_override --data=$data --workdir=$pre \
     --steps=$PRETRAIN_STEPS --batch_size=32 --save_every=1000 \
   && run train_vanilla 330 $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
 [ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
