@@ -172,27 +172,37 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   groups: dict[tuple, list] = {}  # in order of first appearance
   for name, kw in pending:
     groups.setdefault(("latency", name) if "latency" in kw else _program(kw), []).append((name, kw))
-  for g, members in enumerate(groups.values()):
+  def evaluate(members):
+    if "latency" in members[0][1]:  # the latency loop takes no perturbation/bench settings
+      kw = members[0][1]
+      return [eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))]
+    shared = {k: v for k, v in dict(common, **members[0][1]).items()
+              if k not in eval_lib.VARIANT_KEYS and k != "latency_rounding"}
+    variants = [{k: v for k, v in kw.items() if k in eval_lib.VARIANT_KEYS} for _, kw in members]
+    return eval_lib.evaluate_variants(variants, **shared)
+
+  queue = list(groups.values())
+  g = 0
+  while queue:
+    members = queue.pop(0)
+    g += 1
     names = [n for n, _ in members]
-    logging.info("[%d/%d] %s (%.0f s so far)", g + 1, len(groups), ", ".join(names),
-                 time.perf_counter() - t0)
+    logging.info("[%d] %s (%.0f s so far, %d group(s) left)", g, ", ".join(names),
+                 time.perf_counter() - t0, len(queue))
     try:
-      if "latency" in members[0][1]:  # the latency loop takes no perturbation/bench settings
-        kw = members[0][1]
-        reports = [eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))]
-      else:
-        shared = {k: v for k, v in dict(common, **members[0][1]).items()
-                  if k not in eval_lib.VARIANT_KEYS and k != "latency_rounding"}
-        variants = [{k: v for k, v in kw.items() if k in eval_lib.VARIANT_KEYS} for _, kw in members]
-        reports = eval_lib.evaluate_variants(variants, **shared)
+      reports = evaluate(members)
     except ValueError as err:  # one bad setting (e.g. h_exec > H) must not stop the sweep
-      logging.warning("%s failed: %s", ", ".join(names), err)
-      status.update({n: f"error: {err}" for n in names})
+      if len(members) > 1:  # nor fail the settings it shares a program with: run them one by one
+        logging.warning("%s failed together (%s); retrying one by one", ", ".join(names), err)
+        queue[:0] = [[m] for m in members]
+        continue
+      logging.warning("%s failed: %s", names[0], err)
+      status[names[0]] = f"error: {err}"
       continue
     for name, r in zip(names, reports):
       results.write(os.path.join(out_dir, f"{name}.json"), r)
       status[name] = "done"
-      logging.info("[%d/%d] %s: mean SR %.3f", g + 1, len(groups), name, r["mean_sr"])
+      logging.info("[%d] %s: mean SR %.3f", g, name, r["mean_sr"])
   status = {name: status[name] for name, _ in jobs}  # in the jobs' order
   lat = [n for n, kw in jobs if "latency" in kw and results.is_complete(os.path.join(out_dir, f"{n}.json"))]
   if lat:

@@ -127,3 +127,13 @@ def test_sweep_resumes_by_skipping_complete_results_and_groups_settings_into_one
   calls.clear()
   sweep_lib.run_sweep(jobs, str(tmp_path))
   assert calls == [[50]]  # only what is missing reruns
+  # A bad setting fails alone: its program-mates are retried one by one and still land.
+  def picky(variants, **kw):
+    if any(v.get("h_exec") == 60 for v in variants):
+      raise eval_lib.EvalError("--h_exec=60 does not fit the checkpoint")
+    return fake_variants(variants, **kw)
+  monkeypatch.setattr(eval_lib, "evaluate_variants", picky)
+  bad = [("vanilla_h60", dict(workdir="V", schedule="vanilla", h_exec=60)),
+         ("vanilla_h20", dict(workdir="V", schedule="vanilla", h_exec=20))]
+  status = sweep_lib.run_sweep(bad, str(tmp_path))
+  assert status["vanilla_h20"] == "done" and status["vanilla_h60"].startswith("error: --h_exec=60")
