@@ -310,6 +310,16 @@ def _resolve(cfg, variants, n_steps: int):
   return out, emit
 
 
+def _schedule_kw(v: dict[str, Any], n_steps: int) -> dict[str, Any]:
+  """make_policy's schedule keywords for one resolved variant."""
+  kw = {"n_steps": n_steps}
+  if v["schedule"] == "vanilla":
+    kw["h_exec"] = v["h_exec"]
+  if v["schedule"] == "gated":
+    kw.update(threshold=v["threshold"], min_commit=v["min_commit"])
+  return kw
+
+
 def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per_task: int = 50,
                       suite: str | None = None, perturbation: str | None = None, level: int = 2,
                       dynamic: bool = False, seed: int = 0, split: str = "test", batch_size: int = 0,
@@ -359,13 +369,9 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
     elif v["schedule"] == "staircase":  # the gate that never fires
       v["threshold"], v["min_commit"] = math.inf, cfg.K
   first = variants[0]
-  kw = {"n_steps": n_steps}
-  if first["schedule"] == "vanilla":
-    kw["h_exec"] = first["h_exec"]
-    if emit != samplers.default_emit(cfg, first["h_exec"]):
-      kw["emit"] = emit
-  if first["schedule"] == "gated":
-    kw.update(threshold=first["threshold"], min_commit=first["min_commit"])
+  kw = _schedule_kw(first, n_steps)
+  if first["schedule"] == "vanilla" and emit != samplers.default_emit(cfg, first["h_exec"]):
+    kw["emit"] = emit
   policy = get_policy(workdir, which, first["schedule"], **kw)
   knobs = {"h_exec": [v["h_exec"] for v in variants]}
   if first["schedule"] != "vanilla":
@@ -383,12 +389,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
   reports = []
   for i, v in enumerate(variants):
     part = {k: a[i * n:(i + 1) * n] for k, a in out.items() if isinstance(a, np.ndarray)}
-    vkw = {"n_steps": n_steps}
-    if v["schedule"] == "vanilla":
-      vkw["h_exec"] = v["h_exec"]
-    if v["schedule"] == "gated":
-      vkw.update(threshold=v["threshold"], min_commit=v["min_commit"])
-    spd = speed(restored, v["schedule"], vkw, bench_calls) if bench else {}
+    spd = speed(restored, v["schedule"], _schedule_kw(v, n_steps), bench_calls) if bench else {}
     if spd:
       logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
                    spd["device"])

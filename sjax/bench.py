@@ -285,17 +285,17 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
 
   def chunk(*_):
     if path == "step":
-      return None, [timed(step)[1] for _ in range(h_exec // emit)]
-    info, dt = timed(fns["start"])
-    times = [dt]
-    while not bool(np.all(np.asarray(info["next_plans"]))):
-      info, dt = timed(fns["proceed"])
-      times.append(dt)
+      times = [timed(step)[1] for _ in range(h_exec // emit)]
+    else:
+      info, dt = timed(fns["start"])
+      times = [dt]
+      while not bool(np.all(np.asarray(info["next_plans"]))):
+        info, dt = timed(fns["proceed"])
+        times.append(dt)
     state["calls"] = len(times)
     return None, times
 
   out = measure(chunk, None, None, None, None, h_exec, warmup=warmup, iters=iters)
-  calls = state["calls"] if path == "split" else h_exec // emit
-  return dict(out, calls_per_chunk=calls, h_exec=h_exec, path=path, warmup=warmup, iters=iters,
+  return dict(out, calls_per_chunk=state["calls"], h_exec=h_exec, path=path, warmup=warmup, iters=iters,
               device=jax.devices()[0].device_kind, schedule=settings["schedule"],
               preset=settings.get("preset"))

@@ -175,10 +175,8 @@ def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int =
     carry, actions, info = sched.step(params, carry, prep(obs))
     return carry, unnormalize(actions), info
 
-  settings = {"schedule": schedule, "n_steps": n_steps, "h_exec": sched.h_exec, "H": cfg.H,
-              "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
-              "beta": (rtc.BETA if beta is None else beta) if schedule == "rtc" else None,
-              "threshold": None, "min_commit": None}
+  settings = dict(policy_lib.schedule_settings(cfg, schedule, n_steps, sched.h_exec, math.inf, 0),
+                  beta=(rtc.BETA if beta is None else beta) if schedule == "rtc" else None)
   pol = Policy(init=init, step=step, emit=sched.emit, name=schedule,
                tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32), settings=settings)
   return LatencyPolicy(pol, "async", delays, sched.h_exec, 0)
