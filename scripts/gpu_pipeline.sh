@@ -58,6 +58,9 @@ if [ "$SUITE" = all ]; then EVAL_SUITES=${EVAL_SUITES:-spatial goal object long}
 first_suite=${EVAL_SUITES%% *}
 LATENCY_SUITE=${LATENCY_SUITE:-$first_suite} VANILLA_REST=${VANILLA_REST:-10,50}
 FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1}
+# LAST_GROUPS (e.g. gate) run on the first suite after every suite's rows, where a lease that ends
+# early costs them first (one more compile: the staircase and gate groups otherwise share one).
+LAST_GROUPS=${LAST_GROUPS:-}
 # DYNAMIC=1: demonstrations on the turntable (the dynamic rows); DYNAMIC=0: still scenes, as LIBERO.
 DYNAMIC=${DYNAMIC:-1}; scenes=--dynamic; [ "$DYNAMIC" = 0 ] && scenes=--nodynamic
 # HOST=pi05|flower trains that host at PRESET's sizes (ModelConfig override), as the hosts study.
@@ -81,6 +84,8 @@ for s in $EVAL_SUITES; do
   trained && run "static_$s" 600 $sweep --groups=$groups --vanilla_h_exec=$h --suite=$s \
     --out=$root/static/$s --nobench
 done
+[ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
+  --suite=$first_suite --out=$root/static/$first_suite --nobench
 # The dynamic rows under measured latency, then with a periodic controller's delays (ceil: a call
 # of 12-22 ms costs one 50-ms control step, where round, the default, makes it free).
 lat="--groups=latency --latencies=measured --turntable_speeds=22.5 --suite=$LATENCY_SUITE"
