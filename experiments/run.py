@@ -7,12 +7,13 @@ Stages, each a subprocess of its own launcher (`sys.executable -m experiments.X`
   pretrain    frozen encoder E, latent-action model, predictor init             -> ROOT/pretrain
   train_vanilla, train_staircase   the two objectives from the same data/init (the staircase arm
               for 0.4x the steps: its step costs ~3x, as the paper budgets it) -> ROOT/train-*
-  eval_*      vanilla(10), vanilla(50), staircase(50) and gated (p80 gate) on held-out test seeds
-                                                                                -> ROOT/results/*.json
+  eval        vanilla(10), vanilla(50), staircase(50) and gated (p80 gate) on held-out test seeds,
+              one experiments.sweep launch: settings of one checkpoint share a compiled rollout, so
+              the four results cost two compiles                                -> ROOT/results/*.json
   report      tables + plots from ROOT/results                                  -> ROOT/report
 A stage is skipped when its completion marker ROOT/.done/STAGE records the same flags (written
-atomically after the stage's launcher exited 0; new settings rerun the stage) or, for evaluations,
-when its result file is complete; the launchers
+atomically after the stage's launcher exited 0; new settings rerun the stage) or, for the
+evaluation, when its result files are complete (the sweep then computes only the missing ones); the launchers
 resume internally too (gen_data by shard, train by checkpoint), so an interrupted run picks up where
 it stopped. --scale=cpu is sized for a 2-core CPU (<= 45 min); --scale=gpu is the same job larger.
 """
@@ -35,8 +36,9 @@ SCALES = {
                 train_steps=30000, staircase_fraction=0.4, batch_size=128, eval_episodes=50, eval_batch=0, bench_calls=200),
 }
 STAGES = ("data", "pretrain", "train_vanilla", "train_staircase", "eval", "report")
-EVALS = (("vanilla_h10", "vanilla", dict(h_exec=10)), ("vanilla_h50", "vanilla", dict(h_exec=50)),
-         ("staircase", "staircase", {}), ("gated_p80", "gated", dict(gate_percentile="p80")))
+# The evaluation as sweep flags, and the result files they write.
+EVAL_SWEEP = dict(groups="vanilla,staircase,gate", vanilla_h_exec="10,50", gate_percentiles="p80", commits="")
+EVAL_RESULTS = ("vanilla_h10", "vanilla_h50", "staircase", "gated_p80")
 
 FLAGS = flags.FLAGS
 OVERRIDES = (("preset", "preset"), ("suite", "suite"), ("train_steps", "train_steps"),
@@ -98,29 +100,28 @@ def _launch(stage: str, module: str, args: dict, root: str) -> None:
   logging.info("stage %s done in %.0f s", stage, time.perf_counter() - t0)
 
 
-def plan(root: str, s: dict, seed: int) -> list[tuple[str, str, dict, str | None]]:
-  """(stage, launcher module, flags, result path or None) for every step of the job."""
+def plan(root: str, s: dict, seed: int) -> list[tuple[str, str, dict, tuple[str, ...]]]:
+  """(stage, launcher module, flags, result paths: empty for marker stages) for every step."""
   data, pre = os.path.join(root, "data"), os.path.join(root, "pretrain")
   from sjax import config as config_lib  # pylint: disable=g-import-not-at-top
   image_size = config_lib.get_preset(s["preset"]).image_size
   steps = [("data", "gen_data", dict(suite=s["suite"], tasks=s["tasks"], episodes_per_task=s["data_episodes"],
-                                     out=data, seed=seed, image_size=image_size), None),
+                                     out=data, seed=seed, image_size=image_size), ()),
            ("pretrain", "pretrain", dict(preset=s["preset"], data=data, workdir=pre,
-                                         steps=s["pretrain_steps"], seed=seed), None)]
+                                         steps=s["pretrain_steps"], seed=seed), ())]
   # The streaming step costs several vanilla steps, so as in the paper (10k vs 25k steps on LIBERO)
   # the staircase arm trains a fraction of vanilla's steps and stays the cheaper arm in compute.
   for objective in ("vanilla", "staircase"):
     n = s["train_steps"] if objective == "vanilla" else max(1, round(s["train_steps"] * s["staircase_fraction"]))
     steps.append((f"train_{objective}", "train", dict(
         preset=s["preset"], schedule=objective, data=data, workdir=os.path.join(root, f"train-{objective}"),
-        steps=n, batch_size=s["batch_size"], pretrained=pre, seed=seed), None))
-  for name, schedule, kw in EVALS:
-    workdir = os.path.join(root, "train-vanilla" if schedule == "vanilla" else "train-staircase")
-    out = os.path.join(root, "results", f"{name}.json")
-    steps.append((f"eval_{name}", "eval", dict(
-        workdir=workdir, schedule=schedule, episodes_per_task=s["eval_episodes"], seed=seed, out=out, batch_size=s["eval_batch"], bench_calls=s["bench_calls"], **kw), out))
-  steps.append(("report", "report", dict(results=os.path.join(root, "results"),
-                                         out=os.path.join(root, "report")), None))
+        steps=n, batch_size=s["batch_size"], pretrained=pre, seed=seed), ()))
+  res = os.path.join(root, "results")
+  steps.append(("eval", "sweep", dict(
+      workdir=os.path.join(root, "train-staircase"), vanilla_workdir=os.path.join(root, "train-vanilla"),
+      out=res, episodes_per_task=s["eval_episodes"], seed=seed, batch_size=s["eval_batch"],
+      bench_calls=s["bench_calls"], **EVAL_SWEEP), tuple(os.path.join(res, f"{n}.json") for n in EVAL_RESULTS)))
+  steps.append(("report", "report", dict(results=res, out=os.path.join(root, "report")), ()))
   return steps
 
 
@@ -131,17 +132,16 @@ def run_job(root: str, s: dict, stages, seed: int, launch=None) -> list[str]:
   os.makedirs(root, exist_ok=True)
   t0 = time.perf_counter()
   launched = []
-  for stage, module, args, out in plan(root, s, seed):
-    group = "eval" if stage.startswith("eval_") else stage
-    if group not in stages:
+  for stage, module, args, outs in plan(root, s, seed):
+    if stage not in stages:
       continue
-    done = results.is_complete(out) if out else _marked(root, stage, args)
+    done = all(map(results.is_complete, outs)) if outs else _marked(root, stage, args)
     if done and stage != "report":  # the report is cheap and reflects every result present
       logging.info("stage %s: complete, skipped", stage)
       continue
     launch(stage, module, args, root)
     launched.append(stage)
-    if out is None:
+    if not outs:
       _mark(root, stage, args)
     logging.info("elapsed %.0f s", time.perf_counter() - t0)
   return launched

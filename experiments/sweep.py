@@ -12,8 +12,9 @@ Groups (file names under DIR in brackets):
   kg             staircase on each --workdirs checkpoint (one per chunking, e.g. K in {3,5,7,10}
                  at G=10 and G in {3,5,10,15,20} at K=5); K and G are read from each checkpoint
                                                                                        [staircase_{name}]
-  gate           gated staircase: thresholds at validation percentiles p50..p95 (min commit 4)
-                 and fixed commit-3/4/5                                       [gated_p{X}, gated_commit{X}]
+  gate           gated staircase: thresholds at the validation percentiles of --gate_percentiles
+                 (default p50..p95; min commit 4) and fixed commit-X for X in --commits (default
+                 3, 4, 5)                                                     [gated_p{X}, gated_commit{X}]
   perturbations  the seven families at --level for staircase, vanilla(10), vanilla(50)
                                                                               [pert_{family}_{policy}]
   dynamic        turntable tasks for staircase, vanilla(10), vanilla(50)        [dynamic_{policy}]
@@ -56,6 +57,10 @@ def define_flags() -> None:
   flags.DEFINE_list("groups", ["vanilla", "staircase", "gate"], f"groups to run, from {GROUPS}")
   flags.DEFINE_list("vanilla_h_exec", [str(h) for h in VANILLA_H_EXEC],
                     "vanilla group: the execution horizons to evaluate")
+  flags.DEFINE_list("gate_percentiles", list(GATE_PERCENTILES),
+                    "gate group: validation percentiles of the gate threshold")
+  flags.DEFINE_list("commits", [str(c) for c in COMMITS],
+                    "gate group: fixed commit-X rows (sub-chunks per chunk; empty for none)")
   flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
   flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
@@ -80,6 +85,10 @@ def define_flags() -> None:
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
   flags.register_validator("vanilla_h_exec", lambda v: bool(v) and all(x.isdigit() and int(x) >= 1 for x in v),
                            "--vanilla_h_exec entries are positive integers")
+  flags.register_validator("gate_percentiles", lambda v: all(x in GATE_PERCENTILES for x in v),
+                           f"--gate_percentiles entries are from {GATE_PERCENTILES}")
+  flags.register_validator("commits", lambda v: all(x.isdigit() and int(x) >= 1 for x in v),
+                           "--commits entries are positive integers")
   flags.register_validator("turntable_speeds", lambda v: all(_is_float(x) for x in v),
                            "--turntable_speeds entries are numbers (deg/s)")
 
@@ -102,7 +111,8 @@ def _slug(text: str) -> str:
 
 def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
               level: int = 2, h_max: int = 50, latencies=("none",),
-              turntable_speeds=(22.5,), vanilla_h_exec=VANILLA_H_EXEC) -> list[tuple[str, dict]]:
+              turntable_speeds=(22.5,), vanilla_h_exec=VANILLA_H_EXEC,
+              gate_percentiles=GATE_PERCENTILES, commits=COMMITS) -> list[tuple[str, dict]]:
   """The sweep as (result name, evaluate kwargs) pairs, in a stable order.
 
   Latency jobs carry "latency" in their kwargs and run through experiments.eval_latency.
@@ -120,9 +130,9 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
     jobs += [(f"staircase_{name}", dict(workdir=w, schedule="staircase")) for name, w in workdirs]
   if "gate" in groups:
     jobs += [(f"gated_{p}", dict(workdir=workdir, schedule="gated", gate_percentile=p, min_commit=4))
-             for p in GATE_PERCENTILES]
+             for p in gate_percentiles]
     jobs += [(f"gated_commit{c}", dict(workdir=workdir, schedule="gated", threshold=-math.inf,
-                                       min_commit=c)) for c in COMMITS]
+                                       min_commit=c)) for c in map(int, commits)]
   if "perturbations" in groups:
     jobs += [(f"pert_{fam}_{name}", dict(kw, perturbation=fam, level=level))
              for fam in FAMILIES for name, kw in three]
@@ -225,7 +235,8 @@ def main(argv):
                    groups=FLAGS.groups, workdirs=_pairs(FLAGS.workdirs),
                    host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max,
                    latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds,
-                   vanilla_h_exec=FLAGS.vanilla_h_exec)
+                   vanilla_h_exec=FLAGS.vanilla_h_exec, gate_percentiles=FLAGS.gate_percentiles,
+                   commits=FLAGS.commits)
   status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                      seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,
                      bench=FLAGS.bench, bench_calls=FLAGS.bench_calls, which=FLAGS.which,
