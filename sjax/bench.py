@@ -249,9 +249,10 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
                  seed: int = 0) -> dict[str, Any]:
   """The speed protocol on an export directory (sjax.export), as a robot controller runs it.
 
-  The functions are the deserialised artifacts (what `experiments.export` ships), called with numpy
-  inputs at the export's batch size; every call's actions are copied to the host before the next
-  call, as a controller must. path "split" calls start at a chunk start and proceed until its
+  The functions are the deserialised artifacts (what `experiments.export` ships), each under one
+  jit as the README loads them, with the weights on the device and numpy inputs at the export's
+  batch size; every call's actions are copied to the host before the next call, as a controller
+  must. path "split" calls start at a chunk start and proceed until its
   info["next_plans"]; path "step" calls the fused step calls_per_chunk times per chunk. Inputs are
   fixed random frames (speed does not depend on their values).
   Returns the protocol's latency_ms_p50 (a chunk), actions_per_second (h_exec / p50), ttfa_ms (a
@@ -261,8 +262,11 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
   init, step, flat, sig = export.load(out_dir)
   if path not in ("split", "step"):
     raise ValueError(f"bench_export: path must be 'split' or 'step', got {path!r}")
-  fns = ({"start": export.load_function(out_dir, "start", sig),
-          "proceed": export.load_function(out_dir, "proceed", sig)} if path == "split" else {})
+  # jit(Exported.call), as the README's loader does: the bare .call dispatches eagerly and cost
+  # ~4 ms a call on the CPU (tiny: 24.9 vs 4.3 ms a chunk) and ~3-10 ms on an H100 (lawam-2.3b).
+  fns = ({"start": jax.jit(export.load_function(out_dir, "start", sig).call),
+          "proceed": jax.jit(export.load_function(out_dir, "proceed", sig).call)}
+         if path == "split" else {"step": jax.jit(step.call)})
   settings, emit = sig["meta"]["settings"], int(sig["meta"]["emit"])
   h_exec = int(settings.get("h_exec") or settings["H"])
   rng = np.random.default_rng(seed)
@@ -273,11 +277,11 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
   tokens = np.zeros(init_args["tokens"]["shape"], np.int32)
   keys = np.zeros(init_args["keys"]["shape"], np.uint32)
   flat = [jax.device_put(p) for p in flat]  # weights stay on the device, as on the robot
-  state = {"carry": init.call(flat, images, proprio, tokens, keys), "calls": None}
+  state = {"carry": jax.jit(init.call)(flat, images, proprio, tokens, keys), "calls": None}
 
   def timed(fn):
     t0 = time.perf_counter()
-    carry, actions, info = fn.call(flat, state["carry"], images, proprio)
+    carry, actions, info = fn(flat, state["carry"], images, proprio)
     np.asarray(actions)  # the controller needs the actions on the host
     dt = time.perf_counter() - t0
     state["carry"] = carry
@@ -285,7 +289,7 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
 
   def chunk(*_):
     if path == "step":
-      times = [timed(step)[1] for _ in range(h_exec // emit)]
+      times = [timed(fns["step"])[1] for _ in range(h_exec // emit)]
     else:
       info, dt = timed(fns["start"])
       times = [dt]

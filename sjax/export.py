@@ -22,28 +22,30 @@ signature["serialization"] says which ("jax.export" or "pickle"); the loader bel
 
 Loading and calling (jax and numpy only; this is what the README shows):
 
-    import json, pickle, numpy as np
+    import json, pickle, jax, numpy as np
     from jax import export
     d = "DIR"
     sig = json.load(open(f"{d}/signature.json"))
     raw = lambda n: open(f"{d}/{n}.jaxexp", "rb").read()
     load = lambda n: (export.deserialize(bytearray(raw(n))) if sig["serialization"] == "jax.export"
                       else pickle.loads(raw(n)))
-    init, step = load("init"), load("step")
+    # Call them under jit: a bare Exported.call dispatches eagerly, ~4 ms a call of pure overhead.
+    init, step = jax.jit(load("init").call), jax.jit(load("step").call)
     z = np.load(f"{d}/params.npz")   # bfloat16 leaves are stored as their bits: view them back
-    params = [z[k].view(s["dtype"]) for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
+    params = [jax.device_put(z[k].view(s["dtype"]))   # once: numpy params would be copied every call
+              for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
     b = sig["meta"]["batch_size"]
     images = np.zeros(sig["step"]["args"]["images"]["shape"], np.uint8)   # from the cameras
     proprio = np.zeros(sig["step"]["args"]["proprio"]["shape"], np.float32)
     tokens = np.asarray([sig["meta"]["tokens"][sig["meta"]["instructions"][0]]] * b, np.int32)
     keys = np.zeros(sig["init"]["args"]["keys"]["shape"], np.uint32)
-    carry = init.call(params, images, proprio, tokens, keys)   # the order of sig["init"]["order"]
-    carry, actions, info = step.call(params, carry, images, proprio)   # actions: (B, emit, 7)
+    carry = init(params, images, proprio, tokens, keys)   # the order of sig["init"]["order"]
+    carry, actions, info = step(params, carry, images, proprio)   # actions: (B, emit, 7)
 
     # The split path (lower TTFA: no lax.cond; exported policies have it): start at a chunk start
-    start, proceed = load("start"), load("proceed")
-    carry = init.call(params, images, proprio, tokens, keys)
-    carry, actions, info = start.call(params, carry, images, proprio)
+    start, proceed = jax.jit(load("start").call), jax.jit(load("proceed").call)
+    carry = init(params, images, proprio, tokens, keys)
+    carry, actions, info = start(params, carry, images, proprio)
     fn = start if np.all(info["next_plans"]) else proceed   # then per call, from the last info
 """
 
@@ -141,7 +143,9 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
       return (jax.tree_util.tree_leaves(out[0]),) + tuple(out[1:])
     return step_flat
 
-  platforms = tuple(platforms or (jax.default_backend(),))
+  # jax.export names platforms "cpu" / "cuda" / "rocm" / "tpu"; jax.default_backend() says "gpu",
+  # and an artifact lowered for "gpu" refuses to run on a CUDA device.
+  platforms = tuple(platforms or (jax.export.default_export_platform(),))
   carry_specs = [jax.ShapeDtypeStruct(c.shape, c.dtype) for c in carry_leaves]
   exp_init = jax.export.export(jax.jit(init_flat), platforms=platforms)(flat_specs, *init_specs)
   steps = {"step": step_fn, **dict(extra or {})}
@@ -156,7 +160,7 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
     step_sig[name] = {"order": list(step_args),
                       "args": {k: _spec(v) for k, v in zip(step_args, step_specs)},
                       "outputs": jax.tree_util.tree_map(_spec, list(out_shapes)),
-                      "call": f"{name}.call(params_list, carry_list, " + ", ".join(step_args) +
+                      "call": f"jax.jit({name}.call)(params_list, carry_list, " + ", ".join(step_args) +
                               ") -> (carry_list, *outputs)"}
   signature = {
       "format": "sjax.export/1",
@@ -166,7 +170,7 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
       "params": {"order": keys, "specs": [_spec(a) for a in arrays]},
       "init": {"order": list(init_args),
                "args": {k: _spec(v) for k, v in zip(init_args, init_specs)},
-               "call": "init.call(params_list, " + ", ".join(init_args) + ") -> carry_list"},
+               "call": "jax.jit(init.call)(params_list, " + ", ".join(init_args) + ") -> carry_list"},
       **step_sig,
       "carry": [_spec(c) for c in carry_leaves],
       "meta": dict(meta or {}),

@@ -15,21 +15,22 @@ from sjax import bench, export
 from test_policy import staircase_tiny, tiny  # noqa: F401  (shared compiled policy)
 
 LOADER = textwrap.dedent("""
-    import json, pickle, sys, numpy as np
+    import json, pickle, sys, jax, numpy as np
     from jax import export
     d, inputs, out = sys.argv[1], sys.argv[2], sys.argv[3]
     sig = json.load(open(f"{d}/signature.json"))
     raw = lambda n: open(f"{d}/{n}.jaxexp", "rb").read()
     load = lambda n: (export.deserialize(bytearray(raw(n))) if sig["serialization"] == "jax.export"
                       else pickle.loads(raw(n)))
-    init, step = load("init"), load("step")
+    init, step = jax.jit(load("init").call), jax.jit(load("step").call)
     z = np.load(f"{d}/params.npz")
-    params = [z[k].view(s["dtype"]) for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
+    params = [jax.device_put(z[k].view(s["dtype"]))
+              for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
     x = np.load(inputs)
-    carry = init.call(params, *[x["init_" + k] for k in sig["init"]["order"]])
+    carry = init(params, *[x["init_" + k] for k in sig["init"]["order"]])
     actions = []
     for _ in range(3):
-      carry, a, info = step.call(params, carry, *[x["step_" + k] for k in sig["step"]["order"]])
+      carry, a, info = step(params, carry, *[x["step_" + k] for k in sig["step"]["order"]])
       actions.append(np.asarray(a))
     assert not any(m.startswith(("sjax", "envs")) for m in sys.modules), "loader imported sjax"
     np.save(out, np.stack(actions))
