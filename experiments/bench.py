@@ -25,7 +25,8 @@ flags.DEFINE_enum("preset", "tiny", list(config.PRESET_NAMES), "Model preset to 
 flags.DEFINE_list("schedules", ["vanilla10", "vanilla50", "staircase", "gated"],
                   "Schedules: vanillaN (N = H_exec, 10 Euler steps), staircase, gated.")
 flags.DEFINE_list("rungs", list(bench.RUNGS), f"Ladder rungs to time, in order, from {bench.RUNGS}.")
-flags.DEFINE_bool("stages", False, "Also time each host function alone (plan, encode, predict, velocity).")
+flags.DEFINE_bool("stages", False, "Also time each host function alone (plan, encode, predict, velocity) "
+                  "and the split rung's begin and proceed programs, with their kernel counts.")
 flags.DEFINE_integer("warmup", 20, "Warm-up chunks (not timed).", lower_bound=0)
 flags.DEFINE_integer("iters", 200, "Timed chunks per schedule and rung.", lower_bound=1)
 flags.DEFINE_integer("seed", 0, "Seed of the random weights and inputs.")

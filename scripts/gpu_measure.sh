@@ -10,9 +10,10 @@
 #   speed3  a short lease's issue-3 rows: the staircase on the split rung in CUDA graphs for all
 #           three paper-sized hosts (vanilla is on the first session's fused/eager rows)
 #   train_eval  the base preset's train step (issue 4), closed-loop throughput of small at 4096 (issue 5)
-#   speed4  what the third session's numbers ask next (issue 3): lawam-2.3b's split rung with XLA's
-#           default flags (is it the CUDA graphs that cost 4 ms a proceed call?), the pi05-3.5b row,
-#           and flower-1.0b's stages (why it is slower than lawam-2.3b)
+#   speed4  what the seventh session's numbers ask next (issue 3): lawam-2.3b's split rung with XLA's
+#           default flags and --stages (begin and proceed timed alone and their kernel counts: is a
+#           proceed call's 6 ms the program or the sequence?), the shipped export under jit, and
+#           flower-1.0b's stages (why it is slower than lawam-2.3b)
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -70,9 +71,7 @@ case $stage in
     # The shipped artifact (bf16 params, deserialised start/proceed and step) under the protocol.
     run export_lawam 420 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
       --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
-    run pi05_fused 170 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
-      --rungs=fused --warmup=10 --out="$out/bench_pi05_fused.json"
-    run flower_stages 140 python3 -m experiments.bench --preset=flower-1.0b --stages \
+    run flower_stages 240 python3 -m experiments.bench --preset=flower-1.0b --stages \
       --schedules=staircase --rungs=fused --warmup=10 --out="$out/bench_flower_stages.json"
     ;;
   short)  # a short lease: the base preset's eval throughput (issue 5), then the pi05-3.5b row and

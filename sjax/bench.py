@@ -117,27 +117,60 @@ def _jit(fn: Callable) -> Callable:
   return jax.jit(fn)
 
 
-def stage_times(host: Host, params, obs, tokens, iters: int = 50) -> dict[str, float]:
-  """p50 ms of each host function alone, jitted, at the inputs' batch (blocking calls).
+_NO_KERNEL = frozenset(("parameter", "constant", "get-tuple-element", "tuple", "bitcast",
+                        "after-all", "partition-id", "replica-id"))
 
-  The backbone is timed as plan_cached (the prompt-cached plan the split rung calls).
+
+def kernel_count(compiled_text: str) -> int:
+  """Instructions of a compiled HLO module that launch device work (an estimate of kernels).
+
+  Counts every instruction outside fusion bodies except data-free ones (parameters, tuples,
+  bitcasts, ...); control flow bodies count once (a loop's launches are that times its trips).
   """
+  fused = set(re.findall(r"calls=(%[\w.\-]+)", compiled_text))
+  n, inside = 0, False
+  for line in compiled_text.splitlines():
+    head = re.match(r"^(?:ENTRY )?(%[\w.\-]+) .*\{$", line)
+    if head:
+      inside = head.group(1) not in fused
+      continue
+    op = re.match(r"^\s+(?:ROOT )?%\S+ = .*?\s([a-z][\w\-]*)\(", line) if inside else None
+    if op and op.group(1) not in _NO_KERNEL:
+      n += 1
+  return n
+
+
+def stage_times(host: Host, params, obs, tokens, iters: int = 50,
+                schedule: str = "staircase") -> tuple[dict[str, float], dict[str, int]]:
+  """p50 ms and kernel counts of each host function alone, jitted, at the inputs' batch.
+
+  The backbone is timed as plan_cached (the prompt-cached plan the split rung calls). Also the split
+  rung's two programs of `schedule` (begin: after the plan, a chunk's first boundary; proceed: a
+  later boundary) on fixed inputs, so that a chunk's time can be split into the programs' own cost
+  and what calling them in sequence adds. Returns (ms, kernels) keyed alike.
+  """
+  cfg = host.cfg
   prefix = jax.block_until_ready(_jit(host.prefix)(params, tokens))
   e, z = _jit(host.plan_cached)(params, obs, prefix)
   h = _jit(host.encode)(params, obs)
   f_hat = _jit(host.predict)(params, h, z)
-  x = jnp.zeros((h.shape[0], host.cfg.H, host.cfg.action_dim), jnp.float32)
+  x = jnp.zeros((h.shape[0], cfg.H, cfg.action_dim), jnp.float32)
   tau = jnp.zeros((h.shape[0],), jnp.float32)
-  calls = {"plan_cached": (host.plan_cached, (params, obs, prefix)),
-           "encode": (host.encode, (params, obs)), "predict": (host.predict, (params, h, z)),
-           "velocity": (host.velocity, (params, x, tau, h, f_hat, e))}
-  out = {}
-  for name, (fn, args) in calls.items():
-    f = _jit(fn)
+  sched = make_schedule(schedule, host._replace(plan=host.plan_cached), cfg, unroll=True)
+  begin, proceed = jax.jit(sched.begin), jax.jit(sched.proceed)
+  carry0 = jax.jit(sched.init)(params, obs, prefix, jax.random.PRNGKey(0))
+  carry1 = begin(params, carry0, obs, (e, z))[0]  # at boundary 1, as proceed first sees it
+  calls = {"plan_cached": (_jit(host.plan_cached), (params, obs, prefix)),
+           "encode": (_jit(host.encode), (params, obs)), "predict": (_jit(host.predict), (params, h, z)),
+           "velocity": (_jit(host.velocity), (params, x, tau, h, f_hat, e)),
+           "begin": (begin, (params, carry0, obs, (e, z))), "proceed": (proceed, (params, carry1, obs))}
+  ms, kernels = {}, {}
+  for name, (f, args) in calls.items():
+    kernels[name] = kernel_count(f.lower(*args).compile().as_text())
     for _ in range(3):
       _timed(f, *args)
-    out[name] = 1e3 * float(np.median([_timed(f, *args)[1] for _ in range(iters)]))
-  return out
+    ms[name] = 1e3 * float(np.median([_timed(f, *args)[1] for _ in range(iters)]))
+  return ms, kernels
 
 
 def _eager_runner(host: Host, cfg: ModelConfig, name: str, **kw) -> Callable:
@@ -204,7 +237,8 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
               on_update: Callable[[dict], None] | None = None) -> dict:
   """Benchmarks each schedule spec on every rung; top-level numbers are from the last rung.
 
-  With `stages`, also `stages_ms`: the p50 of each host function alone (see stage_times).
+  With `stages`, also `stages_ms` and `stages_kernels`: the p50 and kernel count of each host
+  function alone and of the split rung's begin and proceed programs (see stage_times).
   `on_update(result)` is called after every measured rung (a launcher saves partial results with it,
   since a 2.3B-parameter rung spends minutes compiling and a lease may end in between).
 
@@ -223,8 +257,9 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
          "device": device, "warmup": warmup, "iters": iters, "H": cfg.H, "K": cfg.K, "G": cfg.G,
          "schedules": {}}
   if stages:
-    out["stages_ms"] = stage_times(host, params, obs, tokens)
+    out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens)
     logging.info("stages (p50 ms): %s", {k: round(v, 3) for k, v in out["stages_ms"].items()})
+    logging.info("stages (kernels): %s", out["stages_kernels"])
     if on_update is not None:
       on_update(out)
   for spec, name, kw in parsed:

@@ -98,6 +98,27 @@ def test_every_ladder_rung_gives_the_same_actions(spec, tiny_lawam, tiny_inputs)
     np.testing.assert_allclose(acts, outs[0][0], atol=1e-5)
 
 
+def test_kernel_count_sees_work_and_ignores_data_free_programs():
+  count = lambda f, *a, **kw: bench.kernel_count(jax.jit(f, **kw).lower(*a).compile().as_text())
+  x = jnp.ones((4, 4))
+  assert count(lambda a: a, x, donate_argnums=0) == 0  # a donated passthrough launches nothing
+  assert count(lambda a: (a, a), x) == 2  # an undonated one copies its input to each output
+  one = count(lambda a: jnp.sin(a) * 2.0 + 1.0, x)  # one fused elementwise kernel
+  assert one == 1
+  assert count(lambda a: jnp.sin(jnp.sin(a) @ a) @ a, x) > one  # two matmuls cannot fuse into one
+
+
+def test_stage_times_cover_every_host_function_and_the_split_programs(tiny_lawam):
+  cfg, host, params = tiny_lawam
+  obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(0), 1)  # the bench's batch 1
+  ms, kernels = bench.stage_times(host, params, obs, tokens, iters=3)
+  names = {"plan_cached", "encode", "predict", "velocity", "begin", "proceed"}
+  assert set(ms) == set(kernels) == names
+  assert all(v > 0 for v in ms.values()) and all(kernels[n] >= 1 for n in names)
+  # proceed runs encode, predict and one expert pass; begin also draws the chunk's noise.
+  assert kernels["proceed"] >= kernels["velocity"] and kernels["begin"] >= kernels["velocity"]
+
+
 def test_preset_parameter_counts_are_within_ten_percent_of_nominal():
   for p in config.PRESETS:
     if p.nominal_params:
