@@ -16,6 +16,14 @@ the group were evaluated on; one result per suite, the one with the most episode
   dynamic_vanilla20, dynamic_vanilla50, dynamic_staircase50  turntable tasks, under measured latency
                                                            when such results exist, else without
 
+These nine are the LaWAM host's claims: results of other hosts (config["host"]) never answer them.
+The transfer claim (paper Table "hosts") has one key per host, its own study chosen the same way:
+
+  hosts_lawam, hosts_pi05, hosts_flower   ours = the staircase's gain over vanilla(50) on static
+                                          tasks, in points (unit "points"), with each policy's
+                                          number beside it; holds when the staircase beats
+                                          vanilla(50) and matches or beats vanilla(10)
+
 A claim is an ordering the paper reports, tested with a two-sided two-proportion z-test at 5% on
 the pooled episodes: "holds" is true when every ordering the key's claim makes is significant in
 the paper's direction, "partly" when some are (or all point the paper's way without significance),
@@ -34,6 +42,8 @@ PAPER = {
     "plus_vanilla10": 87.2, "plus_vanilla50": 70.6, "plus_staircase50": 87.9,
     "dynamic_vanilla20": 10.8, "dynamic_vanilla50": 25.8, "dynamic_staircase50": 44.2,
 }
+# The staircase's SR gain over vanilla at H_exec=50, points (paper Sec. "Transferability").
+PAPER_HOSTS = {"hosts_lawam": 15.25, "hosts_pi05": 30.15, "hosts_flower": 14.05}
 _Z95 = 1.959964  # two-sided 5%
 
 
@@ -59,6 +69,7 @@ CLAIMS = {
                             "in a moving scene under latency, the staircase beats vanilla at 20 and at 50"),
 }
 KEYS = tuple(PAPER)
+HOST_KEYS = tuple(PAPER_HOSTS)
 # "Matches or beats": the comparison with vanilla(10) holds unless the staircase is significantly worse.
 _MATCH = {(f"{p}_staircase50", f"{p}_vanilla10") for p in ("libero", "plus")}
 
@@ -73,11 +84,17 @@ def _policy(r: Mapping[str, Any]) -> str | None:
   return None
 
 
+def _host(r: Mapping[str, Any]) -> str:
+  return r["config"].get("host") or "lawam"  # results from before hosts were recorded are lawam's
+
+
 def _select(results: Mapping[str, Mapping[str, Any]]) -> dict[str, list[tuple[str, Mapping]]]:
-  """Candidate (file name, result) pairs for each key."""
+  """Candidate (file name, result) pairs for each key (LaWAM-host results only)."""
   out: dict[str, list] = {k: [] for k in KEYS}
   for name, r in sorted(results.items()):
     policy, c = _policy(r), r["config"]
+    if _host(r) != "lawam":
+      continue
     if policy is None or not (c.get("dynamic") or c.get("perturbation") or latency_spec(r) == "none"):
       continue  # a static evaluation under latency answers none of the claims
     prefix = "dynamic" if c.get("dynamic") else ("plus" if c.get("perturbation") else "libero")
@@ -141,14 +158,14 @@ def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> float:
   return 0.0 if se == 0 else (s1 / n1 - s2 / n2) / se
 
 
-def _verdict(pairs, numbers) -> str | bool | None:
+def _verdict(pairs, numbers, match=_MATCH) -> str | bool | None:
   outcomes = []
   for better, worse in pairs:
     a, b = numbers.get(better), numbers.get(worse)
     if a is None or b is None:
       return None
     z = two_proportion_z(a["successes"], a["n"], b["successes"], b["n"])
-    if (better, worse) in _MATCH:
+    if (better, worse) in match:
       outcomes.append("yes" if z > -_Z95 else "no")  # not significantly worse
     else:
       outcomes.append("yes" if z > _Z95 else ("lean" if z > 0 else "no"))
@@ -195,13 +212,53 @@ def build_summary(*studies: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     if n is not None:
       entry.update({k: v for k, v in n.items() if k != "ours"})
     summary[key] = entry
+  summary.update(_host_claims(studies))
   return summary
+
+
+def _host_claims(studies) -> dict[str, Any]:
+  """hosts_* keys: per host, the staircase vs vanilla(50) and vanilla(10) on static tasks."""
+  out = {}
+  for key in HOST_KEYS:
+    host = key.split("_", 1)[1]
+    per_study = []
+    for results in studies:
+      sel: dict[str, list] = {p: [] for p in ("vanilla10", "vanilla50", "staircase50")}
+      for name, r in sorted(results.items()):
+        c, policy = r["config"], _policy(r)
+        if (_host(r) == host and policy in sel and not c.get("dynamic") and not c.get("perturbation")
+            and latency_spec(r) == "none"):
+          sel[policy].append((name, r))
+      per_study.append(sel)
+    chosen = next((s for s in per_study if all(s.values())), per_study[0])
+    chosen = {p: _one_per_cell(c) for p, c in chosen.items()}
+    cells = [{_cell(r) for _, r in c} for c in chosen.values() if c]
+    common = set.intersection(*cells) if cells else set()
+    numbers = {p: _number(p, [(n, r) for n, r in c if _cell(r) in common]) for p, c in chosen.items()}
+    have = all(numbers.values())
+    out[key] = {"ours": round(numbers["staircase50"]["ours"] - numbers["vanilla50"]["ours"], 2) if have else None,
+                "paper": PAPER_HOSTS[key], "unit": "points",
+                "holds": _verdict([("staircase50", "vanilla50"), ("staircase50", "vanilla10")], numbers,
+                                  match={("staircase50", "vanilla10")}),
+                "claim": f"on the {host} host, the staircase at H_exec=50 beats vanilla at 50 (ours: the "
+                         "gain in points) and matches or beats vanilla at 10",
+                **{p: None if n is None else {k: n[k] for k in ("ours", "successes", "n", "ci", "source", "checkpoints")}
+                   for p, n in numbers.items()}}
+  return out
 
 
 def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
   """The headline table in Markdown: key, ours (95% CI, n), paper, holds."""
   rows = ["| claim | ours, % (95% CI, episodes) | paper, % | holds |", "|---|---|---|---|"]
   for key, e in summary.items():
+    if e.get("unit") == "points":  # a host's gain: the three numbers it is made of
+      ours = "not measured" if e["ours"] is None else (
+          f"{e['ours']:+.1f} points (staircase {e['staircase50']['ours']:.1f}, vanilla(50) "
+          f"{e['vanilla50']['ours']:.1f}, vanilla(10) {e['vanilla10']['ours']:.1f}; "
+          f"{e['staircase50']['n']} / {e['vanilla50']['n']} / {e['vanilla10']['n']} episodes)")
+      holds = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}[e["holds"]]
+      rows.append(f"| {key} | {ours} | {e['paper']:+.1f} points | {holds} |")
+      continue
     ours = "not measured" if e["ours"] is None else f"{e['ours']:.1f} ({e['ci'][0]:.1f}-{e['ci'][1]:.1f}, {e['n']})"
     holds = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}[e["holds"]]
     rows.append(f"| {key} | {ours} | {e['paper']:.1f} | {holds} |")

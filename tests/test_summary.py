@@ -6,10 +6,12 @@ from sjax import results, summary
 
 
 def _result(schedule, successes, *, n=100, h_exec=50, dynamic=False, perturbation=None, latency=None,
-            suite="spatial"):
+            suite="spatial", host=None):
   success = np.arange(n) < successes
   config = {"schedule": schedule, "h_exec": h_exec, "K": 5, "G": 10, "H": 50, "dynamic": dynamic,
             "perturbation": perturbation, "suite": suite}
+  if host:
+    config["host"] = host
   r = results.summarize(["a"], [suite], np.zeros(n, int), success, np.full(n, 100), np.ones(n),
                         np.ones(n), np.zeros(n, bool), None, config=config,
                         perturbation=(perturbation, successes / n) if perturbation else None)
@@ -29,7 +31,7 @@ def test_summary_reads_numbers_from_files_and_tests_the_paper_orderings():
       "dyn_st.json": _result("staircase", 32, dynamic=True, latency="measured"),
   }
   s = summary.build_summary(files)
-  assert set(s) == set(summary.KEYS)
+  assert set(s) == set(summary.KEYS) | set(summary.HOST_KEYS)
   assert s["libero_vanilla10"]["ours"] == 90.0 and s["libero_vanilla10"]["paper"] == 95.2
   assert s["libero_vanilla10"]["holds"] is True and s["libero_vanilla50"]["holds"] is True
   assert s["libero_staircase50"]["holds"] is True and s["libero_staircase50"]["n"] == 100
@@ -94,3 +96,27 @@ def test_summary_averages_over_the_suites_that_all_three_policies_were_evaluated
   assert s["libero_staircase50"]["source"] == ["goal/staircase.json", "spatial/staircase.json"]
   assert s["libero_staircase50"]["ours"] == 70.0 and s["libero_staircase50"]["n"] == 200
   assert s["libero_vanilla10"]["ours"] == 50.0 and s["libero_vanilla50"]["ours"] == 30.0
+
+
+def test_host_claims_come_from_each_hosts_own_results_and_never_answer_the_lawam_keys():
+  files = {"v10": _result("vanilla", 60, h_exec=10), "v50": _result("vanilla", 40),
+           "st": _result("staircase", 38),
+           # pi05: better in every policy; it must not leak into the libero_* keys.
+           "pi05/v10": _result("vanilla", 82, h_exec=10, host="pi05"),
+           "pi05/v50": _result("vanilla", 58, host="pi05"),
+           "pi05/st": _result("staircase", 82, host="pi05"),
+           "pi05/st_dyn": _result("staircase", 0, host="pi05", dynamic=True),  # not a static result
+           "flower/v50": _result("vanilla", 40, host="flower"),
+           "flower/st": _result("staircase", 64, host="flower")}  # no vanilla(10): no verdict
+  s = summary.build_summary(files)
+  assert s["libero_staircase50"]["ours"] == 38.0 and s["libero_staircase50"]["source"] == ["st"]
+  assert s["libero_vanilla10"]["ours"] == 60.0
+  pi = s["hosts_pi05"]
+  assert pi["ours"] == 24.0 and pi["unit"] == "points" and pi["paper"] == 30.15
+  assert pi["staircase50"]["source"] == ["pi05/st"] and pi["vanilla10"]["ours"] == 82.0
+  assert pi["holds"] is True  # 82 vs 58 significant, 82 vs 82 matches
+  assert s["hosts_lawam"]["ours"] == -2.0 and s["hosts_lawam"]["holds"] is False  # 38 < 40, 38 < 60
+  assert s["hosts_flower"]["ours"] is None and s["hosts_flower"]["holds"] is None
+  table = summary.summary_table(s)
+  assert "| hosts_pi05 | +24.0 points (staircase 82.0, vanilla(50) 58.0, vanilla(10) 82.0;" in table
+  assert "| hosts_flower | not measured | +14.1 points | not measured |" in table
