@@ -2,6 +2,7 @@
 
   python -m experiments.bench --preset=lawam-2.3b --schedules=vanilla10,vanilla50,staircase,gated \
       --out=bench.json [--warmup=20 --iters=200 --rungs=eager,fused,cached,split] [--stages]
+      [--override=attention=cudnn]
 
 Writes {preset, params, dtype, device, schedules: {spec: {latency_ms_p50, actions_per_second,
 ttfa_ms, device, rungs: {rung: {...}}}}}; the top-level numbers of a schedule are its last rung's.
@@ -19,6 +20,7 @@ from absl import app, flags, logging
 from sjax import runtime  # noqa: F401  (XLA flags before jax)
 from envs.dataset import write_json
 from sjax import bench, config
+from sjax.train import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("preset", "tiny", list(config.PRESET_NAMES), "Model preset to time.")
@@ -31,6 +33,8 @@ flags.DEFINE_integer("warmup", 20, "Warm-up chunks (not timed).", lower_bound=0)
 flags.DEFINE_integer("iters", 200, "Timed chunks per schedule and rung.", lower_bound=1)
 flags.DEFINE_integer("seed", 0, "Seed of the random weights and inputs.")
 flags.DEFINE_string("out", None, "Output JSON file.", required=True)
+flags.DEFINE_multi_string("override", [], "ModelConfig override FIELD=VALUE (repeatable), e.g. "
+                          "attention=cudnn (fused attention kernels on an NVIDIA GPU).")
 
 
 def _valid_specs(specs):
@@ -47,7 +51,10 @@ flags.register_validator("rungs", lambda r: bool(r) and set(r) <= set(bench.RUNG
 def main(argv):
   del argv
   runtime.enable_compilation_cache()
-  cfg = config.get_preset(FLAGS.preset)
+  try:
+    cfg = config.get_preset(FLAGS.preset, **cli.parse_overrides(FLAGS.override))
+  except ValueError as err:
+    raise app.UsageError(f"--override: {err}") from None
   for s in FLAGS.schedules:
     h_exec = bench.parse_schedule(s)[1].get("h_exec", cfg.H)
     if h_exec > cfg.H:

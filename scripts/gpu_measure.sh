@@ -12,8 +12,8 @@
 #   train_eval  the base preset's train step (issue 4), closed-loop throughput of small at 4096 (issue 5)
 #   speed4  what the seventh session's numbers ask next (issue 3): lawam-2.3b's split rung with XLA's
 #           default flags and --stages (begin and proceed timed alone and their kernel counts: is a
-#           proceed call's 6 ms the program or the sequence?), the shipped export under jit, and
-#           flower-1.0b's stages (why it is slower than lawam-2.3b)
+#           proceed call's 6 ms the program or the sequence?), the same with cuDNN fused attention
+#           (--override=attention=cudnn), the shipped export under jit, and flower-1.0b's stages
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -68,6 +68,9 @@ case $stage in
   speed4)
     run lawam_split_default 280 python3 -m experiments.bench --preset=lawam-2.3b --stages \
       --schedules=staircase --rungs=split --out="$out/bench_lawam_split_default.json"
+    # The same with cuDNN's fused attention: fewer kernels a layer where a layer is launch-bound.
+    run lawam_split_cudnn 280 python3 -m experiments.bench --preset=lawam-2.3b --stages \
+      --override=attention=cudnn --schedules=staircase --rungs=split --out="$out/bench_lawam_split_cudnn.json"
     # The shipped artifact (bf16 params, deserialised start/proceed and step) under the protocol.
     run export_lawam 420 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
       --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"

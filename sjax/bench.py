@@ -254,7 +254,7 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
   key = jax.random.PRNGKey(seed + 2)
   device = jax.devices()[0].device_kind
   out = {"preset": cfg.name, "host": cfg.host, "params": count_params(cfg), "dtype": cfg.dtype,
-         "device": device, "warmup": warmup, "iters": iters, "H": cfg.H, "K": cfg.K, "G": cfg.G,
+         "attention": cfg.attention, "device": device, "warmup": warmup, "iters": iters, "H": cfg.H, "K": cfg.K, "G": cfg.G,
          "schedules": {}}
   if stages:
     out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens)

@@ -16,6 +16,7 @@ from typing import Sequence
 
 HOSTS = ["lawam", "pi05", "flower"]  # extended by sjax.models.register_host
 DTYPES = ("float32", "bfloat16")
+ATTENTION = ("xla", "cudnn")
 
 
 def did_you_mean(name: str, choices: Sequence[str]) -> str:
@@ -74,6 +75,9 @@ class ModelConfig:
   # numerics: compute dtype (params are float32; inference may cast them, see sjax.bench)
   dtype: str = "float32"
   scan_unroll: int = 1  # layers unrolled per scan iteration; large values trade compile time for launches
+  # jax.nn.dot_product_attention's implementation: "xla" (any device) or "cudnn" (one fused kernel
+  # per attention on an NVIDIA GPU, bf16/fp16 only: fewer launches at batch 1)
+  attention: str = "xla"
   nominal_params: float = 0.0  # the paper host's size, for the count check (0: no nominal size)
 
   def __post_init__(self):
@@ -82,6 +86,11 @@ class ModelConfig:
                        f"{did_you_mean(self.host, HOSTS)}")
     if self.dtype not in DTYPES:
       raise ValueError(f"ModelConfig.dtype={self.dtype!r} is not one of {DTYPES}")
+    if self.attention not in ATTENTION:
+      raise ValueError(f"ModelConfig.attention={self.attention!r} is not one of {ATTENTION}")
+    if self.attention == "cudnn" and self.dtype == "float32":
+      raise ValueError("ModelConfig.attention='cudnn' needs a 16-bit dtype (cuDNN's fused attention "
+                       "has no float32 kernel); set dtype=bfloat16")
     for f in dataclasses.fields(self):
       v = getattr(self, f.name)
       if isinstance(v, int) and not isinstance(v, bool) and f.name not in ("vit_layers",) and v < 1:

@@ -145,6 +145,17 @@ def test_unknown_names_suggest_the_closest():
     config.get_preset("tiny", widht=3)
 
 
+def test_fused_attention_is_checked_before_it_can_fail_deep_in_xla():
+  with pytest.raises(ValueError, match="ModelConfig.attention='flash' is not one of"):
+    config.get_preset("tiny", attention="flash")
+  with pytest.raises(ValueError, match="needs a 16-bit dtype"):
+    config.get_preset("tiny", attention="cudnn")  # tiny computes in float32
+  cfg = config.get_preset("tiny", attention="cudnn", dtype="bfloat16")
+  if jax.default_backend() != "gpu":  # CI: a clear error naming the setting, at trace time
+    with pytest.raises(ValueError, match="attention implementation 'cudnn' needs an NVIDIA GPU"):
+      jax.eval_shape(models.make_host(cfg).init, jax.random.PRNGKey(0))
+
+
 def test_tokenizer_is_deterministic_padded_and_bos_first():
   tok = models.Tokenizer(256, 8)
   a = tok.encode(["Pick up the red block", "pick up the red block", "??", ""])

@@ -41,13 +41,13 @@ class Backbone(nn.Module):
     self.patch = layers.PatchEmbed(c.patch_size, vit_w, dt)
     if c.vit_layers:
       self.vit = layers.TransformerStack(c.vit_layers, c.vit_heads, int(c.vit_mlp_ratio * vit_w), dt,
-                                         c.scan_unroll)
+                                         c.scan_unroll, c.attention)
       self.vit_norm = nn.LayerNorm(dtype=dt)
     self.projector = nn.Dense(c.d_model, dtype=dt)  # merged vision tokens -> LLM width
     self.proprio = nn.Dense(c.d_model, dtype=dt)
     self.queries = self.param("queries", nn.initializers.normal(0.02), (c.n_queries, c.d_model))
     self.llm = layers.TransformerStack(c.n_layers, c.n_heads, int(c.mlp_ratio * c.d_model), dt,
-                                       c.scan_unroll)
+                                       c.scan_unroll, c.attention)
     self.norm = nn.LayerNorm(dtype=dt)
 
   def prefix(self, tokens: jax.Array) -> Prefix:

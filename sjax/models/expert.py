@@ -30,6 +30,7 @@ class Expert(nn.Module):
   mlp_ratio: float = 4.0
   dtype: Any = jnp.float32
   unroll: int = 1
+  attention: str = "xla"
 
   @nn.compact
   def __call__(self, x, tau, h, f_hat, e):
@@ -71,11 +72,11 @@ class Expert(nn.Module):
       lp, md, kv = layer
       z = layers.layer_norm(y, one, nil) * (1 + md[1]) + md[0]
       qkv = (z @ lp["qkv"]).reshape(b, hh, 3, self.heads, hd)
-      o = layers.attention(qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2], None).reshape(b, hh, d)
+      o = layers.attention(qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2], None, self.attention).reshape(b, hh, d)
       y = y + md[2] * (o @ lp["out"])
       z = layers.layer_norm(y, one, nil) * (1 + md[4]) + md[3]
       q = (z @ lp["cq"]).reshape(b, hh, self.heads, hd)
-      o = layers.attention(q, kv[:, :, 0], kv[:, :, 1], None).reshape(b, hh, d)
+      o = layers.attention(q, kv[:, :, 0], kv[:, :, 1], None, self.attention).reshape(b, hh, d)
       y = y + md[5] * (o @ lp["cout"])
       z = layers.layer_norm(y, one, nil) * (1 + md[7]) + md[6]
       y = y + md[8] * (nn.gelu(z @ lp["up"] + lp["up_b"], approximate=True) @ lp["down"])

@@ -108,11 +108,11 @@ def make_standard_host(cfg: ModelConfig, heads: nn.Module, has_latent_teacher: b
   """A host from the shared Backbone / VisionEncoder / FuturePredictor / Expert with custom heads."""
   dt = jnp.dtype(cfg.dtype)
   encoder = VisionEncoder(cfg.enc_width, cfg.enc_layers, cfg.enc_heads, cfg.enc_patch, dt,
-                          cfg.scan_unroll)
+                          cfg.scan_unroll, cfg.attention)
   backbone = Backbone(cfg)
-  predictor = FuturePredictor(cfg.pred_layers, cfg.enc_heads, dt, cfg.scan_unroll)
+  predictor = FuturePredictor(cfg.pred_layers, cfg.enc_heads, dt, cfg.scan_unroll, cfg.attention)
   expert = Expert(cfg.H, cfg.expert_width, cfg.expert_layers, cfg.expert_heads,
-                  cfg.expert_mlp_ratio, dt, cfg.scan_unroll)
+                  cfg.expert_mlp_ratio, dt, cfg.scan_unroll, cfg.attention)
   latent = LatentActionEncoder(cfg.d_z, 2 * cfg.enc_width)
 
   def init(key):

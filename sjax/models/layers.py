@@ -46,9 +46,17 @@ def layer_norm(x: jax.Array, scale: jax.Array, bias: jax.Array, eps: float = 1e-
   return (y * scale.astype(jnp.float32) + bias.astype(jnp.float32)).astype(x.dtype)
 
 
-def attention(q: jax.Array, k: jax.Array, v: jax.Array, mask: jax.Array | None) -> jax.Array:
-  """q (B, T, N, Dh), k/v (B, S, N, Dh), mask bool (B, T, S) or None -> (B, T, N, Dh)."""
-  return jax.nn.dot_product_attention(q, k, v, mask=None if mask is None else mask[:, None])
+def attention(q: jax.Array, k: jax.Array, v: jax.Array, mask: jax.Array | None,
+              implementation: str = "xla") -> jax.Array:
+  """q (B, T, N, Dh), k/v (B, S, N, Dh), mask bool (B, T, S) or None -> (B, T, N, Dh).
+
+  implementation "cudnn" is one fused kernel on an NVIDIA GPU (ModelConfig.attention).
+  """
+  if implementation == "cudnn" and jax.default_backend() != "gpu":
+    raise ValueError(f"attention implementation 'cudnn' needs an NVIDIA GPU, not {jax.default_backend()!r}; "
+                     "use ModelConfig.attention='xla'")
+  return jax.nn.dot_product_attention(q, k, v, mask=None if mask is None else mask[:, None],
+                                      implementation=implementation)
 
 
 def sinusoidal(t: jax.Array, dim: int, max_period: float = 10_000.0) -> jax.Array:
@@ -89,6 +97,7 @@ class TransformerStack(nn.Module):
   mlp_hidden: int
   dtype: Any = jnp.float32
   unroll: int = 1
+  attention: str = "xla"
 
   @nn.compact
   def __call__(self, x, mask, prefix_kv=None):
@@ -117,7 +126,7 @@ class TransformerStack(nn.Module):
       q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]
       ka, va = (k, v) if pkv is None else (jnp.concatenate([pkv[0], k], 1),
                                            jnp.concatenate([pkv[1], v], 1))
-      o = attention(q, ka, va, mask).reshape(b, t, d)
+      o = attention(q, ka, va, mask, self.attention).reshape(b, t, d)
       x = x + o @ lp["out"] + lp["out_b"]
       y = layer_norm(x, lp["ln2_s"], lp["ln2_b"])
       x = x + nn.gelu(y @ lp["up"] + lp["up_b"], approximate=True) @ lp["down"] + lp["down_b"]

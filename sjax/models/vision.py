@@ -25,6 +25,7 @@ class VisionEncoder(nn.Module):
   patch: int
   dtype: Any = jnp.float32
   unroll: int = 1
+  attention: str = "xla"
 
   @nn.compact
   def __call__(self, images, proprio):
@@ -33,7 +34,7 @@ class VisionEncoder(nn.Module):
     p = nn.Dense(self.width, dtype=self.dtype, name="proprio")(proprio.astype(self.dtype))
     x = jnp.concatenate([x, p[:, None]], axis=1)
     x, _ = layers.TransformerStack(self.n_layers, self.heads, 4 * self.width, self.dtype,
-                                   self.unroll, name="layers")(x, None)
+                                   self.unroll, self.attention, name="layers")(x, None)
     return nn.LayerNorm(dtype=self.dtype, name="norm")(x).astype(jnp.float32)
 
 
@@ -43,13 +44,14 @@ class FuturePredictor(nn.Module):
   heads: int
   dtype: Any = jnp.float32
   unroll: int = 1
+  attention: str = "xla"
 
   @nn.compact
   def __call__(self, h, z):
     d = h.shape[-1]
     x = h.astype(self.dtype) + nn.Dense(d, dtype=self.dtype, name="plan")(z.astype(self.dtype))[:, None]
     x, _ = layers.TransformerStack(self.n_layers, self.heads, 2 * d, self.dtype, self.unroll,
-                                   name="layers")(x, None)
+                                   self.attention, name="layers")(x, None)
     x = nn.LayerNorm(dtype=self.dtype, name="norm")(x)
     return h + nn.Dense(d, dtype=self.dtype, name="out")(x).astype(jnp.float32)
 
