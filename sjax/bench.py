@@ -254,8 +254,8 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
   key = jax.random.PRNGKey(seed + 2)
   device = jax.devices()[0].device_kind
   out = {"preset": cfg.name, "host": cfg.host, "params": count_params(cfg), "dtype": cfg.dtype,
-         "attention": cfg.attention, "device": device, "warmup": warmup, "iters": iters, "H": cfg.H, "K": cfg.K, "G": cfg.G,
-         "schedules": {}}
+         "attention": cfg.attention, "device": device, "warmup": warmup, "iters": iters,
+         "H": cfg.H, "K": cfg.K, "G": cfg.G, "schedules": {}}
   if stages:
     out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens)
     logging.info("stages (p50 ms): %s", {k: round(v, 3) for k, v in out["stages_ms"].items()})
@@ -298,7 +298,8 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
   if path not in ("split", "step"):
     raise ValueError(f"bench_export: path must be 'split' or 'step', got {path!r}")
   # jit(Exported.call), as the README's loader does: the bare .call dispatches eagerly and cost
-  # ~4 ms a call on the CPU (tiny: 24.9 vs 4.3 ms a chunk) and ~3-10 ms on an H100 (lawam-2.3b).
+  # ~4 ms a call on the CPU (tiny: 24.9 vs 4.3 ms a chunk); on an H100 the bare-call export was
+  # 2.6-10 ms a call slower than the in-process rungs (lawam-2.3b, BUILD_NOTES seventh session).
   fns = ({"start": jax.jit(export.load_function(out_dir, "start", sig).call),
           "proceed": jax.jit(export.load_function(out_dir, "proceed", sig).call)}
          if path == "split" else {"step": jax.jit(step.call)})

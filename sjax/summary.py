@@ -180,28 +180,27 @@ def _group(key: str) -> str:
   return key.split("_", 1)[0]
 
 
+def _answer(per_study: list[dict[str, list]], keys, prefer=lambda key, cands: cands) -> dict[str, list]:
+  """The candidates that answer one claim group: from the first study that measured all of its
+  keys (else the first that measured any), one result per suite or family (after `prefer`), and
+  only the suites or families that every key of the group was evaluated on."""
+  chosen = next((sel for sel in per_study if all(sel[k] for k in keys)),
+                next((sel for sel in per_study if any(sel[k] for k in keys)), per_study[0]))
+  picked = {k: _one_per_cell(prefer(k, chosen[k])) for k in keys}
+  cells = [{_cell(r) for _, r in c} for c in picked.values() if c]
+  common = set.intersection(*cells) if cells else set()
+  return {k: [(n, r) for n, r in c if _cell(r) in common] for k, c in picked.items()}
+
+
 def build_summary(*studies: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
   """{key: {ours, paper, holds, claim, ...}} for every key in KEYS (ours null where unmeasured)."""
   if not studies:
     raise ValueError("build_summary needs at least one study (a mapping of result names to results)")
   per_study = [_select(s) for s in studies]
+  prefer = lambda k, c: _latency_preferred(c) if k.startswith("dynamic_") else c
   selected: dict[str, list] = {}
   for group in dict.fromkeys(_group(k) for k in KEYS):
-    keys = [k for k in KEYS if _group(k) == group]
-    chosen = next((sel for sel in per_study if all(sel[k] for k in keys)),
-                  next((sel for sel in per_study if any(sel[k] for k in keys)), per_study[0]))
-    selected.update({k: chosen[k] for k in keys})
-  # One result per suite (per family for plus_*), and each group compared over the suites or
-  # families that all of its policies were evaluated on.
-  for k in selected:
-    cands = _latency_preferred(selected[k]) if k.startswith("dynamic_") else selected[k]
-    selected[k] = _one_per_cell(cands)
-  for group in dict.fromkeys(_group(k) for k in KEYS):
-    cells = [{_cell(r) for _, r in selected[k]} for k in KEYS if _group(k) == group and selected[k]]
-    common = set.intersection(*cells) if cells else set()
-    for k in KEYS:
-      if _group(k) == group:
-        selected[k] = [(n, r) for n, r in selected[k] if _cell(r) in common]
+    selected.update(_answer(per_study, [k for k in KEYS if _group(k) == group], prefer))
   numbers = {k: _number(k, c) for k, c in selected.items()}
   summary = {}
   for key in KEYS:
@@ -230,11 +229,8 @@ def _host_claims(studies) -> dict[str, Any]:
             and latency_spec(r) == "none"):
           sel[policy].append((name, r))
       per_study.append(sel)
-    chosen = next((s for s in per_study if all(s.values())), per_study[0])
-    chosen = {p: _one_per_cell(c) for p, c in chosen.items()}
-    cells = [{_cell(r) for _, r in c} for c in chosen.values() if c]
-    common = set.intersection(*cells) if cells else set()
-    numbers = {p: _number(p, [(n, r) for n, r in c if _cell(r) in common]) for p, c in chosen.items()}
+    chosen = _answer(per_study, ("vanilla10", "vanilla50", "staircase50"))
+    numbers = {p: _number(p, c) for p, c in chosen.items()}
     have = all(numbers.values())
     out[key] = {"ours": round(numbers["staircase50"]["ours"] - numbers["vanilla50"]["ours"], 2) if have else None,
                 "paper": PAPER_HOSTS[key], "unit": "points",
