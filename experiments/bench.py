@@ -2,7 +2,7 @@
 
   python -m experiments.bench --preset=lawam-2.3b --schedules=vanilla10,vanilla50,staircase,gated \
       --out=bench.json [--warmup=20 --iters=200 --rungs=eager,fused,cached,split] [--stages]
-      [--override=attention=cudnn]
+      [--override=attention=cudnn] [--nodonate]
 
 Writes {preset, params, dtype, device, schedules: {spec: {latency_ms_p50, actions_per_second,
 ttfa_ms, device, rungs: {rung: {...}}}}}; the top-level numbers of a schedule are its last rung's.
@@ -10,7 +10,8 @@ XLA_FLAGS is recorded in the output as `xla_flags`. To let XLA:GPU capture every
 and conditionals included, into command buffers (CUDA graphs), so that a batch-1 call is one graph
 launch, set XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUDNN,CUSTOM_CALL,\
 CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" in the environment (XLA reads it when the backend
-starts, which importing this module already does).
+starts, which importing this module already does). XLA_FLAGS=--xla_gpu_enable_command_buffer=
+(empty) turns command buffers off: every kernel is launched on its own.
 """
 
 import os
@@ -33,6 +34,9 @@ flags.DEFINE_integer("warmup", 20, "Warm-up chunks (not timed).", lower_bound=0)
 flags.DEFINE_integer("iters", 200, "Timed chunks per schedule and rung.", lower_bound=1)
 flags.DEFINE_integer("seed", 0, "Seed of the random weights and inputs.")
 flags.DEFINE_string("out", None, "Output JSON file.", required=True)
+flags.DEFINE_bool("donate", True, "Donate the carry to the jitted steps and move each call's actions "
+                  "to the host before the next call, as a controller does (--nodonate: fresh buffers "
+                  "every call, the protocol before the eighth session).")
 flags.DEFINE_multi_string("override", [], "ModelConfig override FIELD=VALUE (repeatable), e.g. "
                           "attention=cudnn (fused attention kernels on an NVIDIA GPU).")
 
@@ -62,7 +66,8 @@ def main(argv):
   xla_flags = os.environ.get("XLA_FLAGS", "")
   save = lambda r: write_json(FLAGS.out, dict(r, xla_flags=xla_flags))  # atomic; after every rung
   result = bench.run_bench(cfg, FLAGS.schedules, tuple(FLAGS.rungs), FLAGS.warmup, FLAGS.iters,
-                           FLAGS.seed, stages=FLAGS.stages, on_update=save)
+                           FLAGS.seed, stages=FLAGS.stages, on_update=save,
+                           donate=FLAGS.donate)
   save(result)
   for spec, r in result["schedules"].items():
     logging.info("%s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%s)", spec, r["latency_ms_p50"],

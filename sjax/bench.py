@@ -68,10 +68,17 @@ def _timed(fn, *args):
   return out, time.perf_counter() - t0
 
 
-def make_chunk_runner(rung: str, host: Host, cfg: ModelConfig, name: str, **kw) -> Callable:
-  """A function (params, obs, tokens, key) -> (actions (B, H_exec, A), per-call seconds list).
+def make_chunk_runner(rung: str, host: Host, cfg: ModelConfig, name: str, donate: bool = True,
+                      **kw) -> Callable:
+  """A function (params, obs, tokens, key) -> (actions (B, H_exec, A) numpy, per-call seconds list).
 
-  Every call of the chunk reads `obs` (the bench holds the observation fixed).
+  Every call of the chunk reads `obs` (the bench holds the observation fixed). With `donate` the
+  jitted steps (fused, cached, split) take the carry as a donated argument, as a controller should
+  call them: the new carry reuses the old one's buffers, and each call's actions go to the host
+  (as a controller's must) before the next call, so every call sees its buffers at the same device
+  addresses. On a GPU that matters: XLA replays a program's CUDA graphs as recorded only while the
+  addresses of the buffers they touch are unchanged, and re-records them otherwise (ms for
+  hundreds of kernels). `donate=False` is the earlier protocol (fresh buffers every call).
   """
   if rung not in RUNGS:
     raise ValueError(f"unknown rung {rung!r}; choose from {RUNGS}")
@@ -83,14 +90,16 @@ def make_chunk_runner(rung: str, host: Host, cfg: ModelConfig, name: str, **kw) 
   if rung == "split":
     kw = dict(kw, unroll=True)
   sched = make_schedule(name, host, cfg, **kw)
-  init, call = jax.jit(sched.init), jax.jit(sched.step)
+  carry_jit = functools.partial(jax.jit, donate_argnums=1 if donate else ())
+  init, call = jax.jit(sched.init), carry_jit(sched.step)
   cache = {}
   if rung == "split":
-    plan, begin, proceed = _jit(host.plan), jax.jit(sched.begin), jax.jit(sched.proceed)
+    plan, begin, proceed = _jit(host.plan), carry_jit(sched.begin), carry_jit(sched.proceed)
+    chunk_start = jax.jit(sched.chunk_start)
 
     def call(params, carry, obs):  # pylint: disable=function-redefined
       # The host's decision reads (B,) bools the previous call already produced (cheap after sync).
-      if np.all(np.asarray(sched.chunk_start(carry))):
+      if np.all(np.asarray(chunk_start(carry))):
         return begin(params, carry, obs, plan(params, obs, carry.tokens))
       return proceed(params, carry, obs)
 
@@ -103,10 +112,11 @@ def make_chunk_runner(rung: str, host: Host, cfg: ModelConfig, name: str, **kw) 
     carry = jax.block_until_ready(init(params, obs, tokens, key))
     acts, times = [], []
     for _ in range(sched.calls_per_chunk):
-      (carry, a, _), dt = _timed(call, params, carry, obs)
-      acts.append(a)
+      (carry, a, info), dt = _timed(call, params, carry, obs)
+      acts.append(np.asarray(a))  # untimed; frees the device copy before the next call
+      del a, info
       times.append(dt)
-    return jnp.concatenate(acts, axis=1), times
+    return np.concatenate(acts, axis=1), times
 
   return run
 
@@ -234,11 +244,12 @@ def measure(run: Callable, params, obs, tokens, key, h_exec: int, warmup: int = 
 
 def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS, warmup: int = 20,
               iters: int = 200, seed: int = 0, params: Any = None, stages: bool = False,
-              on_update: Callable[[dict], None] | None = None) -> dict:
+              on_update: Callable[[dict], None] | None = None, donate: bool = True) -> dict:
   """Benchmarks each schedule spec on every rung; top-level numbers are from the last rung.
 
   With `stages`, also `stages_ms` and `stages_kernels`: the p50 and kernel count of each host
-  function alone and of the split rung's begin and proceed programs (see stage_times).
+  function alone and of the split rung's begin and proceed programs (see stage_times). `donate`
+  is make_chunk_runner's (the carry donated and each call's actions moved to the host).
   `on_update(result)` is called after every measured rung (a launcher saves partial results with it,
   since a 2.3B-parameter rung spends minutes compiling and a lease may end in between).
 
@@ -255,6 +266,7 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
   device = jax.devices()[0].device_kind
   out = {"preset": cfg.name, "host": cfg.host, "params": count_params(cfg), "dtype": cfg.dtype,
          "attention": cfg.attention, "device": device, "warmup": warmup, "iters": iters,
+         "donate": donate,
          "H": cfg.H, "K": cfg.K, "G": cfg.G, "schedules": {}}
   if stages:
     out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens)
@@ -267,7 +279,7 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
     entry = {"rungs": {}}
     for rung in rungs:
       logging.info("bench %s %s rung=%s", cfg.name, spec, rung)
-      run = make_chunk_runner(rung, host, cfg, name, **kw)
+      run = make_chunk_runner(rung, host, cfg, name, donate=donate, **kw)
       t0 = time.perf_counter()
       r = entry["rungs"][rung] = measure(run, params, obs, tokens, key, h_exec, warmup, iters)
       logging.info("%s %s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%.0f s with compile)", spec, rung,
@@ -294,15 +306,15 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
   chunk's first call), plus calls_per_chunk, h_exec, path and device.
   """
   from sjax import export  # pylint: disable=g-import-not-at-top
-  init, step, flat, sig = export.load(out_dir)
+  _, _, flat, sig = export.load(out_dir)
   if path not in ("split", "step"):
     raise ValueError(f"bench_export: path must be 'split' or 'step', got {path!r}")
-  # jit(Exported.call), as the README's loader does: the bare .call dispatches eagerly and cost
-  # ~4 ms a call on the CPU (tiny: 24.9 vs 4.3 ms a chunk); on an H100 the bare-call export was
-  # 2.6-10 ms a call slower than the in-process rungs (lawam-2.3b, BUILD_NOTES seventh session).
-  fns = ({"start": jax.jit(export.load_function(out_dir, "start", sig).call),
-          "proceed": jax.jit(export.load_function(out_dir, "proceed", sig).call)}
-         if path == "split" else {"step": jax.jit(step.call)})
+  # Under jit with the carry donated, as the README's loader calls them (export.compile_function):
+  # the bare .call dispatches eagerly and cost ~4 ms a call on the CPU (tiny: 24.9 vs 4.3 ms a
+  # chunk); on an H100 the bare-call export was 2.6-10 ms a call slower than the in-process rungs
+  # (lawam-2.3b, BUILD_NOTES seventh session).
+  names = ("start", "proceed") if path == "split" else ("step",)
+  fns = {n: export.compile_function(out_dir, n, sig) for n in names}
   settings, emit = sig["meta"]["settings"], int(sig["meta"]["emit"])
   h_exec = int(settings.get("h_exec") or settings["H"])
   rng = np.random.default_rng(seed)
@@ -313,24 +325,25 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
   tokens = np.zeros(init_args["tokens"]["shape"], np.int32)
   keys = np.zeros(init_args["keys"]["shape"], np.uint32)
   flat = [jax.device_put(p) for p in flat]  # weights stay on the device, as on the robot
-  state = {"carry": jax.jit(init.call)(flat, images, proprio, tokens, keys), "calls": None}
+  state = {"carry": export.compile_function(out_dir, "init", sig)(flat, images, proprio, tokens, keys),
+           "calls": None}
 
   def timed(fn):
+    """One call as a controller makes it; returns (next call plans?, seconds)."""
     t0 = time.perf_counter()
-    carry, actions, info = fn(flat, state["carry"], images, proprio)
+    state["carry"], actions, info = fn(flat, state["carry"], images, proprio)
     np.asarray(actions)  # the controller needs the actions on the host
     dt = time.perf_counter() - t0
-    state["carry"] = carry
-    return info, dt
+    return "next_plans" in info and bool(np.all(np.asarray(info["next_plans"]))), dt
 
   def chunk(*_):
     if path == "step":
       times = [timed(fns["step"])[1] for _ in range(h_exec // emit)]
     else:
-      info, dt = timed(fns["start"])
+      next_plans, dt = timed(fns["start"])
       times = [dt]
-      while not bool(np.all(np.asarray(info["next_plans"]))):
-        info, dt = timed(fns["proceed"])
+      while not next_plans:
+        next_plans, dt = timed(fns["proceed"])
         times.append(dt)
     state["calls"] = len(times)
     return None, times

@@ -30,7 +30,8 @@ Loading and calling (jax and numpy only; this is what the README shows):
     load = lambda n: (export.deserialize(bytearray(raw(n))) if sig["serialization"] == "jax.export"
                       else pickle.loads(raw(n)))
     # Call them under jit: a bare Exported.call dispatches eagerly, ~4 ms a call of pure overhead.
-    init, step = jax.jit(load("init").call), jax.jit(load("step").call)
+    # The step-like functions donate the carry (argument 1): updated in place, same addresses.
+    init, step = jax.jit(load("init").call), jax.jit(load("step").call, donate_argnums=1)
     z = np.load(f"{d}/params.npz")   # bfloat16 leaves are stored as their bits: view them back
     params = [jax.device_put(z[k].view(s["dtype"]))   # once: numpy params would be copied every call
               for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
@@ -43,7 +44,7 @@ Loading and calling (jax and numpy only; this is what the README shows):
     carry, actions, info = step(params, carry, images, proprio)   # actions: (B, emit, 7)
 
     # The split path (lower TTFA: no lax.cond; exported policies have it): start at a chunk start
-    start, proceed = jax.jit(load("start").call), jax.jit(load("proceed").call)
+    start, proceed = (jax.jit(load(n).call, donate_argnums=1) for n in ("start", "proceed"))
     carry = init(params, images, proprio, tokens, keys)
     carry, actions, info = start(params, carry, images, proprio)
     fn = start if np.all(info["next_plans"]) else proceed   # then per call, from the last info
@@ -160,7 +161,8 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
     step_sig[name] = {"order": list(step_args),
                       "args": {k: _spec(v) for k, v in zip(step_args, step_specs)},
                       "outputs": jax.tree_util.tree_map(_spec, list(out_shapes)),
-                      "call": f"jax.jit({name}.call)(params_list, carry_list, " + ", ".join(step_args) +
+                      "call": f"jax.jit({name}.call, donate_argnums=1)(params_list, carry_list, " +
+                              ", ".join(step_args) +
                               ") -> (carry_list, *outputs)"}
   signature = {
       "format": "sjax.export/1",
@@ -195,6 +197,19 @@ def load(out_dir: str):
   with np.load(os.path.join(out_dir, "params.npz")) as z:
     params = [z[k].view(s["dtype"]) for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
   return exps[0], exps[1], params, sig
+
+
+def compile_function(out_dir: str, name: str, signature: Mapping[str, Any] | None = None) -> Callable:
+  """load_function under jax.jit, as a controller should call it (what the README's loader does).
+
+  A bare Exported.call dispatches eagerly (~4 ms a call of overhead on the CPU). Every function
+  but init donates its carry (argument 1): the new carry is written into the old one's buffers, so
+  the old carry must not be read after the call, and a program sees its carry at the same device
+  addresses on every call (XLA:GPU re-records a program's CUDA graphs whenever the buffers they
+  touch move).
+  """
+  fn = load_function(out_dir, name, signature)
+  return jax.jit(fn.call, donate_argnums=() if name == "init" else 1)
 
 
 def load_function(out_dir: str, name: str, signature: Mapping[str, Any] | None = None):

@@ -22,7 +22,7 @@ LOADER = textwrap.dedent("""
     raw = lambda n: open(f"{d}/{n}.jaxexp", "rb").read()
     load = lambda n: (export.deserialize(bytearray(raw(n))) if sig["serialization"] == "jax.export"
                       else pickle.loads(raw(n)))
-    init, step = jax.jit(load("init").call), jax.jit(load("step").call)
+    init, step = jax.jit(load("init").call), jax.jit(load("step").call, donate_argnums=1)
     z = np.load(f"{d}/params.npz")
     params = [jax.device_put(z[k].view(s["dtype"]))
               for k, s in zip(sig["params"]["order"], sig["params"]["specs"])]
@@ -30,7 +30,9 @@ LOADER = textwrap.dedent("""
     carry = init(params, *[x["init_" + k] for k in sig["init"]["order"]])
     actions = []
     for _ in range(3):
+      old = carry
       carry, a, info = step(params, carry, *[x["step_" + k] for k in sig["step"]["order"]])
+      assert all(c.is_deleted() for c in old), "the step did not take the carry's buffers"
       actions.append(np.asarray(a))
     assert not any(m.startswith(("sjax", "envs")) for m in sys.modules), "loader imported sjax"
     np.save(out, np.stack(actions))
@@ -145,16 +147,21 @@ def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, st
                            extra={"start": wrap(pol.start), "proceed": wrap(pol.proceed)})
   assert sig["functions"] == ["init", "step", "start", "proceed"]
   assert sig["start"]["outputs"][1]["next_plans"]["dtype"] == "bool"
-  init_e, _, flat, _ = export.load(str(tmp_path / "exp"))
-  start, proceed = (export.load_function(str(tmp_path / "exp"), n) for n in ("start", "proceed"))
+  _, _, flat, _ = export.load(str(tmp_path / "exp"))
+  init_e, start, proceed = (export.compile_function(str(tmp_path / "exp"), n)
+                            for n in ("init", "start", "proceed"))
   with pytest.raises(ValueError, match="no function 'stepp'"):
     export.load_function(str(tmp_path / "exp"), "stepp")
   ref = init(params, {"images": images, "proprio": proprio}, tokens, keys)
-  carry = init_e.call(flat, images, proprio, tokens, keys)
+  flat = [jax.device_put(p) for p in flat]
+  carry = init_e(flat, images, proprio, tokens, keys)
   plans, next_plans = [], True
   for images, proprio in frames:
     ref, a_ref, info_ref = step(params, ref, {"images": images, "proprio": proprio})
-    carry, a, info = (start if next_plans else proceed).call(flat, carry, images, proprio)
+    old = carry
+    carry, a, info = (start if next_plans else proceed)(flat, carry, images, proprio)
+    assert all(c.is_deleted() for c in old)  # donated: written in place
+    assert not any(p.is_deleted() for p in flat)
     np.testing.assert_allclose(np.asarray(a), np.asarray(a_ref), rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(info["did_plan"]), np.asarray(info_ref["did_plan"]))
     plans.append(bool(np.all(info["did_plan"])))

@@ -93,6 +93,9 @@ def test_every_ladder_rung_gives_the_same_actions(spec, tiny_lawam, tiny_inputs)
   key = jax.random.PRNGKey(4)
   outs = [bench.make_chunk_runner(r, host, cfg, name, **kw)(params, obs, tokens, key)
           for r in bench.RUNGS]
+  if spec == "staircase":  # the carry donated (default) or not: the same program's actions
+    outs.append(bench.make_chunk_runner("split", host, cfg, name, donate=False, **kw)(
+        params, obs, tokens, key))
   for acts, times in outs[1:]:
     assert len(times) == len(outs[0][1])
     np.testing.assert_allclose(acts, outs[0][0], atol=1e-5)
