@@ -1,7 +1,7 @@
 """Exports a trained policy's init and step with jax.export; loading needs jax and numpy alone.
 
   python -m experiments.export --workdir=W --schedule=staircase|vanilla|gated [--h_exec=N]
-      [--batch_size=1] [--platforms=cpu,cuda] [--bench] --out=DIR
+      [--batch_size=1] [--platforms=cpu,cuda] [--prompt_cache] [--bench] --out=DIR
 
 Writes DIR/init.jaxexp, DIR/step.jaxexp, DIR/params.npz and DIR/signature.json (see sjax/export.py
 for the format and the ~15-line loader), and with --split (default) DIR/start.jaxexp and
@@ -33,6 +33,11 @@ _PARAM_DTYPE = flags.DEFINE_enum("param_dtype", "compute", ["compute", "float32"
                                  "dtype of the shipped params: the preset's compute dtype (bfloat16 "
                                  "for the GPU presets: half the file and half the weight reads per "
                                  "call) or the checkpoint's float32")
+# Off by default until a GPU shows it pays: the in-process cached rung was faster for vanilla10
+# but slower for the staircase's fused step at 2.3B (first session; BUILD_NOTES speed ladder).
+_PROMPT_CACHE = flags.DEFINE_boolean("prompt_cache", False, "init runs the instruction through the "
+                                      "backbone once and the carry keeps it, so every plan runs the "
+                                      "image tokens only (the same actions; a larger carry)")
 _BENCH = flags.DEFINE_boolean("bench", False, "then time the exported functions with the speed "
                                "protocol (sjax.bench.bench_export) and write DIR/bench.json")
 _BENCH_ITERS = flags.DEFINE_integer("bench_iters", 200, "timed chunks of --bench (after 20 warm-up)")
@@ -43,7 +48,7 @@ flags.register_validator("batch_size", lambda v: v >= 1, "--batch_size must be >
 
 def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int = 1,
                    platforms=None, instructions=(), which: str = "best", split: bool = True,
-                   param_dtype: str = "compute", **schedule_kw) -> dict:
+                   param_dtype: str = "compute", prompt_cache: bool = False, **schedule_kw) -> dict:
   """Exports the policy of one workdir; returns the signature (also written to out_dir).
 
   param_dtype "compute" casts the params to the preset's compute dtype before export (the model
@@ -55,7 +60,7 @@ def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int
   from sjax import export, policy as policy_lib  # pylint: disable=g-import-not-at-top
   restored = eval_lib.get_restored(workdir, which)  # "init:PRESET" exports an untrained PRESET
   cfg = restored.config
-  pol = policy_lib.make_policy(restored, schedule, **schedule_kw)
+  pol = policy_lib.make_policy(restored, schedule, prompt_cache=prompt_cache, **schedule_kw)
   params = restored.params
   if param_dtype == "compute":
     params = jax.tree.map(lambda a: a.astype(cfg.dtype) if jax.numpy.issubdtype(a.dtype, jax.numpy.floating)
@@ -75,7 +80,7 @@ def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int
   texts = list(instructions)
   meta = {"batch_size": b, "emit": pol.emit, "settings": pol.settings, "instructions": texts,
           "tokens": {t: row.tolist() for t, row in zip(texts, pol.tokenize(texts))} if texts else {},
-          "workdir": workdir, "checkpoint_step": restored.step,
+          "workdir": workdir, "checkpoint_step": restored.step, "prompt_cache": prompt_cache,
           "keys": "uint32 (B, 2) raw PRNG key data, e.g. np.stack([[0, seed] for each episode])"}
   return export.export_pair(init, as_exported(pol.step), params,
                             {"images": images, "proprio": proprio, "tokens": tokens, "keys": keys},
@@ -106,7 +111,8 @@ def main(argv):
       instructions = [t.instruction for t in envs.make(suite).tasks]
     sig = export_workdir(_WORKDIR.value, _SCHEDULE.value, _OUT.value, batch_size=_BATCH.value,
                          platforms=_PLATFORMS.value, instructions=instructions, which=_WHICH.value,
-                         split=_SPLIT.value, param_dtype=_PARAM_DTYPE.value, **kw)
+                         split=_SPLIT.value, param_dtype=_PARAM_DTYPE.value,
+                         prompt_cache=_PROMPT_CACHE.value, **kw)
   except ValueError as err:
     raise SystemExit(f"export: {err}") from None
   logging.info("exported %d params leaves, emit %d, to %s", len(sig["params"]["order"]),

@@ -14,12 +14,13 @@
 #           default flags and --stages (begin and proceed timed alone and their kernel counts: is a
 #           proceed call's 6 ms the program or the sequence?), the same with cuDNN fused attention
 #           (--override=attention=cudnn), the shipped export under jit, and flower-1.0b's stages
-#   speed5  what the eighth session's numbers ask next (issue 3; ~13 min): a proceed call costs 1.8 ms
+#   speed5  what the eighth session's numbers ask next (issue 3; ~20 min): a proceed call costs 1.8 ms
 #           on fixed buffers and 5.3 ms in a chunk, where its carry moves every call and XLA
 #           re-records the CUDA graphs of a program whose buffers moved. lawam-2.3b's staircase and
 #           vanilla10 (split and fused) with the carry donated (the default now), the same with
-#           --nodonate (the old protocol, same card), then donated with command buffers off; the
-#           donated export; pi05-3.5b's and flower-1.0b's split and fused rungs
+#           --nodonate (the old protocol, same card), the donated export, the rungs with command
+#           buffers off, pi05-3.5b's and flower-1.0b's split and fused rungs, the export with
+#           --prompt_cache
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -83,18 +84,20 @@ case $stage in
     run flower_stages 240 python3 -m experiments.bench --preset=flower-1.0b --stages \
       --schedules=staircase --rungs=fused --warmup=10 --out="$out/bench_flower_stages.json"
     ;;
-  speed5)
+  speed5)  # most wanted first: the donation A/B, the donated export, command buffers off, the ladders
     rows="--preset=lawam-2.3b --schedules=staircase,vanilla10 --rungs=split,fused"
     run lawam_donate 240 python3 -m experiments.bench $rows --out="$out/bench_lawam_donate.json"
     run lawam_nodonate 240 python3 -m experiments.bench $rows --nodonate --out="$out/bench_lawam_nodonate.json"
-    XLA_FLAGS=--xla_gpu_enable_command_buffer= run lawam_nocb 240 python3 -m experiments.bench $rows \
-      --out="$out/bench_lawam_nocb.json"
     run export_lawam 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
       --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
+    XLA_FLAGS=--xla_gpu_enable_command_buffer= run lawam_nocb 240 python3 -m experiments.bench $rows \
+      --out="$out/bench_lawam_nocb.json"
     run pi05_ladder 240 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
       --rungs=split,fused --warmup=10 --out="$out/bench_pi05_ladder.json"
     run flower_ladder 300 python3 -m experiments.bench --preset=flower-1.0b --schedules=staircase \
       --rungs=split,fused --warmup=10 --out="$out/bench_flower_ladder.json"
+    run export_lawam_cached 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
+      --schedule=staircase --prompt_cache --out=/tmp/exp_lawam_c --bench && cp /tmp/exp_lawam_c/bench.json $out/bench_export_lawam_cached.json"
     ;;
   short)  # a short lease: the base preset's eval throughput (issue 5), then the pi05-3.5b row and
     # flower-1.0b's stages (issue 3)

@@ -154,7 +154,8 @@ def _as_batched_key(keys):
 
 
 def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,
-                threshold: float = math.inf, min_commit: int = 4, emit: int | None = None) -> Policy:
+                threshold: float = math.inf, min_commit: int = 4, emit: int | None = None,
+                prompt_cache: bool = False) -> Policy:
   """A trained model + a schedule as a Policy.
 
   Args:
@@ -165,6 +166,10 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     threshold, min_commit: the gate (gated only).
     emit: vanilla's actions per call (a divisor of h_exec; default: samplers.default_emit), so that
       knob h_exec can take every multiple of it (experiments.eval.evaluate_variants).
+    prompt_cache: init runs the instruction through the backbone once (host.prefix) and keeps the
+      result in the carry, so that every plan runs only the image tokens (host.plan_cached; the
+      same e, z). A deployed controller (sjax.export) wants it: less work at each chunk start.
+      Batched evaluation does not: the carry then holds every episode's prefix states.
   Returns:
     A Policy; the params to pass to its functions are the checkpoint's (`source.params`).
   Raises:
@@ -186,7 +191,8 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     kw["emit"] = emit
   if schedule == "gated":
     kw.update(threshold=threshold, min_commit=min_commit)
-  sched = schedules.make_schedule(schedule, host, cfg, **kw)
+  plan_host = host._replace(plan=host.plan_cached) if prompt_cache else host
+  sched = schedules.make_schedule(schedule, plan_host, cfg, **kw)
   tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
   b_img = (cfg.num_cameras, cfg.image_size, cfg.image_size, 3)
 
@@ -196,6 +202,8 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     chex.assert_shape(tokens, (obs["images"].shape[0], None))
     if knobs:
       chex.assert_shape(list(knobs.values()), (obs["images"].shape[0],))
+    if prompt_cache:
+      tokens = host.prefix(params, tokens)
     return sched.init(params, prep(obs), tokens, _as_batched_key(keys), knobs)
 
   def step(params, carry, obs):
@@ -208,7 +216,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
 
   def start(params, carry, obs):  # every episode at a chunk start (the caller checked next_plans)
     obs = prep(obs)
-    return _split_out(sched.begin(params, carry, obs, host.plan(params, obs, carry.tokens)))
+    return _split_out(sched.begin(params, carry, obs, plan_host.plan(params, obs, carry.tokens)))
 
   def proceed(params, carry, obs):  # no episode at a chunk start
     return _split_out(sched.proceed(params, carry, prep(obs)))

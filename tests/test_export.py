@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from sjax import bench, export
+from sjax import policy as policy_lib
 from test_policy import staircase_tiny, tiny  # noqa: F401  (shared compiled policy)
 
 LOADER = textwrap.dedent("""
@@ -127,10 +128,13 @@ def test_exported_staircase_policy_matches_the_in_process_policy(tmp_path, stair
   np.testing.assert_allclose(got, np.stack(expected), rtol=1e-4, atol=1e-5)
 
 
-def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, staircase_tiny):
+def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, tiny, staircase_tiny):
   """start / proceed (the step without its lax.cond), driven only by their own info["next_plans"],
-  emit the step's actions call by call, across a chunk boundary, with fresh observations."""
-  cfg, params, pol, init, step = staircase_tiny
+  emit the step's actions call by call, across a chunk boundary, with fresh observations. The
+  export is prompt-cached (init keeps the instruction's backbone states, experiments.export
+  --prompt_cache); the reference is the uncached in-process step."""
+  cfg, params, _, init, step = staircase_tiny
+  pol = policy_lib.make_policy(tiny, "staircase", prompt_cache=True)
   b, rng = 2, np.random.default_rng(2)
   shape = (b, cfg.num_cameras, cfg.image_size, cfg.image_size, 3)
   frames = [(rng.integers(0, 255, shape, dtype=np.uint8), rng.normal(size=(b, 7)).astype(np.float32))
@@ -153,6 +157,7 @@ def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, st
   with pytest.raises(ValueError, match="no function 'stepp'"):
     export.load_function(str(tmp_path / "exp"), "stepp")
   ref = init(params, {"images": images, "proprio": proprio}, tokens, keys)
+  assert len(sig["carry"]) > len(jax.tree.leaves(ref))  # the prefix states in place of the tokens
   flat = [jax.device_put(p) for p in flat]
   carry = init_e(flat, images, proprio, tokens, keys)
   plans, next_plans = [], True
