@@ -1,6 +1,6 @@
 """Markdown tables and PNG plots from a directory of result files.
 
-  python -m experiments.report --results=DIR --out=DIR
+  python -m experiments.report --results=DIR[,DIR2,...] --out=DIR
 
 Writes OUT/report.md (main comparison, hosts, perturbation categories, speed ladder, dynamic tasks)
 and OUT/sr_vs_speed.png, sr_vs_h_exec.png, gate_curve.png, k_by_g.png. Everything is computed from
@@ -17,7 +17,8 @@ import os
 
 from absl import app, flags, logging
 
-_RESULTS = flags.DEFINE_string("results", None, "directory of result JSON files (searched recursively)")
+_RESULTS = flags.DEFINE_list("results", None, "directories of result JSON files (searched recursively; "
+                             "several are merged, e.g. the seeds of one study)")
 _OUT = flags.DEFINE_string("out", None, "output directory for report.md and the plots")
 _SUMMARY = flags.DEFINE_string("summary", None, "also write the claims summary JSON here")
 _SUMMARY_RESULTS = flags.DEFINE_list("summary_results", None,
@@ -30,9 +31,11 @@ def main(argv):
     raise app.UsageError("--results and --out are required")
   from sjax import report, results  # pylint: disable=g-import-not-at-top
   try:
-    loaded = results.load_dir(_RESULTS.value)
+    dirs = {d: results.load_dir(d) for d in _RESULTS.value}
   except results.ResultError as err:
     raise SystemExit(f"report: {err}") from None
+  loaded = (next(iter(dirs.values())) if len(dirs) == 1 else
+            {os.path.join(d, n): r for d, rs in dirs.items() for n, r in rs.items()})
   out = report.write_report(loaded, _OUT.value)
   logging.info("report from %d results: wrote %s; skipped %s", len(loaded), out["written"], out["skipped"])
   print(f"wrote {', '.join(out['written'])} to {_OUT.value}")
@@ -40,9 +43,9 @@ def main(argv):
     from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
     from sjax import summary  # pylint: disable=g-import-not-at-top
     studies = []
-    for d in _SUMMARY_RESULTS.value or [_RESULTS.value]:
+    for d in _SUMMARY_RESULTS.value or _RESULTS.value:
       try:  # names carry their directory, so every "source" says which study answered
-        studies.append({os.path.join(d, n): r for n, r in (loaded if d == _RESULTS.value
+        studies.append({os.path.join(d, n): r for n, r in (dirs[d] if d in dirs
                                                            else results.load_dir(d)).items()})
       except results.ResultError as err:
         raise SystemExit(f"report: --summary_results: {err}") from None

@@ -335,7 +335,7 @@ def plot_k_by_g(results: Results, path: str) -> bool:
   st = [r for r in results.values() if _clean(r) and r["config"].get("schedule") == "staircase"]
   by_k = sorted((r["config"]["K"], 100 * r["mean_sr"]) for r in st if r["config"].get("G") == 10)
   by_g = sorted((r["config"]["G"], 100 * r["mean_sr"]) for r in st if r["config"].get("K") == 5)
-  if len(by_k) < 2 and len(by_g) < 2:
+  if len({k for k, _ in by_k}) < 2 and len({g for g, _ in by_g}) < 2:  # a grid needs two settings
     return False
   plt = _plt()
   fig, axes = plt.subplots(1, 2, figsize=(7, 3), sharey=True)
@@ -349,13 +349,77 @@ def plot_k_by_g(results: Results, path: str) -> bool:
   return True
 
 
+def runs_by_policy(results: Results) -> dict[tuple, list[Mapping[str, Any]]]:
+  """Clean results of one policy trained more than once: {(host, preset, tasks, label): [result]}.
+
+  A training run is a workdir; a run evaluated twice keeps its larger evaluation. The key holds the
+  task names, so that studies on different task sets never share a row. Policies trained once are
+  left out.
+  """
+  groups: dict[tuple, dict[str, Mapping[str, Any]]] = {}
+  for r in results.values():
+    if not _clean(r):
+      continue
+    c = r["config"]
+    key = (c.get("host", "-"), c.get("preset", "-"), tuple(sorted(r["per_task"])), label(r))
+    runs = groups.setdefault(key, {})
+    run = str(c.get("workdir"))
+    if run not in runs or r["episodes"] > runs[run]["episodes"]:
+      runs[run] = r
+  return {k: sorted(v.values(), key=lambda r: str(r["config"].get("workdir")))
+          for k, v in sorted(groups.items()) if len(v) >= 2}
+
+
+def seeds_table(results: Results) -> str | None:
+  """Seed variance: per policy, each training run's SR, their mean and spread, and the spread that
+  the evaluation episodes alone would give (binomial), to tell training noise from sampling noise."""
+  groups = runs_by_policy(results)
+  if not groups:
+    return None
+  header = ["Host", "Preset", "Tasks", "Policy", "Runs (train seed: SR)", "Mean", "SD over runs",
+            "SD from episodes", "Pooled [95% CI]"]
+  rows = []
+  for (host, preset, tasks, name), runs in groups.items():
+    srs = np.array([100.0 * r["mean_sr"] for r in runs])
+    binom = np.mean([100.0 * np.sqrt(r["mean_sr"] * (1 - r["mean_sr"]) / r["episodes"]) for r in runs])
+    s, n = sum(r["successes"] for r in runs), sum(r["episodes"] for r in runs)
+    lo, hi = wilson_interval(s, n)
+    each = ", ".join(f"{r['config'].get('train_seed', '?')}: {100 * r['mean_sr']:.0f}" for r in runs)
+    rows.append([str(host), str(preset), str(len(tasks)), name, each, f"{srs.mean():.1f}",
+                 f"{srs.std(ddof=1):.1f}", f"{binom:.1f}", f"{100 * s / n:.1f} [{_pct(lo)}, {_pct(hi)}]"])
+  return _md(header, rows)
+
+
+def plot_sr_by_seed(results: Results, path: str) -> bool:
+  """One column per policy trained more than once: each run's SR as a dot, the mean as a bar."""
+  groups = runs_by_policy(results)
+  if not groups:
+    return False
+  plt = _plt()
+  fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(groups), 3.4))
+  for i, ((host, _, _, name), runs) in enumerate(groups.items()):
+    srs = [100.0 * r["mean_sr"] for r in runs]
+    ax.scatter([i] * len(srs), srs, color=f"C{i % 10}", zorder=3)
+    ax.hlines(np.mean(srs), i - 0.3, i + 0.3, color=f"C{i % 10}")
+  ax.set_xticks(range(len(groups)))
+  ax.set_xticklabels([f"{k[0]}\n{k[3].replace(' (K=', chr(10) + '(K=')}" for k in groups],
+                     fontsize=6)
+  ax.set_ylabel("success rate (%)")
+  ax.set_title("one dot per training seed", fontsize=8)
+  ax.grid(alpha=0.3, axis="y")
+  _save(fig, path)
+  return True
+
+
 TABLES = (("Main comparison", main_table), ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),
           ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table),
-          ("Latency (the world moves while the policy computes)", latency_table))
+          ("Latency (the world moves while the policy computes)", latency_table),
+          ("Seed variance (policies trained more than once)", seeds_table))
 PLOTS = (("sr_vs_speed.png", plot_sr_vs_speed), ("sr_vs_h_exec.png", plot_sr_vs_h_exec),
          ("gate_curve.png", plot_gate), ("k_by_g.png", plot_k_by_g),
-         ("sr_vs_latency.png", plot_sr_vs_latency), ("sr_vs_turntable_speed.png", plot_sr_vs_turntable_speed))
+         ("sr_vs_latency.png", plot_sr_vs_latency), ("sr_vs_turntable_speed.png", plot_sr_vs_turntable_speed),
+         ("sr_by_seed.png", plot_sr_by_seed))
 
 
 def write_report(results: Results, out_dir: str) -> dict[str, list[str]]:

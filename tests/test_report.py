@@ -155,3 +155,40 @@ def test_a_suite_evaluated_twice_counts_once_in_its_row():
   files = {"a/st.json": _result("staircase", 1.0, h_exec=50), "b/st.json": _result("staircase", 1.0, h_exec=50)}
   row = [line for line in report.main_table(files).splitlines() if "Staircase" in line]
   assert len(row) == 1 and "100.0 [83.9, 100.0]" in row[0]  # 20 of 20, not 40 of 40
+
+
+def test_seed_table_pools_the_runs_of_a_policy_trained_more_than_once(tmp_path):
+  runs = {}
+  for seed, sr in ((2026, 0.3), (2027, 0.7)):
+    r = _result("staircase", sr, h_exec=50, seed=seed, n=40)
+    r["config"].update(workdir=f"/runs/st{seed}", train_seed=seed)
+    runs[f"st{seed}"] = r
+  rerun = _result("staircase", 0.9, h_exec=50, seed=9, n=20)  # a smaller evaluation of run 2026
+  rerun["config"].update(workdir="/runs/st2026", train_seed=2026)
+  once = _result("vanilla", 0.5, h_exec=10)
+  once["config"]["workdir"] = "/runs/v0"
+  other = _result("staircase", 0.5, h_exec=50, seed=3, n=40)  # another task set: never pooled
+  other["per_task"] = {"c": 0.5}
+  other["config"]["workdir"] = "/runs/st2028"
+  loaded = dict(runs, rerun=rerun, once=once, other=other)
+  groups = report.runs_by_policy(loaded)
+  assert list(groups.values()) == [[runs["st2026"], runs["st2027"]]]  # the larger evaluation kept
+  srs = [100 * r["mean_sr"] for r in groups[next(iter(groups))]]
+  table = report.seeds_table(loaded)
+  row = [line for line in table.splitlines() if "Staircase" in line]
+  assert len(row) == 1 and "Vanilla" not in table
+  assert f"2026: {srs[0]:.0f}, 2027: {srs[1]:.0f}" in row[0]
+  assert f"| {np.mean(srs):.1f} | {np.std(srs, ddof=1):.1f} |" in row[0]
+  s = sum(r["successes"] for r in runs.values())
+  assert f"{100 * s / 80:.1f} [" in row[0]
+  out = report.write_report(loaded, str(tmp_path))
+  assert "sr_by_seed.png" in out["written"]
+  assert (tmp_path / "sr_by_seed.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+  assert report.seeds_table({"once": once}) is None
+
+
+def test_k_by_g_plot_needs_two_chunkings_not_two_runs_of_one(tmp_path):
+  same = {f"s{i}": _result("staircase", 0.5 + 0.1 * i, h_exec=50, seed=i) for i in range(3)}
+  assert not report.plot_k_by_g(same, str(tmp_path / "k.png"))
+  two = dict(same, k3=_result("staircase", 0.6, K=3, G=10, seed=7))
+  assert report.plot_k_by_g(two, str(tmp_path / "k.png"))

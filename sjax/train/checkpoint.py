@@ -116,6 +116,7 @@ class Restored(NamedTuple):
   norm: dict[str, np.ndarray]  # mean, std: f32 (A,); proprio_mean, proprio_std: f32 (P,) if saved
   objective: str
   step: int
+  train_seed: int | None = None  # the training run's --seed (None: an untrained init:PRESET)
 
 
 def read_config(workdir: str) -> dict[str, Any]:
@@ -168,4 +169,5 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   # Restored without a target, so any host's pytree comes back as saved (numpy leaves, host-side).
   params = jax.tree.map(np.asarray, out.ema)
   return Restored(config=cfg, params=params, norm=norm.as_arrays(),
-                  objective=cfg_json["objective"], step=int(step))
+                  objective=cfg_json["objective"], step=int(step),
+                  train_seed=cfg_json.get("train", {}).get("seed"))
