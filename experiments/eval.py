@@ -397,7 +397,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
                                             v["min_commit"])
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
                   checkpoint_step=restored.step, objective=restored.objective,
-                  train_seed=restored.train_seed, suite=suite,
+                  train_seed=getattr(restored, "train_seed", None), suite=suite,
                   dynamic=dynamic, perturbation=perturbation, level=level if perturbation else None,
                   seed=seed, split=split, episodes_per_task=episodes_per_task,
                   max_steps=max_steps or env.max_steps, gate=v["gate"], label=v["label"],
