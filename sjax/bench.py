@@ -109,7 +109,7 @@ def make_chunk_runner(rung: str, host: Host, cfg: ModelConfig, name: str, donate
         cache.clear()
         cache[id(tokens)] = jax.block_until_ready(prefix_fn(params, tokens))
       tokens = cache[id(tokens)]
-    carry = jax.block_until_ready(init(params, obs, tokens, key))
+    carry = jax.block_until_ready(_own(init(params, obs, tokens, key), (params, obs, tokens)))
     acts, times = [], []
     for _ in range(sched.calls_per_chunk):
       (carry, a, info), dt = _timed(call, params, carry, obs)
@@ -119,6 +119,14 @@ def make_chunk_runner(rung: str, host: Host, cfg: ModelConfig, name: str, donate
     return np.concatenate(acts, axis=1), times
 
   return run
+
+
+def _own(carry, inputs):
+  """The carry with a copy of any leaf that is one of `inputs`' arrays (jit may forward an input
+  it returns unchanged, e.g. the tokens or the cached prefix), so that donating the carry never
+  deletes what the next chunk needs."""
+  held = {id(x) for x in jax.tree.leaves(inputs)}
+  return jax.tree.map(lambda x: jnp.copy(x) if id(x) in held else x, carry)
 
 
 @functools.lru_cache(maxsize=None)

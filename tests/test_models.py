@@ -91,11 +91,14 @@ def test_every_ladder_rung_gives_the_same_actions(spec, tiny_lawam, tiny_inputs)
   obs, tokens = tiny_inputs
   name, kw = bench.parse_schedule(spec)
   key = jax.random.PRNGKey(4)
-  outs = [bench.make_chunk_runner(r, host, cfg, name, **kw)(params, obs, tokens, key)
-          for r in bench.RUNGS]
+  runners = [bench.make_chunk_runner(r, host, cfg, name, **kw) for r in bench.RUNGS]
   if spec == "staircase":  # the carry donated (default) or not: the same program's actions
-    outs.append(bench.make_chunk_runner("split", host, cfg, name, donate=False, **kw)(
-        params, obs, tokens, key))
+    runners.append(bench.make_chunk_runner("split", host, cfg, name, donate=False, **kw))
+  outs = [run(params, obs, tokens, key) for run in runners]
+  # A second chunk: donating a chunk's carry must not consume what the next chunk reads (the
+  # tokens, the cached prefix, the params).
+  for run, (acts, _) in zip(runners, outs):
+    np.testing.assert_array_equal(run(params, obs, tokens, key)[0], acts)
   for acts, times in outs[1:]:
     assert len(times) == len(outs[0][1])
     np.testing.assert_allclose(acts, outs[0][0], atol=1e-5)
