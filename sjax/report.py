@@ -79,8 +79,14 @@ def main_table(results: Results) -> str | None:
   for r in rows_in:
     c = r["config"]
     merged.setdefault((c.get("host", "-"), label(r), c.get("workdir"), c.get("checkpoint_step")), []).append(r)
+  repeated = {}
+  for host, name, _, _ in merged:
+    repeated[host, name] = repeated.get((host, name), 0) + 1
   rows = []
-  for (host, name, _, _), group in merged.items():
+  for (host, name, workdir, _), group in merged.items():
+    if repeated[host, name] > 1:  # one policy trained more than once: say which run a row is
+      seed = group[0]["config"].get("train_seed")
+      name = f"{name}, seed {seed}" if seed is not None else f"{name}, {os.path.basename(str(workdir))}"
     per_suite: dict[str, float] = {}
     taken = []  # a suite evaluated twice (e.g. a rerun): the larger evaluation, never both
     for r in sorted(group, key=lambda r: -r["episodes"]):

@@ -192,3 +192,12 @@ def test_k_by_g_plot_needs_two_chunkings_not_two_runs_of_one(tmp_path):
   assert not report.plot_k_by_g(same, str(tmp_path / "k.png"))
   two = dict(same, k3=_result("staircase", 0.6, K=3, G=10, seed=7))
   assert report.plot_k_by_g(two, str(tmp_path / "k.png"))
+
+
+def test_main_table_names_the_run_of_a_policy_trained_twice():
+  a, b = _result("staircase", 0.3, h_exec=50, seed=1), _result("staircase", 0.7, h_exec=50, seed=2)
+  a["config"].update(workdir="/runs/st-a", train_seed=2026)
+  b["config"]["workdir"] = "/runs/st-b"  # a result from before train_seed was recorded
+  table = report.main_table({"a": a, "b": b})
+  assert "(K=5, G=10), seed 2026 |" in table and "(K=5, G=10), st-b |" in table
+  assert ", seed" not in report.main_table({"a": a})  # one run: the plain label
