@@ -74,7 +74,6 @@ run data $data_limit $PY -m experiments.gen_data --suite=$SUITE $scenes --episod
   && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET $host_override --data=$data --workdir=$pre \
     --steps=$PRETRAIN_STEPS --batch_size=32 --save_every=1000 \
   && run train_vanilla 330 $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
-sweep="$PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van $ev"
 # Vanilla's rows of the first suite as soon as vanilla is trained, so that a lease that ends while
 # the staircase trains still brings back half of the static comparison (the eighth session's lease
 # was taken back there); the first suite's sweep below then skips the results that exist.
@@ -85,6 +84,7 @@ case ",$FIRST_GROUPS," in *,vanilla,*)
 esac
 [ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
 trained() { [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; }
+sweep="$PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van $ev"
 # The static rows (libero_* of summary.json): every setting of one checkpoint that shares a program
 # runs in one rollout, so a suite costs about one compile per group of settings.
 for s in $EVAL_SUITES; do

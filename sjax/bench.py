@@ -314,15 +314,15 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
   chunk's first call), plus calls_per_chunk, h_exec, path and device.
   """
   from sjax import export  # pylint: disable=g-import-not-at-top
-  _, _, flat, sig = export.load(out_dir)
+  init, step, flat, sig = export.load(out_dir)
   if path not in ("split", "step"):
     raise ValueError(f"bench_export: path must be 'split' or 'step', got {path!r}")
   # Under jit with the carry donated, as the README's loader calls them (export.compile_function):
   # the bare .call dispatches eagerly and cost ~4 ms a call on the CPU (tiny: 24.9 vs 4.3 ms a
   # chunk); on an H100 the bare-call export was 2.6-10 ms a call slower than the in-process rungs
   # (lawam-2.3b, BUILD_NOTES seventh session).
-  names = ("start", "proceed") if path == "split" else ("step",)
-  fns = {n: export.compile_function(out_dir, n, sig) for n in names}
+  fns = ({n: export.compile_function(out_dir, n, sig) for n in ("start", "proceed")}
+         if path == "split" else {"step": export.jit_call(step, "step")})
   settings, emit = sig["meta"]["settings"], int(sig["meta"]["emit"])
   h_exec = int(settings.get("h_exec") or settings["H"])
   rng = np.random.default_rng(seed)
@@ -333,8 +333,7 @@ def bench_export(out_dir: str, *, warmup: int = 20, iters: int = 200, path: str 
   tokens = np.zeros(init_args["tokens"]["shape"], np.int32)
   keys = np.zeros(init_args["keys"]["shape"], np.uint32)
   flat = [jax.device_put(p) for p in flat]  # weights stay on the device, as on the robot
-  state = {"carry": export.compile_function(out_dir, "init", sig)(flat, images, proprio, tokens, keys),
-           "calls": None}
+  state = {"carry": export.jit_call(init, "init")(flat, images, proprio, tokens, keys), "calls": None}
 
   def timed(fn):
     """One call as a controller makes it; returns (next call plans?, seconds)."""

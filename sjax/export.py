@@ -208,8 +208,12 @@ def compile_function(out_dir: str, name: str, signature: Mapping[str, Any] | Non
   addresses on every call (XLA:GPU re-records a program's CUDA graphs whenever the buffers they
   touch move).
   """
-  fn = load_function(out_dir, name, signature)
-  return jax.jit(fn.call, donate_argnums=() if name == "init" else 1)
+  return jit_call(load_function(out_dir, name, signature), name)
+
+
+def jit_call(exp: jax.export.Exported, name: str) -> Callable:
+  """An exported function named `name` under jit, its carry donated unless it is init."""
+  return jax.jit(exp.call, donate_argnums=() if name == "init" else 1)
 
 
 def load_function(out_dir: str, name: str, signature: Mapping[str, Any] | None = None):

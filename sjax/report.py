@@ -7,6 +7,7 @@ Numbers are percentages like the paper; act/s and TTFA come from the bench attac
 
 from __future__ import annotations
 
+import collections
 import os
 from typing import Any, Mapping
 
@@ -79,9 +80,7 @@ def main_table(results: Results) -> str | None:
   for r in rows_in:
     c = r["config"]
     merged.setdefault((c.get("host", "-"), label(r), c.get("workdir"), c.get("checkpoint_step")), []).append(r)
-  repeated = {}
-  for host, name, _, _ in merged:
-    repeated[host, name] = repeated.get((host, name), 0) + 1
+  repeated = collections.Counter((host, name) for host, name, _, _ in merged)
   rows = []
   for (host, name, workdir, _), group in merged.items():
     if repeated[host, name] > 1:  # one policy trained more than once: say which run a row is
