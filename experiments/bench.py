@@ -1,7 +1,7 @@
 """Speed benchmark after the paper's protocol: batch 1, warm-up, >= 200 timed chunks, p50.
 
   python -m experiments.bench --preset=lawam-2.3b --schedules=vanilla10,vanilla50,staircase,gated \
-      --out=bench.json [--warmup=20 --iters=200 --rungs=eager,fused,cached,split] [--stages]
+      --out=bench.json [--warmup=20 --iters=200 --rungs=eager,fused,cached,split] [--stages] [--profile]
       [--override=attention=cudnn] [--nodonate]
 
 Writes {preset, params, dtype, device, schedules: {spec: {latency_ms_p50, actions_per_second,
@@ -30,6 +30,8 @@ flags.DEFINE_list("schedules", ["vanilla10", "vanilla50", "staircase", "gated"],
 flags.DEFINE_list("rungs", list(bench.RUNGS), f"Ladder rungs to time, in order, from {bench.RUNGS}.")
 flags.DEFINE_bool("stages", False, "Also time each host function alone (plan, encode, predict, velocity) "
                   "and the split rung's begin and proceed programs, with their kernel counts.")
+flags.DEFINE_bool("profile", False, "Also trace each of those stages with jax.profiler: the device's "
+                  "busy time a call (vs its wall time: launch-bound or kernel-bound) and its top ops.")
 flags.DEFINE_integer("warmup", 20, "Warm-up chunks (not timed).", lower_bound=0)
 flags.DEFINE_integer("iters", 200, "Timed chunks per schedule and rung.", lower_bound=1)
 flags.DEFINE_integer("seed", 0, "Seed of the random weights and inputs.")
@@ -66,7 +68,7 @@ def main(argv):
   xla_flags = os.environ.get("XLA_FLAGS", "")
   save = lambda r: write_json(FLAGS.out, dict(r, xla_flags=xla_flags))  # atomic; after every rung
   result = bench.run_bench(cfg, FLAGS.schedules, tuple(FLAGS.rungs), FLAGS.warmup, FLAGS.iters,
-                           FLAGS.seed, stages=FLAGS.stages, on_update=save,
+                           FLAGS.seed, stages=FLAGS.stages, profile=FLAGS.profile, on_update=save,
                            donate=FLAGS.donate)
   save(result)
   for spec, r in result["schedules"].items():

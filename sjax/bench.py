@@ -17,12 +17,14 @@ Ladder rungs (the same actions on every rung; tests check it on the tiny preset)
            first call and `proceed` on the others; vanilla's Euler loop is unrolled. On a GPU a
            conditional or loop test reads a predicate back to the host and the kernels behind it
            are launched onto an idle device, which at batch 1 costs more than the math.
-`stage_times` gives the p50 of each host function alone (where a chunk's time goes).
+`stage_times` gives the p50 of each host function alone (where a chunk's time goes), `stage_profiles`
+the device's busy time and top ops in each (launch-bound or kernel-bound).
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import re
 import time
 from typing import Any, Callable
@@ -158,15 +160,8 @@ def kernel_count(compiled_text: str) -> int:
   return n
 
 
-def stage_times(host: Host, params, obs, tokens, iters: int = 50,
-                schedule: str = "staircase") -> tuple[dict[str, float], dict[str, int]]:
-  """p50 ms and kernel counts of each host function alone, jitted, at the inputs' batch.
-
-  The backbone is timed as plan_cached (the prompt-cached plan the split rung calls). Also the split
-  rung's two programs of `schedule` (begin: after the plan, a chunk's first boundary; proceed: a
-  later boundary) on fixed inputs, so that a chunk's time can be split into the programs' own cost
-  and what calling them in sequence adds. Returns (ms, kernels) keyed alike.
-  """
+def _stage_calls(host: Host, params, obs, tokens, schedule: str = "staircase") -> dict:
+  """{name: (jitted fn, args)} for each host function and the split rung's begin / proceed."""
   cfg = host.cfg
   prefix = jax.block_until_ready(_jit(host.prefix)(params, tokens))
   e, z = _jit(host.plan_cached)(params, obs, prefix)
@@ -178,17 +173,102 @@ def stage_times(host: Host, params, obs, tokens, iters: int = 50,
   begin, proceed = jax.jit(sched.begin), jax.jit(sched.proceed)
   carry0 = jax.jit(sched.init)(params, obs, prefix, jax.random.PRNGKey(0))
   carry1 = begin(params, carry0, obs, (e, z))[0]  # at boundary 1, as proceed first sees it
-  calls = {"plan_cached": (_jit(host.plan_cached), (params, obs, prefix)),
-           "encode": (_jit(host.encode), (params, obs)), "predict": (_jit(host.predict), (params, h, z)),
-           "velocity": (_jit(host.velocity), (params, x, tau, h, f_hat, e)),
-           "begin": (begin, (params, carry0, obs, (e, z))), "proceed": (proceed, (params, carry1, obs))}
+  return {"plan_cached": (_jit(host.plan_cached), (params, obs, prefix)),
+          "encode": (_jit(host.encode), (params, obs)), "predict": (_jit(host.predict), (params, h, z)),
+          "velocity": (_jit(host.velocity), (params, x, tau, h, f_hat, e)),
+          "begin": (begin, (params, carry0, obs, (e, z))), "proceed": (proceed, (params, carry1, obs))}
+
+
+def stage_times(host: Host, params, obs, tokens, iters: int = 50,
+                schedule: str = "staircase") -> tuple[dict[str, float], dict[str, int]]:
+  """p50 ms and kernel counts of each host function alone, jitted, at the inputs' batch.
+
+  The backbone is timed as plan_cached (the prompt-cached plan the split rung calls). Also the split
+  rung's two programs of `schedule` (begin: after the plan, a chunk's first boundary; proceed: a
+  later boundary) on fixed inputs, so that a chunk's time can be split into the programs' own cost
+  and what calling them in sequence adds. Returns (ms, kernels) keyed alike.
+  """
   ms, kernels = {}, {}
-  for name, (f, args) in calls.items():
+  for name, (f, args) in _stage_calls(host, params, obs, tokens, schedule).items():
     kernels[name] = kernel_count(f.lower(*args).compile().as_text())
     for _ in range(3):
       _timed(f, *args)
     ms[name] = 1e3 * float(np.median([_timed(f, *args)[1] for _ in range(iters)]))
   return ms, kernels
+
+
+# Host-side bookkeeping events of the CPU client's threads, not work.
+_NOT_WORK = ("ThreadpoolListener", "SlinkyThreadPool", "ThunkExecutor", "end: ")
+
+
+def _leaves(events) -> list[tuple[str, float]]:
+  """(name, ns) of the events of one trace line that contain no other (a loop's op and the ops in
+  its body would otherwise both count)."""
+  evs = sorted(events, key=lambda e: (e.start_ns, -e.duration_ns))
+  out = []
+  for i, e in enumerate(evs):
+    nxt = evs[i + 1] if i + 1 < len(evs) else None
+    if nxt is None or nxt.start_ns >= e.end_ns:
+      out.append((e.name, e.duration_ns))
+  return out
+
+
+def _trace_events(xplane_path: str) -> list[tuple[str, float]]:
+  """(name, duration ns) of every op the device ran: on a GPU the device planes' kernels (one
+  line per stream; the "XLA Modules" / "XLA Ops" summary lines are left out so nothing counts twice),
+  on a CPU the XLA client threads' innermost ops."""
+  data = jax.profiler.ProfileData.from_file(xplane_path)
+  planes = list(data.planes)
+  events = []
+  for plane in planes:
+    if plane.name.startswith("/device:") and "CUSTOM" not in plane.name:
+      for line in plane.lines:
+        if not (line.name.startswith("XLA") or line.name in ("Steps", "Framework Name Scope")):
+          events += _leaves(line.events)
+  if events:
+    return events
+  for plane in planes:
+    if plane.name == "/host:CPU":
+      for line in plane.lines:
+        if line.name.startswith("tf_XLA"):
+          events += _leaves([e for e in line.events
+                             if e.duration_ns > 0 and not e.name.startswith(_NOT_WORK)])
+  return events
+
+
+def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 12,
+                   schedule: str = "staircase") -> dict[str, dict]:
+  """Where each stage's time goes on the device, from a jax.profiler trace of `iters` calls.
+
+  Per stage: `wall_ms` (p50 of the traced calls, blocking), `busy_ms` (the device's summed op
+  time a call: the compute; wall - busy is launch and idle time), `ops` (op events a call) and the
+  `top` ops by time as {name, ms a call, count a call}. A stage whose busy time is far below its wall
+  time is launch-bound, one whose busy time is its wall time is bound by its kernels.
+  """
+  import tempfile
+  out = {}
+  for name, (f, args) in _stage_calls(host, params, obs, tokens, schedule).items():
+    for _ in range(3):
+      _timed(f, *args)
+    with tempfile.TemporaryDirectory() as d:
+      with jax.profiler.trace(d):
+        wall = [_timed(f, *args)[1] for _ in range(iters)]
+      paths = [os.path.join(r, n) for r, _, ns in os.walk(d) for n in ns if n.endswith(".xplane.pb")]
+      if not paths:
+        raise RuntimeError(f"jax.profiler.trace wrote no .xplane.pb under {d}")
+      events = _trace_events(paths[0])
+    total: dict[str, list] = {}
+    for ev, ns in events:
+      t = total.setdefault(ev, [0.0, 0])
+      t[0] += ns
+      t[1] += 1
+    ranked = sorted(total.items(), key=lambda kv: -kv[1][0])[:top]
+    out[name] = {"wall_ms": 1e3 * float(np.median(wall)),
+                 "busy_ms": sum(ns for _, ns in events) / 1e6 / iters,
+                 "ops": len(events) / iters,
+                 "top": [{"name": n[:120], "ms": t / 1e6 / iters, "count": c / iters}
+                         for n, (t, c) in ranked]}
+  return out
 
 
 def _eager_runner(host: Host, cfg: ModelConfig, name: str, **kw) -> Callable:
@@ -252,11 +332,12 @@ def measure(run: Callable, params, obs, tokens, key, h_exec: int, warmup: int = 
 
 def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS, warmup: int = 20,
               iters: int = 200, seed: int = 0, params: Any = None, stages: bool = False,
-              on_update: Callable[[dict], None] | None = None, donate: bool = True) -> dict:
+              profile: bool = False, on_update: Callable[[dict], None] | None = None, donate: bool = True) -> dict:
   """Benchmarks each schedule spec on every rung; top-level numbers are from the last rung.
 
   With `stages`, also `stages_ms` and `stages_kernels`: the p50 and kernel count of each host
-  function alone and of the split rung's begin and proceed programs (see stage_times). `donate`
+  function alone and of the split rung's begin and proceed programs (see stage_times); with
+  `profile`, `stages_profile`: their device busy time and top ops (see stage_profiles). `donate`
   is make_chunk_runner's (the carry donated and each call's actions moved to the host).
   `on_update(result)` is called after every measured rung (a launcher saves partial results with it,
   since a 2.3B-parameter rung spends minutes compiling and a lease may end in between).
@@ -280,6 +361,12 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
     out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens)
     logging.info("stages (p50 ms): %s", {k: round(v, 3) for k, v in out["stages_ms"].items()})
     logging.info("stages (kernels): %s", out["stages_kernels"])
+    if on_update is not None:
+      on_update(out)
+  if profile:
+    out["stages_profile"] = stage_profiles(host, params, obs, tokens)
+    logging.info("stages (device busy ms / wall ms): %s", {
+        k: (round(v["busy_ms"], 3), round(v["wall_ms"], 3)) for k, v in out["stages_profile"].items()})
     if on_update is not None:
       on_update(out)
   for spec, name, kw in parsed:

@@ -125,6 +125,19 @@ def test_stage_times_cover_every_host_function_and_the_split_programs(tiny_lawam
   assert kernels["proceed"] >= kernels["velocity"] and kernels["begin"] >= kernels["velocity"]
 
 
+def test_stage_profiles_see_each_stage_ops_in_the_trace(tiny_lawam):
+  cfg, host, params = tiny_lawam
+  obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(0), 1)
+  prof = bench.stage_profiles(host, params, obs, tokens, iters=2, top=5)
+  assert set(prof) == {"plan_cached", "encode", "predict", "velocity", "begin", "proceed"}
+  for name, p in prof.items():
+    assert p["wall_ms"] > 0 and p["busy_ms"] > 0 and p["ops"] >= 1, name
+    ms = [t["ms"] for t in p["top"]]
+    assert ms == sorted(ms, reverse=True) and sum(ms) <= p["busy_ms"] + 1e-9, name
+  # The expert's attention and MLP are matmuls: the trace must name them, not just a wrapper.
+  assert any("dot" in t["name"] for t in prof["velocity"]["top"]), prof["velocity"]["top"]
+
+
 def test_preset_parameter_counts_are_within_ten_percent_of_nominal():
   for p in config.PRESETS:
     if p.nominal_params:
