@@ -68,6 +68,9 @@ def define_flags() -> None:
   flags.DEFINE_string("preset", None, "if set, fail unless the checkpoint is of this preset")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
   flags.DEFINE_string("label", None, "row label in the report (default: from the schedule)")
+  flags.DEFINE_boolean("refresh", True, "staircase/gated: re-encode the newest observation at every "
+                       "boundary (Algorithm 1); --norefresh is the ablation that keeps each chunk's "
+                       "first observation")
   flags.DEFINE_string("out", None, "result JSON path")
 
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
@@ -324,7 +327,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
                       suite: str | None = None, perturbation: str | None = None, level: int = 2,
                       dynamic: bool = False, seed: int = 0, split: str = "test", batch_size: int = 0,
                       max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
-                      preset: str | None = None, which: str = "best", tasks=None) -> list[dict[str, Any]]:
+                      preset: str | None = None, which: str = "best", tasks=None,
+                      refresh: bool = True) -> list[dict[str, Any]]:
   """Evaluates several settings of one checkpoint in one compiled rollout; one result dict each.
 
   Args:
@@ -335,6 +339,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
       variant's episodes are step for step those of its own program.
     workdir ... tasks: as experiments.eval's flags; tasks: task names (default: the training data's
       tasks when evaluating its suite, else every task of the suite).
+    refresh: False evaluates the staircase / gated ablation whose expert keeps each chunk's first
+      observation (samplers.make_schedule(refresh=False)); result config "refresh" records it.
   Returns:
     One result per variant, in order, each as `evaluate` returns it. The episodes and keys are those
     of the variant evaluated alone, and so are the outcomes up to batch-dependent floating point
@@ -369,7 +375,10 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
     elif v["schedule"] == "staircase":  # the gate that never fires
       v["threshold"], v["min_commit"] = math.inf, cfg.K
   first = variants[0]
-  kw = _schedule_kw(first, n_steps)
+  if not refresh and first["schedule"] == "vanilla":
+    raise EvalError("--norefresh is a staircase / gated ablation; vanilla reads one observation a chunk")
+  ablation = {} if refresh else {"refresh": False}
+  kw = dict(_schedule_kw(first, n_steps), **ablation)
   if first["schedule"] == "vanilla" and emit != samplers.default_emit(cfg, first["h_exec"]):
     kw["emit"] = emit
   policy = get_policy(workdir, which, first["schedule"], **kw)
@@ -389,12 +398,13 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
   reports = []
   for i, v in enumerate(variants):
     part = {k: a[i * n:(i + 1) * n] for k, a in out.items() if isinstance(a, np.ndarray)}
-    spd = speed(restored, v["schedule"], _schedule_kw(v, n_steps), bench_calls) if bench else {}
+    spd = speed(restored, v["schedule"], dict(_schedule_kw(v, n_steps), **ablation),
+                bench_calls) if bench else {}
     if spd:
       logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
                    spd["device"])
     settings = policy_lib.schedule_settings(cfg, v["schedule"], n_steps, v["h_exec"], v["threshold"],
-                                            v["min_commit"])
+                                            v["min_commit"], refresh)
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
                   checkpoint_step=restored.step, objective=restored.objective,
                   train_seed=getattr(restored, "train_seed", None), suite=suite,
@@ -432,7 +442,7 @@ def main(argv):
                       seed=FLAGS.seed, split=FLAGS.split, batch_size=FLAGS.batch_size,
                       max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
                       preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label,
-                      tasks=FLAGS.tasks)
+                      tasks=FLAGS.tasks, refresh=FLAGS.refresh)
   except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
     raise SystemExit(f"eval: {err}") from None
   from sjax import results  # pylint: disable=g-import-not-at-top

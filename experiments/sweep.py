@@ -1,7 +1,7 @@
 """Many evaluations in one launch, one result JSON each; resumes by skipping results that exist.
 
   python -m experiments.sweep --workdir=W_STAIRCASE --vanilla_workdir=W_VANILLA --out=DIR \
-      [--groups=vanilla,staircase,kg,gate,perturbations,dynamic,hosts] \
+      [--groups=vanilla,staircase,refresh,kg,gate,perturbations,dynamic,hosts] \
       [--workdirs=K3G10=Wa,K5G5=Wb,...] [--host_workdirs=pi05=Wc,flower=Wd] [--episodes_per_task=50]
       [--latencies=none,measured,150,300 --turntable_speeds=11.25,22.5,45]
 
@@ -9,6 +9,8 @@ Groups (file names under DIR in brackets):
   vanilla        the vanilla checkpoint at H_exec in --vanilla_h_exec (default {1, 5, 10, 20, 30,
                  50}; those <= its H)                                                   [vanilla_h{N}]
   staircase      the staircase checkpoint, full chunk                                    [staircase]
+  refresh        the same without the per-boundary refresh (the expert keeps each chunk's first
+                 observation, as vanilla's chunk does): what re-encoding o_j is worth   [staircase_norefresh]
   kg             staircase on each --workdirs checkpoint (one per chunking, e.g. K in {3,5,7,10}
                  at G=10 and G in {3,5,10,15,20} at K=5); K and G are read from each checkpoint
                                                                                        [staircase_{name}]
@@ -40,7 +42,8 @@ from absl import app, flags, logging
 
 FLAGS = flags.FLAGS
 
-GROUPS = ("vanilla", "staircase", "kg", "gate", "perturbations", "dynamic", "hosts", "latency")
+GROUPS = ("vanilla", "staircase", "refresh", "kg", "gate", "perturbations", "dynamic", "hosts",
+          "latency")
 VANILLA_H_EXEC = (1, 5, 10, 20, 30, 50)
 GATE_PERCENTILES = ("p50", "p70", "p80", "p90", "p95")
 COMMITS = (3, 4, 5)
@@ -126,6 +129,8 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
              for h in map(int, vanilla_h_exec) if h <= h_max]
   if "staircase" in groups:
     jobs.append(("staircase", dict(workdir=workdir, schedule="staircase")))
+  if "refresh" in groups:  # the ablation: is the per-boundary refresh what the staircase gains by?
+    jobs.append(("staircase_norefresh", dict(workdir=workdir, schedule="staircase", refresh=False)))
   if "kg" in groups:
     jobs += [(f"staircase_{name}", dict(workdir=w, schedule="staircase")) for name, w in workdirs]
   if "gate" in groups:

@@ -138,12 +138,13 @@ def io_norm(cfg, norm) -> tuple[Callable[[dict], dict], Callable[[jax.Array], ja
 
 
 def schedule_settings(cfg, schedule: str, n_steps: int, h_exec: int, threshold: float,
-                      min_commit: int) -> dict[str, Any]:
+                      min_commit: int, refresh: bool = True) -> dict[str, Any]:
   """The schedule settings a result file stores (Policy.settings)."""
   gated = schedule == "gated"
   return {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
           "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
-          "threshold": float(threshold) if gated else None, "min_commit": min_commit if gated else None}
+          "threshold": float(threshold) if gated else None, "min_commit": min_commit if gated else None,
+          "refresh": bool(refresh)}
 
 
 def _as_batched_key(keys):
@@ -155,7 +156,7 @@ def _as_batched_key(keys):
 
 def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,
                 threshold: float = math.inf, min_commit: int = 4, emit: int | None = None,
-                prompt_cache: bool = False) -> Policy:
+                prompt_cache: bool = False, refresh: bool = True) -> Policy:
   """A trained model + a schedule as a Policy.
 
   Args:
@@ -170,6 +171,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
       result in the carry, so that every plan runs only the image tokens (host.plan_cached; the
       same e, z). A deployed controller (sjax.export) wants it: less work at each chunk start.
       Batched evaluation does not: the carry then holds every episode's prefix states.
+    refresh: False for the staircase ablation without the per-boundary refresh (make_schedule).
   Returns:
     A Policy; the params to pass to its functions are the checkpoint's (`source.params`).
   Raises:
@@ -191,6 +193,10 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     kw["emit"] = emit
   if schedule == "gated":
     kw.update(threshold=threshold, min_commit=min_commit)
+  if not refresh:
+    if schedule == "vanilla":
+      raise PolicyError("--norefresh is a staircase / gated ablation; vanilla reads one observation a chunk")
+    kw["refresh"] = False
   plan_host = host._replace(plan=host.plan_cached) if prompt_cache else host
   sched = schedules.make_schedule(schedule, plan_host, cfg, **kw)
   tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
@@ -223,7 +229,8 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
 
   return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
                 tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
-                settings=schedule_settings(cfg, schedule, n_steps, h_exec, threshold, min_commit),
+                settings=schedule_settings(cfg, schedule, n_steps, h_exec, threshold, min_commit,
+                                           refresh),
                 has_delta=schedule != "vanilla", start=start, proceed=proceed,
                 knobs=sched.knobs)
 

@@ -34,7 +34,8 @@ def label(result: Mapping[str, Any]) -> str:
     return f"Vanilla, H_exec={c.get('h_exec')}"
   if schedule == "gated":
     return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}"
-  return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')})"
+  stale = "" if c.get("refresh", True) else ", no refresh"
+  return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')}){stale}"
 
 
 def _pct(x: float | None) -> str:

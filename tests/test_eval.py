@@ -94,6 +94,9 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   assert sum(j.startswith("pert_") for j in jobs) == 7 * 3
   assert jobs["staircase_K3G10"]["workdir"] == "A" and jobs["host_pi05_staircase"]["workdir"] == "P"
   assert jobs["dynamic_vanilla10"]["dynamic"] is True
+  # The ablation is its own program (refresh is not a knob) on the staircase checkpoint.
+  assert jobs["staircase_norefresh"] == dict(workdir="S", schedule="staircase", refresh=False)
+  assert sweep_lib._program(jobs["staircase_norefresh"]) != sweep_lib._program(jobs["staircase"])
   lat = {j: kw for j, kw in jobs.items() if j.startswith("lat_")}
   # vanilla 10/20 (50 > h_max), async vanilla, RTC, staircase at 2 latencies x 2 speeds
   assert len(lat) == 5 * 2 * 2

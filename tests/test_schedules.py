@@ -156,6 +156,27 @@ def test_delta_is_the_chain_mse_of_previous_prediction_and_new_features():
   np.testing.assert_allclose(info["delta"], want, rtol=1e-5, atol=1e-6)
 
 
+def test_without_refresh_a_chunk_is_conditioned_on_its_first_observation_alone():
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(10), cfg.K)
+  held = jax.tree.map(lambda a: jnp.repeat(a[:, :1], cfg.K, axis=1), obs)  # o_0 at every boundary
+  run = lambda sched, o: schedules.run_chunk(sched, params, o, TOKENS, jax.random.PRNGKey(0))
+  stale, info = run(schedules.make_schedule("gated", host, cfg, refresh=False), obs)
+  fresh, _ = run(schedules.make_schedule("gated", host, cfg), obs)
+  np.testing.assert_allclose(stale, run(schedules.make_schedule("gated", host, cfg), held)[0],
+                             rtol=1e-6, atol=1e-6)
+  np.testing.assert_allclose(stale[:, :cfg.G], fresh[:, :cfg.G], rtol=1e-6, atol=1e-6)
+  assert np.abs(stale[:, cfg.G:] - fresh[:, cfg.G:]).min() > 1e-4  # the refresh reaches every later action
+  # delta_j still compares the (held) prediction with the observation that arrived.
+  h = obs["proprio"]
+  f0 = 2.0 * h[:, :1] + h[:, 0, :2].sum(-1)[:, None, None]
+  want = np.concatenate([np.zeros((B, 1)), np.mean((f0 - h[:, 1:]) ** 2, -1)], axis=1)
+  np.testing.assert_allclose(info["delta"], want, rtol=1e-5, atol=1e-6)
+  with pytest.raises(ValueError, match="refresh=False"):
+    schedules.make_schedule("vanilla", host, cfg, refresh=False)
+
+
 @pytest.mark.parametrize("min_commit", [1, 2, 4, 5])
 def test_gate_never_ends_a_chunk_before_the_minimum_commit(min_commit):
   cfg = _cfg()

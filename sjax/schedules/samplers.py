@@ -94,7 +94,8 @@ class StaircaseCarry:
   """tokens (B, L) or Prefix; key uint32 (B, 2); e (B, N_e, d_e), z (B, d_z) fixed per chunk;
   x f32 (B, H, A) the buffer at flow time tau (B,); j int32 (B,) the next boundary (0 = plan);
   f_prev (B, N_h, d_h) the previous boundary's f_hat, for delta_j; knobs n_sub int32 (B,)
-  (h_exec / G), threshold f32 (B,), min_commit int32 (B,)."""
+  (h_exec / G), threshold f32 (B,), min_commit int32 (B,); h_chunk (B, N_h, d_h) the chunk's first
+  h when the refresh is off (make_schedule(refresh=False)), else None."""
   tokens: Any
   key: jax.Array
   e: jax.Array
@@ -106,6 +107,7 @@ class StaircaseCarry:
   n_sub: jax.Array
   threshold: jax.Array
   min_commit: jax.Array
+  h_chunk: Any = None
 
 
 def example_keys(key: jax.Array, batch: int) -> jax.Array:
@@ -228,7 +230,7 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unrol
 
 
 def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, threshold: float,
-                    min_commit: int) -> Schedule:
+                    min_commit: int, refresh: bool = True) -> Schedule:
   K, G = cfg.K, cfg.G
   n_sub = h_exec // G
   knob_names = ("h_exec", "threshold", "min_commit")
@@ -248,7 +250,8 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
                           f_prev=zeros(h),
                           n_sub=_knob(knobs, "h_exec", h_exec, b, jnp.int32) // G,
                           threshold=_knob(knobs, "threshold", threshold, b, jnp.float32),
-                          min_commit=_knob(knobs, "min_commit", min_commit, b, jnp.int32))
+                          min_commit=_knob(knobs, "min_commit", min_commit, b, jnp.int32),
+                          h_chunk=None if refresh else zeros(h))
 
   def fresh(c, plan_out):
     """c at the start of a chunk: (e, z) = plan_out, the buffer new noise at tau = 0."""
@@ -258,15 +261,18 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
 
   def boundary(params, carry, obs):
     need = carry.j == 0
-    h = host.encode(params, obs)                       # refresh: h_j = E(o_j)
+    h_obs = h = host.encode(params, obs)               # refresh: h_j = E(o_j)
+    if not refresh:  # the ablation: the expert keeps the chunk's first h (and so its f_hat)
+      h = jnp.where(need[:, None, None], h_obs, carry.h_chunk)
     f_hat = host.predict(params, h, carry.z)           # f_hat_j = g(h_j, z), z and e fixed
     v = host.velocity(params, carry.x, carry.tau, h, f_hat, carry.e)  # one expert pass
     actions = _slice(flow.readout(carry.x, v, carry.tau), carry.j * G, G)
-    delta = jnp.where(carry.j >= 1, jnp.mean(jnp.square(carry.f_prev - h), axis=(1, 2)), 0.0)
+    delta = jnp.where(carry.j >= 1, jnp.mean(jnp.square(carry.f_prev - h_obs), axis=(1, 2)), 0.0)
     j_next = carry.j + 1
     end = (j_next >= carry.n_sub) | ((delta > carry.threshold) & (j_next >= carry.min_commit))
     carry = carry.replace(x=flow.euler_step(carry.x, v, 1.0 / K), tau=carry.tau + 1.0 / K,
-                          j=jnp.where(end, 0, j_next), f_prev=f_hat)
+                          j=jnp.where(end, 0, j_next), f_prev=f_hat,
+                          h_chunk=None if refresh else h)
     info = {"did_plan": need, "expert_calls": jnp.ones(need.shape, jnp.int32), "delta": delta}
     return carry, actions, info
 
@@ -289,7 +295,8 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
 
 def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
                   h_exec: int | None = None, threshold: float = math.inf,
-                  min_commit: int = 4, unroll: bool = False, emit: int | None = None) -> Schedule:
+                  min_commit: int = 4, unroll: bool = False, emit: int | None = None,
+                  refresh: bool = True) -> Schedule:
   """A schedule over `host`; settings are checked here, before anything is traced.
 
   Args:
@@ -302,6 +309,9 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
     emit: vanilla's actions per call (a divisor of h_exec; default G where G divides h_exec, else
       h_exec). A smaller emit serves the same actions in more calls: knob h_exec may then take any
       multiple of it. Staircase and gated emit G.
+    refresh: staircase / gated re-encode the newest observation at every boundary (Algorithm 1).
+      False is an ablation: boundaries j >= 1 still encode o_j (for delta_j) but the expert and the
+      predictor keep the chunk's first h, so the chunk is conditioned on o_0 alone, as vanilla's is.
   """
   if name not in SCHEDULES:
     raise ValueError(f"unknown schedule {name!r}; choose from {SCHEDULES}{did_you_mean(name, SCHEDULES)}")
@@ -311,6 +321,8 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
   if not 1 <= h_exec <= cfg.H:
     raise ValueError(f"h_exec={h_exec} must be in [1, H={cfg.H}]")
   if name == "vanilla":
+    if not refresh:
+      raise ValueError("refresh=False is a staircase / gated ablation; vanilla reads one observation a chunk")
     if n_steps < 1:
       raise ValueError(f"n_steps={n_steps} must be >= 1")
     emit = default_emit(cfg, h_exec) if emit is None else int(emit)
@@ -323,7 +335,8 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
     raise ValueError(f"min_commit={min_commit} must be in [1, K={cfg.K}]")
   if math.isnan(threshold):
     raise ValueError("threshold must not be NaN")
-  return _make_staircase(host, cfg, h_exec, name == "gated", float(threshold), int(min_commit))
+  return _make_staircase(host, cfg, h_exec, name == "gated", float(threshold), int(min_commit),
+                         bool(refresh))
 
 
 def default_emit(cfg: ModelConfig, h_exec: int) -> int:
