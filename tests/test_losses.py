@@ -104,6 +104,20 @@ def test_future_loss_is_mean_mse_of_self_prediction_against_next_boundary(host, 
     np.testing.assert_allclose(float(t.l_f[j]), float(want), rtol=1e-5)
 
 
+def test_held_refresh_reads_out_as_if_every_boundary_showed_frame_zero(host, params):
+  batch = make_batch(seed=6)
+  held = dict(batch, images=jnp.repeat(batch["images"][:, :1], K + 1, axis=1),
+              proprio=jnp.repeat(batch["proprio"][:, :1], K + 1, axis=1))
+  x0 = jax.random.normal(jax.random.key(8), (B, H, A))
+  stale = losses.streaming_terms(host, params, batch, x0, K=K, refresh=False)
+  np.testing.assert_allclose(stale.sq, losses.streaming_terms(host, params, held, x0, K=K).sq,
+                             rtol=1e-5, atol=1e-6)
+  fresh = losses.streaming_terms(host, params, batch, x0, K=K)
+  np.testing.assert_allclose(stale.sq[0], fresh.sq[0], rtol=1e-6)
+  assert float(jnp.min(jnp.abs(stale.sq[1:] - fresh.sq[1:]).max(-1))) > 1e-6
+  np.testing.assert_allclose(stale.l_f[0], fresh.l_f[0], rtol=1e-6)  # l_f still targets h_{j+1}
+
+
 def test_total_is_act_plus_beta_times_future_and_latent(host, params):
   out = losses.streaming_loss(host, params, make_batch(), jax.random.key(2), K=K, beta=0.1)
   m = out.metrics

@@ -118,12 +118,14 @@ class StreamingTerms(NamedTuple):
 
 
 def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: int,
-                    detach: bool = True, unroll: bool = False) -> StreamingTerms:
+                    detach: bool = True, unroll: bool = False, refresh: bool = True) -> StreamingTerms:
   """Unrolls Algorithm 1 over one window from the initial buffer x0 (B, H, A) at tau = 0.
 
   detach=False removes the stop_gradient on the buffer; it exists only so tests can show that the
   detached version really cuts the gradient path between boundaries. unroll=True unrolls the K
   boundaries (same values; used for FLOP counting, as XLA's cost analysis counts a loop body once).
+  refresh=False conditions every boundary on h_0 (the schedules' refresh ablation; l_f still
+  targets the real h_{j+1}): experiments.refresh_probe compares the two readouts.
   """
   A = batch["actions"]
   B, H, _ = A.shape
@@ -144,7 +146,8 @@ def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: in
       x = jax.lax.stop_gradient(x)
     return (x, tau + 1.0 / K), (sq, l_f)
 
-  _, (sq, l_f) = jax.lax.scan(boundary, (x0, jnp.float32(0.0)), (h_seq[:-1], h_seq[1:]),
+  h_in = h_seq[:-1] if refresh else jnp.broadcast_to(h_seq[:1], h_seq[:-1].shape)
+  _, (sq, l_f) = jax.lax.scan(boundary, (x0, jnp.float32(0.0)), (h_in, h_seq[1:]),
                               unroll=bool(unroll))
   return StreamingTerms(sq=sq, l_f=l_f, z=z, h_all=h_all)
 

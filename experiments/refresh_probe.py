@@ -1,0 +1,89 @@
+"""Does a trained expert use the refreshed observation? Its readout error with and without it.
+
+  python -m experiments.refresh_probe --workdirs=lawam-2026=W1,flower-2026=W2 --out=probe.json \
+      [--data=DIR (default: each workdir's training data)] [--batches=8 --batch_size=64]
+
+On the validation windows of the training data (demonstration frames at every boundary, as in
+training), runs Algorithm 1's K-boundary readout (sjax.train.losses.streaming_terms) twice from the
+same noise: with h_j = E(o_j) at boundary j (the refresh) and with h_0 at every boundary (the
+refresh held, as make_schedule(refresh=False) deploys it). Per sub-chunk j it writes the executed
+readout's MSE (normalised action units) of both and `gain_j` = 1 - fresh / held: ~0 means the expert
+reads nothing from o_j that o_0 did not already give it; sub-chunk 0 is the same in both by
+construction. Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K]}}.
+"""
+
+from __future__ import annotations
+
+from absl import app, flags, logging
+
+FLAGS = flags.FLAGS
+
+
+def define_flags() -> None:
+  flags.DEFINE_list("workdirs", None, "NAME=WORKDIR pairs (experiments.train workdirs)", required=True)
+  flags.DEFINE_string("data", None, "dataset (default: the data each workdir was trained on)")
+  flags.DEFINE_integer("batches", 8, "validation batches", lower_bound=1)
+  flags.DEFINE_integer("batch_size", 64, "windows per batch", lower_bound=1)
+  flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+  flags.DEFINE_string("out", None, "output JSON", required=True)
+
+
+def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size: int = 64,
+          which: str = "best", seed: int = 0) -> dict:
+  """Per-sub-chunk readout MSE of one checkpoint with the refresh and with it held (module doc)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  from sjax import models  # pylint: disable=g-import-not-at-top
+  from sjax.train import checkpoint, data as data_lib, losses  # pylint: disable=g-import-not-at-top
+
+  restored = eval_lib.get_restored(workdir, which)
+  cfg = restored.config
+  data = data or checkpoint.read_config(workdir)["data"]
+  tok = models.Tokenizer(cfg.vocab_size, cfg.max_tokens)
+  loaded = data_lib.load_data(data, H=cfg.H, K=cfg.K, batch_size=batch_size, seed=seed,
+                              tokenize=tok.encode, norm=data_lib.load_norm(data_lib.norm_path(workdir)))
+  host = models.make_host(cfg)
+  own = losses.subchunk_weights(cfg.H, cfg.K, 0.0)  # (K, H): 1 on sub-chunk j
+
+  @jax.jit
+  def errors(params, batch, key):
+    x0 = jax.random.normal(key, batch["actions"].shape, jnp.float32)
+    out = []
+    for refresh in (True, False):
+      sq = losses.streaming_terms(host, params, batch, x0, K=cfg.K, refresh=refresh).sq  # (K, B, H)
+      w = own[:, None, :] * batch["mask"][None]
+      out.append(jnp.sum(w * sq, axis=(1, 2)) / (cfg.action_dim * jnp.maximum(jnp.sum(w, (1, 2)), 1e-8)))
+    return jnp.stack(out)  # (2, K)
+
+  per = np.stack([np.asarray(errors(restored.params, jax.tree.map(jnp.asarray, loaded.val.batch(i)),
+                                    jax.random.key(i))) for i in range(batches)]).mean(0)
+  fresh, held = per
+  return {"workdir": workdir, "objective": restored.objective, "step": restored.step,
+          "train_seed": restored.train_seed, "windows": batches * batch_size,
+          "mse_fresh": fresh.tolist(), "mse_held": held.tolist(), "gain": (1.0 - fresh / held).tolist()}
+
+
+def main(argv):
+  del argv
+  from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
+  out = {}
+  for entry in FLAGS.workdirs:
+    name, sep, workdir = entry.partition("=")
+    if not sep:
+      raise app.UsageError(f"--workdirs: {entry!r} is not NAME=WORKDIR")
+    try:
+      out[name] = probe(workdir, data=FLAGS.data, batches=FLAGS.batches, batch_size=FLAGS.batch_size,
+                        which=FLAGS.which)
+    except (ValueError, OSError) as err:  # CheckpointError, DatasetError, a missing dir: one line
+      raise SystemExit(f"refresh_probe: {name}: {err}") from None
+    logging.info("%s: gain per sub-chunk %s (fresh %s, held %s)", name,
+                 [round(g, 3) for g in out[name]["gain"]], [round(v, 4) for v in out[name]["mse_fresh"]],
+                 [round(v, 4) for v in out[name]["mse_held"]])
+    write_json(FLAGS.out, out)  # atomic, after every workdir
+
+
+if __name__ == "__main__":
+  define_flags()
+  app.run(main)
