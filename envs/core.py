@@ -175,7 +175,7 @@ class Env:
       raise ValueError(f"action: expected shape ({self.action_dim},) per episode, got {action.shape} "
                        "(vmap env.step over a batch)")
     a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
-    d = state.data
+    d = self._displace(state)
     target = d.ctrl[:4] + jnp.concatenate([a[:3] * POS_SCALE, a[5:6] * ROT_SCALE])
     lo, hi = self.mx.actuator_ctrlrange[:4, 0], self.mx.actuator_ctrlrange[:4, 1]
     ctrl = d.ctrl.at[:4].set(jnp.clip(target, lo, hi))
@@ -195,6 +195,18 @@ class Env:
                  "stages_done": jnp.sum(stage_done).astype(jnp.float32)},
         info={**state.info, "stage_done": stage_done})
     return jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
+
+  def _displace(self, state: State) -> mjx.Data:
+    """The displace perturbation: at step displace_t, the task's first object, if still resting on
+    the table, jumps by displace_xy (its velocity zeroed) before this step's physics."""
+    p, tb, d = state.info["perturb"], self.tables, state.data
+    obj = jnp.asarray(tb["stage_obj"])[state.task_id][0]
+    adr = jnp.asarray(tb["obj_qadr"])[obj]
+    resting = d.xpos[jnp.asarray(tb["obj_body"])[obj]][2] < jnp.asarray(tb["obj_rest"])[obj] + 0.01
+    now = (state.t.astype(jnp.float32) == p.displace_t) & resting
+    xy = jax.lax.dynamic_slice(d.qpos, (adr,), (2,)) + jnp.where(now, p.displace_xy, 0.0)
+    qvel = jnp.where(now, d.qvel.at[jnp.asarray(tb["obj_dadr"])[obj] + jnp.arange(6)].set(0.0), d.qvel)
+    return d.replace(qpos=jax.lax.dynamic_update_slice(d.qpos, xy, (adr,)), qvel=qvel)
 
   # -- success --------------------------------------------------------------------------------------
   def stage_success(self, data: mjx.Data, task_id) -> jax.Array:
@@ -283,6 +295,8 @@ def _tables(m: mujoco.MjModel, spec: tasks_lib.SuiteSpec, dynamic: bool) -> dict
   return {
       "hand_qadr": np.array([jnt(j) for j in scene_lib.HAND_JOINTS], np.int32),
       "obj_qadr": np.array([jnt(n) for n in obj_names], np.int32),
+      "obj_dadr": np.array([int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)])
+                            for n in obj_names], np.int32),
       "obj_body": np.array([body(n) for n in obj_names], np.int32),
       "obj_xy": np.array([o.xy for o in spec.objects], np.float32),
       "obj_rest": np.array([o.rest_z for o in spec.objects], np.float32),

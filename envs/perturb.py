@@ -4,7 +4,9 @@ Every family returns the same pytree (the identity in the fields it does not tou
 batch and stack freely; level 0 is the identity. Camera, light and background act on the renderer
 (envs.render.RenderParams), noise on observations, robot_init and layout on reset (layout: object
 placement noise and distractor objects, envs.scene.DISTRACTORS); language is a host-side string
-function because instructions are tokenised outside jit.
+function because instructions are tokenised outside jit. An eighth family, displace, is not
+LIBERO-Plus's: it moves the task's object once, mid-episode (Env.step), so that the scene departs
+from what a chunk was planned on (the paper's case for the refresh and the gate).
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-FAMILIES = ("camera", "robot_init", "language", "light", "background", "noise", "layout")
+FAMILIES = ("camera", "robot_init", "language", "light", "background", "noise", "layout", "displace")
+DISPLACE_STEPS = (10, 30)  # the displacement happens at a step drawn from [10, 30]: the approach
 LEVELS = 4  # levels 0..3
 NUM_CAMERAS = 2
 NUM_DISTRACTORS = 3  # = len(envs.scene.DISTRACTORS); the layout family places `level` of them
@@ -42,6 +45,8 @@ class Perturb:
   distractor_gap: jax.Array  # f32 [] their least clearance from task things (m; see Env.reset)
   distractor_u: jax.Array  # f32 (D, M, 2) candidate spots, fractions of the table area in [0, 1)
   distractor_yaw: jax.Array  # f32 (D,) their yaw (rad)
+  displace_t: jax.Array  # f32 [] the step whose start moves the task's first object (-1: never)
+  displace_xy: jax.Array  # f32 (2,) by how much (m), if it is still resting on the table then
 
 
 def identity() -> Perturb:
@@ -51,7 +56,8 @@ def identity() -> Perturb:
                  table_rgb=jnp.zeros(3), floor_rgb=jnp.zeros(3), background_mix=z, image_noise=z,
                  proprio_noise=z, robot_init=jnp.zeros(4), layout_scale=z, distractors=z,
                  distractor_gap=z, distractor_u=jnp.zeros((NUM_DISTRACTORS, DISTRACTOR_CANDIDATES, 2)),
-                 distractor_yaw=jnp.zeros(NUM_DISTRACTORS))
+                 distractor_yaw=jnp.zeros(NUM_DISTRACTORS), displace_t=jnp.float32(-1.0),
+                 displace_xy=jnp.zeros(2))
 
 
 def check_family(family: str) -> None:
@@ -97,6 +103,11 @@ def sample(family: str, key: jax.Array, level) -> Perturb:
                          k2, (NUM_DISTRACTORS, DISTRACTOR_CANDIDATES, 2)), 0.0),
                      distractor_yaw=jnp.where(count > 0, jax.random.uniform(
                          k3, (NUM_DISTRACTORS,), maxval=2 * jnp.pi), 0.0))
+  if family == "displace":  # 2-4 cm in a random direction, once, during the approach
+    t = jnp.floor(jax.random.uniform(k1, (), minval=DISPLACE_STEPS[0], maxval=DISPLACE_STEPS[1] + 1))
+    angle = jax.random.uniform(k2, (), maxval=2 * jnp.pi)
+    dist = (0.02 + 0.02 * s) * jnp.array([jnp.cos(angle), jnp.sin(angle)])
+    return p.replace(displace_t=jnp.where(lv > 0, t, -1.0), displace_xy=jnp.where(lv > 0, dist, 0.0))
   return p  # language
 
 

@@ -2,6 +2,7 @@
 
   python -m experiments.gen_data --suite=spatial --episodes_per_task=50 --out=runs/data/spatial
   python -m experiments.gen_data --suite=all --episodes_per_task=8 --out=DIR --preview=DIR/preview.png
+  python -m experiments.gen_data --suite=spatial --perturbation=displace --level=2 --out=DIR
 
 One jitted rollout per suite (lax.scan over steps, vmap over the episodes of one task); one shard per
 task, written atomically; a rerun resumes from the first missing shard. All episodes are kept with
@@ -20,6 +21,7 @@ from sjax import runtime
 
 import envs  # noqa: E402
 from envs import dataset, expert as expert_lib, tasks as tasks_lib  # noqa: E402
+from sjax.rollout import PERTURB_FOLD  # noqa: E402
 
 _SUITE = flags.DEFINE_enum("suite", "spatial", list(tasks_lib.SUITES) + ["all"], "Task suite, or all.")
 _EPISODES = flags.DEFINE_integer("episodes_per_task", 8, "Expert episodes per task.", lower_bound=1)
@@ -30,6 +32,10 @@ _IMAGE_SIZE = flags.DEFINE_integer("image_size", 32, "Rendered image side R.", l
 _PREVIEW = flags.DEFINE_string("preview", None, "Write a PNG contact sheet of first frames here.")
 _TASKS = flags.DEFINE_list("tasks", None, "Limit to these task names (suite/name with --suite=all).")
 _MAX_STEPS = flags.DEFINE_integer("max_steps", None, "Override the suites' step limit.", lower_bound=1)
+_PERTURBATION = flags.DEFINE_string("perturbation", None, "Perturb every demonstration with this family "
+                                    "of envs.perturb (e.g. displace: the object jumps once mid-episode "
+                                    "and the expert re-targets it).")
+_LEVEL = flags.DEFINE_integer("level", 2, "Perturbation level, 1..3.", lower_bound=1, upper_bound=3)
 
 
 def plan(suite: str, only: list[str] | None) -> list[tuple[str, int, str]]:
@@ -54,16 +60,26 @@ def main(argv):
   runtime.enable_compilation_cache()
   generate(suite=_SUITE.value, episodes_per_task=_EPISODES.value, out=_OUT.value, seed=_SEED.value,
            dynamic=_DYNAMIC.value, image_size=_IMAGE_SIZE.value, preview=_PREVIEW.value,
-           tasks=_TASKS.value, max_steps=_MAX_STEPS.value)
+           tasks=_TASKS.value, max_steps=_MAX_STEPS.value, perturbation=_PERTURBATION.value,
+           level=_LEVEL.value)
 
 
 def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dynamic: bool = False,
              image_size: int = 32, preview: str | None = None, tasks: list[str] | None = None,
-             max_steps: int | None = None, _cache: dict | None = None) -> dataset.DatasetMeta:
-  """Writes (or completes) the dataset at `out`; returns its meta. Arguments mirror the flags."""
+             max_steps: int | None = None, perturbation: str | None = None, level: int = 2,
+             _cache: dict | None = None) -> dataset.DatasetMeta:
+  """Writes (or completes) the dataset at `out`; returns its meta. Arguments mirror the flags.
+
+  perturbation: every episode gets its own sample of this envs.perturb family at `level` (key
+  fold_in(episode key, sjax.rollout.PERTURB_FOLD), as evaluation draws them); None: unperturbed.
+  """
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
+  import envs.perturb  # pylint: disable=g-import-not-at-top
+
+  if perturbation is not None:
+    envs.perturb.check_family(perturbation)
 
   items = plan(suite, tasks)
   kw = {"max_steps": max_steps} if max_steps else {}
@@ -84,10 +100,15 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
         first_frames.append(z["images"][0, 0])
       logging.info("shard %d (%s) exists: skipped", index, name)
       continue
-    cache_key = (s, dynamic, image_size, env.max_steps)
+    cache_key = (s, dynamic, image_size, env.max_steps, perturbation, level)
     if cache_key not in rollouts:
       ex = expert_lib.make(env)
-      rollouts[cache_key] = jax.jit(jax.vmap(lambda k, t, env=env, ex=ex: expert_lib.rollout(env, ex, k, t, observe=True)))
+
+      def one(k, t, env=env, ex=ex):
+        p = None if perturbation is None else envs.perturb.sample(
+            perturbation, jax.random.fold_in(k, PERTURB_FOLD), level)
+        return expert_lib.rollout(env, ex, k, t, observe=True, perturb=p)
+      rollouts[cache_key] = jax.jit(jax.vmap(one))
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), index), n)
     final, traj = rollouts[cache_key](keys, jnp.full((n,), task_index, jnp.int32))
     traj = jax.tree.map(np.asarray, traj)
@@ -117,7 +138,8 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
       episodes=n * len(items), expert_success_rate=rate, action_dim=any_env.action_dim,
       proprio_dim=any_env.proprio_dim, control_hz=any_env.control_hz, image_size=image_size,
       cameras=any_env.cameras, max_steps=t_max, shards=len(items), dynamic=dynamic, seed=seed,
-      extra={"per_task_success": {name: float(sr.mean()) for (_, _, name), sr in zip(items, successes)}})
+      extra={"per_task_success": {name: float(sr.mean()) for (_, _, name), sr in zip(items, successes)},
+             "perturbation": perturbation, "level": level if perturbation else None})
   dataset.write_meta(out, meta)
   logging.info("wrote %d episodes to %s, expert success %.3f", meta.episodes, out, rate)
   if preview:

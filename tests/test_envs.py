@@ -186,6 +186,29 @@ def test_reset_perturbation_moves_initial_state(goal_fns, goal_state, goal_env, 
   assert changed_objs == (family == "layout")
 
 
+def test_displace_moves_the_task_object_once_at_its_step(goal_fns, goal_state, goal_env):
+  shift = np.array([0.03, -0.02], np.float32)
+  p = perturb.identity().replace(displace_t=jnp.float32(1.0), displace_xy=jnp.asarray(shift))
+  s = goal_fns["reset"](jax.random.PRNGKey(0), jnp.int32(0), p)
+  np.testing.assert_array_equal(s.data.qpos, goal_state.data.qpos)  # reset is untouched
+  obj = int(goal_env.tables["stage_obj"][0][0])
+  adr = int(goal_env.tables["obj_qadr"][obj])
+  still, moved = goal_state, s
+  xy = []
+  for _ in range(3):  # the step starting at t = 1 moves it; the others do not move it again
+    still = goal_fns["step"](still, jnp.zeros(7))
+    moved = goal_fns["step"](moved, jnp.zeros(7))
+    xy.append(np.asarray(moved.data.qpos[adr:adr + 2] - still.data.qpos[adr:adr + 2]))
+  np.testing.assert_allclose(xy[0], 0.0, atol=1e-6)
+  np.testing.assert_allclose(xy[1], shift, atol=3e-3)
+  np.testing.assert_allclose(xy[2], xy[1], atol=3e-3)
+  sampled = jax.vmap(lambda k: perturb.sample("displace", k, 2))(jax.random.split(jax.random.PRNGKey(4), 64))
+  t = np.asarray(sampled.displace_t)
+  assert t.min() >= perturb.DISPLACE_STEPS[0] and t.max() <= perturb.DISPLACE_STEPS[1]
+  np.testing.assert_allclose(np.linalg.norm(np.asarray(sampled.displace_xy), axis=-1), 0.02 + 0.02 * 2 / 3,
+                             rtol=1e-5)
+
+
 def test_perturbations_are_vmappable_and_seeded():
   keys = jax.random.split(jax.random.PRNGKey(0), 4)
   batch = jax.vmap(lambda k, l: perturb.sample("camera", k, l))(keys, jnp.array([0, 1, 2, 3]))

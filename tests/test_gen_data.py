@@ -64,3 +64,9 @@ def test_unknown_task_names_are_rejected_with_a_suggestion():
   with pytest.raises(ValueError, match="did you mean 'open_drawer'"):
     gen_data.plan("goal", ["open_drawr"])
   assert gen_data.plan("all", None)[0][2].startswith("spatial/")
+
+
+def test_unknown_perturbation_family_is_rejected_before_any_rollout(tmp_path):
+  with pytest.raises(ValueError, match="did you mean 'displace'"):
+    gen_data.generate(suite="goal", episodes_per_task=1, out=str(tmp_path / "d"), perturbation="displac")
+  assert not (tmp_path / "d").exists()
