@@ -19,7 +19,7 @@ import numpy as np
 from flax import struct
 
 FAMILIES = ("camera", "robot_init", "language", "light", "background", "noise", "layout", "displace")
-DISPLACE_STEPS = (10, 30)  # the displacement happens at a step drawn from [10, 30]: the approach
+DISPLACE_STEPS = (3, 8)  # the step of the jump is drawn from [3, 8]: the approach, before the descent
 LEVELS = 4  # levels 0..3
 NUM_CAMERAS = 2
 NUM_DISTRACTORS = 3  # = len(envs.scene.DISTRACTORS); the layout family places `level` of them

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Ninth session: the one-task study's checkpoints (trained on still scenes, no displacement) when the
-# cube jumps 3.3 cm once during the approach (perturbation family displace, level 2): staircase,
+# cube jumps 3.3 cm once during the approach (perturbation family displace, level 2, at a step in [3, 8]): staircase,
 # staircase with the refresh held, vanilla(10), vanilla(50), the same 50 test episodes each.
 set -e
 cd /work/main
