@@ -26,6 +26,8 @@
 #           and fused rungs, lawam-2.3b's stages traced (--profile: device busy time vs wall time,
 #           top kernels: is the 6.8 ms backbone launch-bound or kernel-bound?), the --nodonate A/B,
 #           the donated export
+#   speed7  speed6 for a lease of ~15 minutes: the pi05-3.5b and flower-1.0b ladders first (the rows the
+#           issue's "done when" still lacks), then lawam-2.3b's donated ladder and its traced stages
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -116,6 +118,16 @@ case $stage in
     run lawam_nodonate 240 python3 -m experiments.bench $rows --nodonate --out="$out/bench_lawam_nodonate.json"
     run export_lawam 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
       --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
+    ;;
+  speed7)
+    run pi05_ladder 200 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase,vanilla10 \
+      --rungs=split,fused --warmup=10 --out="$out/bench_pi05_ladder.json"
+    run flower_ladder 200 python3 -m experiments.bench --preset=flower-1.0b --schedules=staircase,vanilla10 \
+      --rungs=split,fused --warmup=10 --out="$out/bench_flower_ladder.json"
+    run lawam_donate 300 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase,vanilla10 \
+      --rungs=split,fused --out="$out/bench_lawam_donate.json"
+    run lawam_profile 240 python3 -m experiments.bench --preset=lawam-2.3b --stages --profile \
+      --schedules=staircase --rungs=split --warmup=10 --out="$out/bench_lawam_profile.json"
     ;;
   short)  # a short lease: the base preset's eval throughput (issue 5), then the pi05-3.5b row and
     # flower-1.0b's stages (issue 3)
