@@ -17,6 +17,13 @@ the group were evaluated on; one result per suite, the one with the most episode
                                                            when such results exist, else without
 
 These nine are the LaWAM host's claims: results of other hosts (config["host"]) never answer them.
+The paper's mechanism claim (Sec. 3.3: the refresh "is what allows the staircase schedule to maintain
+action quality over a long execution horizon"; it gives no ablation number) has one key:
+
+  refresh_staircase50   ours = the staircase's SR minus the same checkpoints' SR with the refresh
+                        held (make_schedule(refresh=False)), in points, pooled over every static
+                        LaWAM checkpoint and suite evaluated both ways; holds when the gain is
+                        significant, partly when it is positive but not
 The transfer claim (paper Table "hosts") has one key per host, its own study chosen the same way:
 
   hosts_lawam, hosts_pi05, hosts_flower   ours = the staircase's gain over vanilla(50) on static
@@ -75,8 +82,11 @@ _MATCH = {(f"{p}_staircase50", f"{p}_vanilla10") for p in ("libero", "plus")}
 
 
 def _policy(r: Mapping[str, Any]) -> str | None:
-  """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None."""
+  """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None (the refresh
+  ablation is no plain schedule)."""
   c = r["config"]
+  if c.get("refresh") is False:
+    return None
   if c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50):
     return f"vanilla{c['h_exec']}"
   if c.get("schedule") == "staircase" and (c.get("h_exec") or c.get("H")) == 50:
@@ -212,7 +222,38 @@ def build_summary(*studies: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
       entry.update({k: v for k, v in n.items() if k != "ours"})
     summary[key] = entry
   summary.update(_host_claims(studies))
+  summary[REFRESH_KEY] = _refresh_claim(studies)
   return summary
+
+
+REFRESH_KEY = "refresh_staircase50"
+
+
+def _refresh_claim(studies) -> dict[str, Any]:
+  """The refresh ablation: staircase50 vs the same checkpoint and suite with the refresh held,
+  pooled over the pairs of the first study that has any (static, LaWAM host, no latency)."""
+  pairs = []
+  for results in studies:
+    cells: dict[tuple, dict[bool, tuple[str, Mapping]]] = {}
+    for name, r in sorted(results.items()):
+      c = r["config"]
+      if (c.get("schedule") != "staircase" or (c.get("h_exec") or c.get("H")) != 50 or _host(r) != "lawam"
+          or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"):
+        continue
+      cell = (c.get("workdir"), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
+      cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))
+    pairs = [(v[True], v[False]) for v in cells.values() if len(v) == 2]
+    if pairs:
+      break
+  claim = ("the per-boundary refresh is what keeps the staircase's later actions good: the staircase "
+           "beats itself with the refresh held (ours: the gain in points)")
+  if not pairs:
+    return {"ours": None, "paper": None, "unit": "points", "holds": None, "claim": claim}
+  numbers = {k: _number(k, [p[i] for p in pairs]) for i, k in enumerate(("refresh", "held"))}
+  return {"ours": round(numbers["refresh"]["ours"] - numbers["held"]["ours"], 2), "paper": None,
+          "unit": "points", "holds": _verdict([("refresh", "held")], numbers, match=set()),
+          "claim": claim, "pairs": len(pairs),
+          **{k: {f: n[f] for f in ("ours", "successes", "n", "ci", "source")} for k, n in numbers.items()}}
 
 
 def _host_claims(studies) -> dict[str, Any]:
@@ -243,19 +284,29 @@ def _host_claims(studies) -> dict[str, Any]:
   return out
 
 
+_HOLDS = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}
+
+
 def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
   """The headline table in Markdown: key, ours (95% CI, n), paper, holds."""
   rows = ["| claim | ours, % (95% CI, episodes) | paper, % | holds |", "|---|---|---|---|"]
   for key, e in summary.items():
+    if key == REFRESH_KEY:
+      ours = "not measured" if e["ours"] is None else (
+          f"{e['ours']:+.1f} points (refresh {e['refresh']['ours']:.1f}, held {e['held']['ours']:.1f}; "
+          f"{e['refresh']['n']} episodes each, {e['pairs']} checkpoint(s))")
+      holds = _HOLDS[e["holds"]]
+      rows.append(f"| {key} | {ours} | no ablation number (Sec. 3.3) | {holds} |")
+      continue
     if e.get("unit") == "points":  # a host's gain: the three numbers it is made of
       ours = "not measured" if e["ours"] is None else (
           f"{e['ours']:+.1f} points (staircase {e['staircase50']['ours']:.1f}, vanilla(50) "
           f"{e['vanilla50']['ours']:.1f}, vanilla(10) {e['vanilla10']['ours']:.1f}; "
           f"{e['staircase50']['n']} / {e['vanilla50']['n']} / {e['vanilla10']['n']} episodes)")
-      holds = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}[e["holds"]]
+      holds = _HOLDS[e["holds"]]
       rows.append(f"| {key} | {ours} | {e['paper']:+.1f} points | {holds} |")
       continue
     ours = "not measured" if e["ours"] is None else f"{e['ours']:.1f} ({e['ci'][0]:.1f}-{e['ci'][1]:.1f}, {e['n']})"
-    holds = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}[e["holds"]]
+    holds = _HOLDS[e["holds"]]
     rows.append(f"| {key} | {ours} | {e['paper']:.1f} | {holds} |")
   return "\n".join(rows)

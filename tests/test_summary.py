@@ -31,7 +31,8 @@ def test_summary_reads_numbers_from_files_and_tests_the_paper_orderings():
       "dyn_st.json": _result("staircase", 32, dynamic=True, latency="measured"),
   }
   s = summary.build_summary(files)
-  assert set(s) == set(summary.KEYS) | set(summary.HOST_KEYS)
+  assert set(s) == set(summary.KEYS) | set(summary.HOST_KEYS) | {summary.REFRESH_KEY}
+  assert s[summary.REFRESH_KEY]["ours"] is None and "| refresh_staircase50 | not measured |" in summary.summary_table(s)
   assert s["libero_vanilla10"]["ours"] == 90.0 and s["libero_vanilla10"]["paper"] == 95.2
   assert s["libero_vanilla10"]["holds"] is True and s["libero_vanilla50"]["holds"] is True
   assert s["libero_staircase50"]["holds"] is True and s["libero_staircase50"]["n"] == 100
@@ -120,3 +121,22 @@ def test_host_claims_come_from_each_hosts_own_results_and_never_answer_the_lawam
   table = summary.summary_table(s)
   assert "| hosts_pi05 | +24.0 points (staircase 82.0, vanilla(50) 58.0, vanilla(10) 82.0;" in table
   assert "| hosts_flower | not measured | +14.1 points | not measured |" in table
+
+
+def test_refresh_claim_pairs_each_checkpoint_with_its_held_twin_and_never_counts_it_as_staircase():
+  def staircase(successes, workdir, refresh=True):
+    r = _result("staircase", successes)
+    r["config"].update(workdir=workdir, checkpoint_step=2000, refresh=refresh, seed=0, split="test")
+    return r
+  files = {"a_on.json": staircase(60, "A"), "a_off.json": staircase(40, "A", refresh=False),
+           "b_on.json": staircase(50, "B"), "b_off.json": staircase(30, "B", refresh=False),
+           "c_on.json": staircase(90, "C")}  # no held twin: not part of the ablation
+  s = summary.build_summary(files)
+  e = s[summary.REFRESH_KEY]
+  assert e["pairs"] == 2 and e["refresh"]["n"] == e["held"]["n"] == 200
+  assert e["ours"] == 20.0 and e["holds"] is True  # 110/200 vs 70/200: z = 4.0
+  # The held runs are not the staircase: libero_staircase50 reads the refreshed ones only.
+  assert not {"a_off.json", "b_off.json"} & set(s["libero_staircase50"]["source"])
+  files["b_off.json"] = staircase(62, "B", refresh=False)  # now 110 vs 102: no significant gain
+  assert summary.build_summary(files)[summary.REFRESH_KEY]["holds"] == "partly"
+  assert "| refresh_staircase50 | +" in summary.summary_table(summary.build_summary(files))
