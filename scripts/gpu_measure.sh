@@ -28,6 +28,8 @@
 #           the donated export
 #   speed7  speed6 for a lease of ~15 minutes: the pi05-3.5b and flower-1.0b ladders first (the rows the
 #           issue's "done when" still lacks), then lawam-2.3b's donated ladder and its traced stages
+#   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
+#           and flower-1.0b
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -128,6 +130,12 @@ case $stage in
       --rungs=split,fused --out="$out/bench_lawam_donate.json"
     run lawam_profile 240 python3 -m experiments.bench --preset=lawam-2.3b --stages --profile \
       --schedules=staircase --rungs=split --warmup=10 --out="$out/bench_lawam_profile.json"
+    ;;
+  speed8)
+    for p in pi05-3.5b flower-1.0b; do
+      run "${p%%-*}_ladder" 200 python3 -m experiments.bench --preset=$p --schedules=staircase \
+        --rungs=split,fused --warmup=10 --out="$out/bench_${p%%-*}_ladder.json"
+    done
     ;;
   short)  # a short lease: the base preset's eval throughput (issue 5), then the pi05-3.5b row and
     # flower-1.0b's stages (issue 3)
