@@ -17,8 +17,10 @@ from envs.dataset import atomic_write
 from sjax.results import latency_spec, wilson_interval
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
+EXTRA_FAMILIES = ("displace",)  # ours, after the average of LIBERO-Plus's seven
 FAMILY_TITLES = {"background": "Background", "robot_init": "Robot", "camera": "Camera",
-                 "language": "Language", "noise": "Noise", "layout": "Layout", "light": "Light"}
+                 "language": "Language", "noise": "Noise", "layout": "Layout", "light": "Light",
+                 "displace": "Displaced object"}
 SUITE_ORDER = ("spatial", "object", "goal", "long")
 
 Results = Mapping[str, Mapping[str, Any]]
@@ -64,6 +66,23 @@ def _sort_key(r: Mapping[str, Any]):
   return (c.get("host", ""), order.get(c.get("schedule"), 3), c.get("h_exec") or 0, label(r))
 
 
+def _run_names(rs) -> dict[int, str]:
+  """{id(result): its row name}: the label, plus the run (", seed N", else the workdir's name) where
+  one (host, label) comes from more than one trained checkpoint."""
+  runs = collections.defaultdict(set)
+  for r in rs:
+    c = r["config"]
+    runs[c.get("host", "-"), label(r)].add((c.get("workdir"), c.get("checkpoint_step")))
+  out = {}
+  for r in rs:
+    c, name = r["config"], label(r)
+    if len(runs[c.get("host", "-"), name]) > 1:
+      seed = c.get("train_seed")
+      name = f"{name}, seed {seed}" if seed is not None else f"{name}, {os.path.basename(str(c.get('workdir')))}"
+    out[id(r)] = name
+  return out
+
+
 def main_table(results: Results) -> str | None:
   """Main comparison: SR per suite, average, act/s and TTFA for every unperturbed static result.
 
@@ -81,12 +100,10 @@ def main_table(results: Results) -> str | None:
   for r in rows_in:
     c = r["config"]
     merged.setdefault((c.get("host", "-"), label(r), c.get("workdir"), c.get("checkpoint_step")), []).append(r)
-  repeated = collections.Counter((host, name) for host, name, _, _ in merged)
+  names = _run_names(rows_in)
   rows = []
-  for (host, name, workdir, _), group in merged.items():
-    if repeated[host, name] > 1:  # one policy trained more than once: say which run a row is
-      seed = group[0]["config"].get("train_seed")
-      name = f"{name}, seed {seed}" if seed is not None else f"{name}, {os.path.basename(str(workdir))}"
+  for (host, _, _, _), group in merged.items():
+    name = names[id(group[0])]
     per_suite: dict[str, float] = {}
     taken = []  # a suite evaluated twice (e.g. a rerun): the larger evaluation, never both
     for r in sorted(group, key=lambda r: -r["episodes"]):
@@ -115,19 +132,24 @@ def hosts_table(results: Results) -> str | None:
 
 def perturbation_table(results: Results) -> str | None:
   """LIBERO-Plus-like: one row per policy, one column per perturbation family, and the average."""
+  perturbed = [r for r in results.values() if r["per_perturbation"]]
+  names = _run_names(perturbed)
   cells: dict[str, dict[str, float]] = {}
-  for r in results.values():
+  for r in perturbed:
     for family, entry in r["per_perturbation"].items():
-      cells.setdefault(label(r), {})[family] = entry["sr"]
+      cells.setdefault(names[id(r)], {})[family] = entry["sr"]
   if not cells:
     return None
   families = [f for f in FAMILY_ORDER if any(f in v for v in cells.values())]
-  header = ["Method"] + [FAMILY_TITLES.get(f, f) for f in families] + ["Avg."]
+  extra = [f for f in EXTRA_FAMILIES if any(f in v for v in cells.values())]
+  header = (["Method"] + [FAMILY_TITLES.get(f, f) for f in families] + (["Avg."] if families else [])
+            + [f"{FAMILY_TITLES.get(f, f)} (not LIBERO-Plus)" for f in extra])
   rows = []
   for name in sorted(cells):
     v = cells[name]
-    avg = np.mean([v[f] for f in families]) if all(f in v for f in families) else None
-    rows.append([name] + [_pct(v.get(f)) for f in families] + [_pct(avg)])
+    avg = [_pct(np.mean([v[f] for f in families]) if all(f in v for f in families) else None)]
+    rows.append([name] + [_pct(v.get(f)) for f in families] + (avg if families else [])
+                + [_pct(v.get(f)) for f in extra])
   return _md(header, rows)
 
 
@@ -155,7 +177,8 @@ def dynamic_table(results: Results) -> str | None:
   if not dyn:
     return None
   tasks = sorted({t for r in dyn for t in r["per_task"]})
-  rows = [[label(r)] + [_pct(r["per_task"].get(t)) for t in tasks] + [_pct(r["mean_sr"])] for r in dyn]
+  names = _run_names(dyn)
+  rows = [[names[id(r)]] + [_pct(r["per_task"].get(t)) for t in tasks] + [_pct(r["mean_sr"])] for r in dyn]
   return _md(["Policy"] + tasks + ["Avg."], rows)
 
 

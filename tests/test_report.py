@@ -201,3 +201,23 @@ def test_main_table_names_the_run_of_a_policy_trained_twice():
   table = report.main_table({"a": a, "b": b})
   assert "(K=5, G=10), seed 2026 |" in table and "(K=5, G=10), st-b |" in table
   assert ", seed" not in report.main_table({"a": a})  # one run: the plain label
+
+
+def test_perturbation_and_dynamic_tables_keep_each_run_and_average_only_libero_plus_families():
+  rows = {}
+  for seed, workdir in ((2026, "/runs/a"), (2027, "/runs/b")):
+    for fam in ("camera", "displace"):
+      r = _result("staircase", 0.3 if fam == "camera" else 0.9, h_exec=50, perturbation=fam, seed=seed)
+      r["config"].update(workdir=workdir, train_seed=seed)
+      rows[f"{fam}-{seed}"] = r
+    d = _result("staircase", 0.5, h_exec=50, dynamic=True, seed=seed)
+    d["config"].update(workdir=workdir, train_seed=seed)
+    rows[f"dyn-{seed}"] = d
+  pert = report.perturbation_table(rows)
+  assert "| Method | Camera | Avg. | Displaced object (not LIBERO-Plus) |" in pert
+  for seed in (2026, 2027):  # one row per run, not one overwriting the other
+    line = next(ln for ln in pert.splitlines() if f"seed {seed} |" in ln)
+    cam, avg, disp = line.split("|")[2:5]
+    assert cam.strip() == avg.strip() != disp.strip()  # the average leaves the displace column out
+  dyn = report.dynamic_table(rows)
+  assert "seed 2026 |" in dyn and "seed 2027 |" in dyn
