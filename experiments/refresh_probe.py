@@ -9,7 +9,10 @@ same noise: with h_j = E(o_j) at boundary j (the refresh) and with h_0 at every 
 refresh held, as make_schedule(refresh=False) deploys it). Per sub-chunk j it writes the executed
 readout's MSE (normalised action units) of both and `gain_j` = 1 - fresh / held: ~0 means the expert
 reads nothing from o_j that o_0 did not already give it; sub-chunk 0 is the same in both by
-construction. Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K]}}.
+construction. Only steps inside the episode count: training supervises the padding past an
+episode's end too (its last action repeated), which is trivially predictable and would make the
+later sub-chunks look solved; `valid[K]` is the fraction of each sub-chunk's steps that count.
+Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K], valid[K]}}.
 """
 
 from __future__ import annotations
@@ -54,15 +57,27 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
     for refresh in (True, False):
       sq = losses.streaming_terms(host, params, batch, x0, K=cfg.K, refresh=refresh).sq  # (K, B, H)
       w = own[:, None, :] * batch["mask"][None]
-      out.append(jnp.sum(w * sq, axis=(1, 2)) / (cfg.action_dim * jnp.maximum(jnp.sum(w, (1, 2)), 1e-8)))
-    return jnp.stack(out)  # (2, K)
+      out.append(jnp.stack([jnp.sum(w * sq, axis=(1, 2)), cfg.action_dim * jnp.sum(w, (1, 2))]))
+    return jnp.stack(out)  # (2, 2, K): (fresh, held) x (squared error, weight)
 
-  per = np.stack([np.asarray(errors(restored.params, jax.tree.map(jnp.asarray, loaded.val.batch(i)),
-                                    jax.random.key(i))) for i in range(batches)]).mean(0)
-  fresh, held = per
+  steps = np.arange(cfg.H)[None, :]
+  per, valid = [], []
+  for i in range(batches):
+    ep, start = loaded.val.indices(i)
+    inside = (start[:, None] + steps < loaded.dataset.length[ep][:, None]).astype(np.float32)  # (B, H)
+    batch = dict(loaded.val.batch(i), mask=inside)
+    per.append(np.asarray(errors(restored.params, jax.tree.map(jnp.asarray, batch), jax.random.key(i))))
+    valid.append(inside.reshape(len(ep), cfg.K, cfg.G).mean((0, 2)))
+  sums = np.stack(per).sum(0)  # pooled over batches: a sub-chunk past most episodes' ends still counts
+  with np.errstate(invalid="ignore", divide="ignore"):  # NaN where no step of a sub-chunk counts
+    fresh, held = sums[0, 0] / sums[0, 1], sums[1, 0] / sums[1, 1]
+    gain = 1.0 - fresh / held
+  as_list = lambda a: [None if np.isnan(v) else float(v) for v in a]  # JSON has no NaN
   return {"workdir": workdir, "objective": restored.objective, "step": restored.step,
           "train_seed": restored.train_seed, "windows": batches * batch_size,
-          "mse_fresh": fresh.tolist(), "mse_held": held.tolist(), "gain": (1.0 - fresh / held).tolist()}
+          "mse_fresh": as_list(fresh), "mse_held": as_list(held),
+          "gain": as_list(gain),
+          "valid": np.stack(valid).mean(0).tolist()}
 
 
 def main(argv):
@@ -78,9 +93,10 @@ def main(argv):
                         which=FLAGS.which)
     except (ValueError, OSError) as err:  # CheckpointError, DatasetError, a missing dir: one line
       raise SystemExit(f"refresh_probe: {name}: {err}") from None
-    logging.info("%s: gain per sub-chunk %s (fresh %s, held %s)", name,
-                 [round(g, 3) for g in out[name]["gain"]], [round(v, 4) for v in out[name]["mse_fresh"]],
-                 [round(v, 4) for v in out[name]["mse_held"]])
+    r3 = lambda xs, d: [None if x is None else round(x, d) for x in xs]
+    logging.info("%s: gain per sub-chunk %s (fresh %s, held %s; in-episode fraction %s)", name,
+                 r3(out[name]["gain"], 3), r3(out[name]["mse_fresh"], 4), r3(out[name]["mse_held"], 4),
+                 r3(out[name]["valid"], 2))
     write_json(FLAGS.out, out)  # atomic, after every workdir
 
 
