@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-FAMILIES = ("camera", "robot_init", "language", "light", "background", "noise", "layout", "displace")
+LIBERO_PLUS_FAMILIES = ("camera", "robot_init", "language", "light", "background", "noise", "layout")
+FAMILIES = LIBERO_PLUS_FAMILIES + ("displace",)
 DISPLACE_STEPS = (3, 8)  # the step of the jump is drawn from [3, 8]: the approach, before the descent
 LEVELS = 4  # levels 0..3
 NUM_CAMERAS = 2

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
+from envs.perturb import LIBERO_PLUS_FAMILIES
 from sjax.results import latency_spec, wilson_interval
 
 PAPER = {
@@ -107,6 +108,8 @@ def _select(results: Mapping[str, Mapping[str, Any]]) -> dict[str, list[tuple[st
       continue
     if policy is None or not (c.get("dynamic") or c.get("perturbation") or latency_spec(r) == "none"):
       continue  # a static evaluation under latency answers none of the claims
+    if c.get("perturbation") and c["perturbation"] not in LIBERO_PLUS_FAMILIES:
+      continue  # our own families (displace) answer none of the paper's claims
     prefix = "dynamic" if c.get("dynamic") else ("plus" if c.get("perturbation") else "libero")
     if f"{prefix}_{policy}" in out:  # e.g. libero_vanilla20 is no claim
       out[f"{prefix}_{policy}"].append((name, r))

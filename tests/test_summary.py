@@ -140,3 +140,10 @@ def test_refresh_claim_pairs_each_checkpoint_with_its_held_twin_and_never_counts
   files["b_off.json"] = staircase(62, "B", refresh=False)  # now 110 vs 102: no significant gain
   assert summary.build_summary(files)[summary.REFRESH_KEY]["holds"] == "partly"
   assert "| refresh_staircase50 | +" in summary.summary_table(summary.build_summary(files))
+
+
+def test_our_own_perturbation_family_answers_none_of_the_libero_plus_claims():
+  files = {f"{p}.json": _result(s, k, h_exec=h, perturbation="displace")
+           for p, s, k, h in (("v10", "vanilla", 90, 10), ("v50", "vanilla", 60, 50), ("st", "staircase", 88, 50))}
+  s = summary.build_summary(files)
+  assert all(s[k]["ours"] is None for k in ("plus_vanilla10", "plus_vanilla50", "plus_staircase50"))
