@@ -65,7 +65,7 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
   for i in range(batches):
     ep, start = loaded.val.indices(i)
     inside = (start[:, None] + steps < loaded.dataset.length[ep][:, None]).astype(np.float32)  # (B, H)
-    batch = dict(loaded.val.batch(i), mask=inside)
+    batch = dict(loaded.val.gather(ep, start), mask=inside)  # = val.batch(i), indices drawn once
     per.append(np.asarray(errors(restored.params, jax.tree.map(jnp.asarray, batch), jax.random.key(i))))
     valid.append(inside.reshape(len(ep), cfg.K, cfg.G).mean((0, 2)))
   sums = np.stack(per).sum(0)  # pooled over batches: a sub-chunk past most episodes' ends still counts

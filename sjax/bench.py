@@ -179,17 +179,18 @@ def _stage_calls(host: Host, params, obs, tokens, schedule: str = "staircase") -
           "begin": (begin, (params, carry0, obs, (e, z))), "proceed": (proceed, (params, carry1, obs))}
 
 
-def stage_times(host: Host, params, obs, tokens, iters: int = 50,
-                schedule: str = "staircase") -> tuple[dict[str, float], dict[str, int]]:
+def stage_times(host: Host, params, obs, tokens, iters: int = 50, schedule: str = "staircase",
+                calls: dict | None = None) -> tuple[dict[str, float], dict[str, int]]:
   """p50 ms and kernel counts of each host function alone, jitted, at the inputs' batch.
 
   The backbone is timed as plan_cached (the prompt-cached plan the split rung calls). Also the split
   rung's two programs of `schedule` (begin: after the plan, a chunk's first boundary; proceed: a
   later boundary) on fixed inputs, so that a chunk's time can be split into the programs' own cost
-  and what calling them in sequence adds. Returns (ms, kernels) keyed alike.
+  and what calling them in sequence adds. Returns (ms, kernels) keyed alike. `calls`: _stage_calls'
+  output to reuse (its begin / proceed are compiled once for this and stage_profiles).
   """
   ms, kernels = {}, {}
-  for name, (f, args) in _stage_calls(host, params, obs, tokens, schedule).items():
+  for name, (f, args) in (calls or _stage_calls(host, params, obs, tokens, schedule)).items():
     kernels[name] = kernel_count(f.lower(*args).compile().as_text())
     for _ in range(3):
       _timed(f, *args)
@@ -237,17 +238,18 @@ def _trace_events(xplane_path: str) -> list[tuple[str, float]]:
 
 
 def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 12,
-                   schedule: str = "staircase") -> dict[str, dict]:
+                   schedule: str = "staircase", calls: dict | None = None) -> dict[str, dict]:
   """Where each stage's time goes on the device, from a jax.profiler trace of `iters` calls.
 
   Per stage: `wall_ms` (p50 of the traced calls, blocking), `busy_ms` (the device's summed op
   time a call: the compute; wall - busy is launch and idle time), `ops` (op events a call) and the
   `top` ops by time as {name, ms a call, count a call}. A stage whose busy time is far below its wall
-  time is launch-bound, one whose busy time is its wall time is bound by its kernels.
+  time is launch-bound, one whose busy time is its wall time is bound by its kernels. `calls`: as
+  stage_times'.
   """
   import tempfile
   out = {}
-  for name, (f, args) in _stage_calls(host, params, obs, tokens, schedule).items():
+  for name, (f, args) in (calls or _stage_calls(host, params, obs, tokens, schedule)).items():
     for _ in range(3):
       _timed(f, *args)
     with tempfile.TemporaryDirectory() as d:
@@ -357,14 +359,15 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
          "attention": cfg.attention, "device": device, "warmup": warmup, "iters": iters,
          "donate": donate,
          "H": cfg.H, "K": cfg.K, "G": cfg.G, "schedules": {}}
+  calls = _stage_calls(host, params, obs, tokens) if stages or profile else None
   if stages:
-    out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens)
+    out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens, calls=calls)
     logging.info("stages (p50 ms): %s", {k: round(v, 3) for k, v in out["stages_ms"].items()})
     logging.info("stages (kernels): %s", out["stages_kernels"])
     if on_update is not None:
       on_update(out)
   if profile:
-    out["stages_profile"] = stage_profiles(host, params, obs, tokens)
+    out["stages_profile"] = stage_profiles(host, params, obs, tokens, calls=calls)
     logging.info("stages (device busy ms / wall ms): %s", {
         k: (round(v["busy_ms"], 3), round(v["wall_ms"], 3)) for k, v in out["stages_profile"].items()})
     if on_update is not None:
