@@ -375,8 +375,6 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
     elif v["schedule"] == "staircase":  # the gate that never fires
       v["threshold"], v["min_commit"] = math.inf, cfg.K
   first = variants[0]
-  if not refresh and first["schedule"] == "vanilla":
-    raise EvalError("--norefresh is a staircase / gated ablation; vanilla reads one observation a chunk")
   ablation = {} if refresh else {"refresh": False}
   kw = dict(_schedule_kw(first, n_steps), **ablation)
   if first["schedule"] == "vanilla" and emit != samplers.default_emit(cfg, first["h_exec"]):
