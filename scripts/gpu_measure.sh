@@ -30,6 +30,10 @@
 #           issue's "done when" still lacks), then lawam-2.3b's donated ladder and its traced stages
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
 #           and flower-1.0b
+#   speed9  speed7 in one process per preset with limits that hold a cold 3.5B compile (~25 min; each
+#           rung's JSON is saved as it finishes): lawam-2.3b's donated ladder, pi05-3.5b's and
+#           flower-1.0b's (staircase, vanilla10; split, fused), the --nodonate A/B of lawam-2.3b's
+#           staircase split rung, lawam-2.3b's traced stages
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -136,6 +140,16 @@ case $stage in
       run "${p%%-*}_ladder" 200 python3 -m experiments.bench --preset=$p --schedules=staircase \
         --rungs=split,fused --warmup=10 --out="$out/bench_${p%%-*}_ladder.json"
     done
+    ;;
+  speed9)
+    for p in lawam-2.3b:400 pi05-3.5b:400 flower-1.0b:300; do
+      run "${p%%-*}_ladder" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
+        --schedules=staircase,vanilla10 --rungs=split,fused --out="$out/bench_${p%%-*}_ladder.json"
+    done
+    run lawam_nodonate 180 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
+      --rungs=split --nodonate --out="$out/bench_lawam_nodonate.json"
+    run lawam_profile 240 python3 -m experiments.bench --preset=lawam-2.3b --stages --profile \
+      --schedules=staircase --rungs=split --out="$out/bench_lawam_profile.json"
     ;;
   short)  # a short lease: the base preset's eval throughput (issue 5), then the pi05-3.5b row and
     # flower-1.0b's stages (issue 3)
