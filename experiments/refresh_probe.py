@@ -1,7 +1,9 @@
-"""Does a trained expert use the refreshed observation? Its readout error with and without it.
+"""Does a trained expert use the refreshed observation? Its readout error with and without it,
+and against what the vanilla sampler emits from the same noise.
 
   python -m experiments.refresh_probe --workdirs=lawam-2026=W1,flower-2026=W2 --out=probe.json \
-      [--data=DIR (default: each workdir's training data)] [--batches=8 --batch_size=64]
+      [--data=DIR (default: each workdir's training data)] [--batches=8 --batch_size=64] \
+      [--vanilla_steps=1,10]
 
 On the validation windows of the training data (demonstration frames at every boundary, as in
 training), runs Algorithm 1's K-boundary readout (sjax.train.losses.streaming_terms) twice from the
@@ -9,10 +11,14 @@ same noise: with h_j = E(o_j) at boundary j (the refresh) and with h_0 at every 
 refresh held, as make_schedule(refresh=False) deploys it). Per sub-chunk j it writes the executed
 readout's MSE (normalised action units) of both and `gain_j` = 1 - fresh / held: ~0 means the expert
 reads nothing from o_j that o_0 did not already give it; sub-chunk 0 is the same in both by
-construction. Only steps inside the episode count: training supervises the padding past an
+construction. `mse_vanilla[n]` is the same per-sub-chunk error of the chunk after n Euler steps
+from the same noise on o_0 (sjax.train.losses.vanilla_chunk; what vanilla(H_exec) executes, up to
+where it replans): n = 1 equals the staircase on sub-chunk 0, which is a one-pass sample, so the
+staircase's sub-chunk 0 against vanilla's n = 10 says what that one pass costs. Only steps inside the episode count: training supervises the padding past an
 episode's end too (its last action repeated), which is trivially predictable and would make the
 later sub-chunks look solved; `valid[K]` is the fraction of each sub-chunk's steps that count.
-Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K], valid[K]}}.
+Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K], mse_vanilla{n: [K]},
+valid[K]}}.
 """
 
 from __future__ import annotations
@@ -27,12 +33,13 @@ def define_flags() -> None:
   flags.DEFINE_string("data", None, "dataset (default: the data each workdir was trained on)")
   flags.DEFINE_integer("batches", 8, "validation batches", lower_bound=1)
   flags.DEFINE_integer("batch_size", 64, "windows per batch", lower_bound=1)
+  flags.DEFINE_list("vanilla_steps", ["1", "10"], "Euler step counts of the vanilla rows")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
   flags.DEFINE_string("out", None, "output JSON", required=True)
 
 
 def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size: int = 64,
-          which: str = "best", seed: int = 0) -> dict:
+          which: str = "best", seed: int = 0, vanilla_steps: tuple[int, ...] = (1, 10)) -> dict:
   """Per-sub-chunk readout MSE of one checkpoint with the refresh and with it held (module doc)."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -53,12 +60,14 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
   @jax.jit
   def errors(params, batch, key):
     x0 = jax.random.normal(key, batch["actions"].shape, jnp.float32)
-    out = []
-    for refresh in (True, False):
-      sq = losses.streaming_terms(host, params, batch, x0, K=cfg.K, refresh=refresh).sq  # (K, B, H)
-      w = own[:, None, :] * batch["mask"][None]
-      out.append(jnp.stack([jnp.sum(w * sq, axis=(1, 2)), cfg.action_dim * jnp.sum(w, (1, 2))]))
-    return jnp.stack(out)  # (2, 2, K): (fresh, held) x (squared error, weight)
+    w = own[:, None, :] * batch["mask"][None]  # (K, B, H): in-episode steps of sub-chunk j
+    pooled = lambda sq: jnp.stack([jnp.sum(w * sq, axis=(1, 2)), cfg.action_dim * jnp.sum(w, (1, 2))])
+    out = [pooled(losses.streaming_terms(host, params, batch, x0, K=cfg.K, refresh=r).sq)  # (K, B, H)
+           for r in (True, False)]
+    for n in vanilla_steps:
+      x = losses.vanilla_chunk(host, params, batch, x0, n_steps=n)
+      out.append(pooled(jnp.sum(jnp.square(x - batch["actions"]), -1)[None]))
+    return jnp.stack(out)  # (2 + len(vanilla_steps), 2, K): (fresh, held, vanilla n...) x (sq error, weight)
 
   steps = np.arange(cfg.H)[None, :]
   per, valid = [], []
@@ -70,19 +79,25 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
     valid.append(inside.reshape(len(ep), cfg.K, cfg.G).mean((0, 2)))
   sums = np.stack(per).sum(0)  # pooled over batches: a sub-chunk past most episodes' ends still counts
   with np.errstate(invalid="ignore", divide="ignore"):  # NaN where no step of a sub-chunk counts
-    fresh, held = sums[0, 0] / sums[0, 1], sums[1, 0] / sums[1, 1]
-    gain = 1.0 - fresh / held
+    mse = sums[:, 0] / sums[:, 1]
+    gain = 1.0 - mse[0] / mse[1]
   as_list = lambda a: [None if np.isnan(v) else float(v) for v in a]  # JSON has no NaN
   return {"workdir": workdir, "objective": restored.objective, "step": restored.step,
           "train_seed": restored.train_seed, "windows": batches * batch_size,
-          "mse_fresh": as_list(fresh), "mse_held": as_list(held),
-          "gain": as_list(gain),
+          "mse_fresh": as_list(mse[0]), "mse_held": as_list(mse[1]), "gain": as_list(gain),
+          "mse_vanilla": {str(n): as_list(m) for n, m in zip(vanilla_steps, mse[2:])},
           "valid": np.stack(valid).mean(0).tolist()}
 
 
 def main(argv):
   del argv
   from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
+  try:
+    vanilla_steps = [int(n) for n in FLAGS.vanilla_steps]
+  except ValueError:
+    raise app.UsageError(f"--vanilla_steps: {FLAGS.vanilla_steps} are not integers") from None
+  if any(n < 1 for n in vanilla_steps):
+    raise app.UsageError(f"--vanilla_steps: {FLAGS.vanilla_steps}: each must be >= 1")
   out = {}
   for entry in FLAGS.workdirs:
     name, sep, workdir = entry.partition("=")
@@ -90,13 +105,15 @@ def main(argv):
       raise app.UsageError(f"--workdirs: {entry!r} is not NAME=WORKDIR")
     try:
       out[name] = probe(workdir, data=FLAGS.data, batches=FLAGS.batches, batch_size=FLAGS.batch_size,
-                        which=FLAGS.which)
+                        which=FLAGS.which, vanilla_steps=tuple(vanilla_steps))
     except (ValueError, OSError) as err:  # CheckpointError, DatasetError, a missing dir: one line
       raise SystemExit(f"refresh_probe: {name}: {err}") from None
     r3 = lambda xs, d: [None if x is None else round(x, d) for x in xs]
     logging.info("%s: gain per sub-chunk %s (fresh %s, held %s; in-episode fraction %s)", name,
                  r3(out[name]["gain"], 3), r3(out[name]["mse_fresh"], 4), r3(out[name]["mse_held"], 4),
                  r3(out[name]["valid"], 2))
+    for n, m in out[name]["mse_vanilla"].items():
+      logging.info("%s: vanilla %s Euler steps per sub-chunk %s", name, n, r3(m, 4))
     write_json(FLAGS.out, out)  # atomic, after every workdir
 
 

@@ -118,6 +118,21 @@ def test_held_refresh_reads_out_as_if_every_boundary_showed_frame_zero(host, par
   np.testing.assert_allclose(stale.l_f[0], fresh.l_f[0], rtol=1e-6)  # l_f still targets h_{j+1}
 
 
+def test_staircase_first_readout_is_the_one_step_vanilla_chunk_and_n_steps_is_euler(host, params):
+  batch = make_batch(seed=7)
+  x0 = jax.random.normal(jax.random.key(9), (B, H, A))
+  one = losses.vanilla_chunk(host, params, batch, x0, n_steps=1)
+  sq0 = losses.streaming_terms(host, params, batch, x0, K=K).sq[0]
+  np.testing.assert_allclose(sq0, jnp.sum((one - batch["actions"]) ** 2, -1), rtol=1e-5, atol=1e-6)
+  e, z = host.plan(params, losses.boundary_obs(batch, 0), batch["tokens"])
+  h0 = host.encode(params, losses.boundary_obs(batch, 0))
+  f_hat, x = host.predict(params, h0, z), x0
+  for i in range(4):  # hand-written Euler loop, tau = i / 4
+    x = x + 0.25 * host.velocity(params, x, jnp.full((B,), i / 4), h0, f_hat, e)
+  np.testing.assert_allclose(losses.vanilla_chunk(host, params, batch, x0, n_steps=4), x, rtol=1e-5,
+                             atol=1e-6)
+
+
 def test_total_is_act_plus_beta_times_future_and_latent(host, params):
   out = losses.streaming_loss(host, params, make_batch(), jax.random.key(2), K=K, beta=0.1)
   m = out.metrics

@@ -176,11 +176,13 @@ def streaming_loss(host, params, batch: dict[str, Any], key: jax.Array, *, K: in
                         "readout_mse": jax.lax.stop_gradient(exec_mse)})
 
 
-def vanilla_readout_mse(host, params, batch: dict[str, Any], key: jax.Array, *, K: int,
-                        n_steps: int = 10) -> jax.Array:
-  """Masked MSE of the chunk after n Euler steps from noise (what vanilla inference emits). f32 []."""
-  A, mask = batch["actions"], batch["mask"]
-  B, H, d_a = A.shape
+def vanilla_chunk(host, params, batch: dict[str, Any], x0: jax.Array, *, n_steps: int) -> jax.Array:
+  """The chunk vanilla inference emits: n Euler steps from x0 (B, H, A) on boundary 0. f32 (B, H, A).
+
+  With n_steps = 1 this is x0 + v(x0, 0), which is also the staircase's readout at boundary 0 from
+  the same x0 (streaming_terms(...).sq[0]): a staircase chunk's first sub-chunk is a one-pass sample.
+  """
+  B = x0.shape[0]
   e, z = host.plan(params, boundary_obs(batch, 0), batch["tokens"])
   h0 = host.encode(params, boundary_obs(batch, 0))
   f_hat = host.predict(params, h0, z)
@@ -190,8 +192,16 @@ def vanilla_readout_mse(host, params, batch: dict[str, Any], key: jax.Array, *, 
     v = host.velocity(params, x, jnp.full((B,), tau), h0, f_hat, e).astype(jnp.float32)
     return flow.euler_step(x, v, 1.0 / n_steps), None
 
-  x, _ = jax.lax.scan(euler, jax.random.normal(key, A.shape, jnp.float32),
-                      jnp.arange(n_steps, dtype=jnp.float32))
+  x, _ = jax.lax.scan(euler, x0.astype(jnp.float32), jnp.arange(n_steps, dtype=jnp.float32))
+  return x
+
+
+def vanilla_readout_mse(host, params, batch: dict[str, Any], key: jax.Array, *, K: int,
+                        n_steps: int = 10) -> jax.Array:
+  """Masked MSE of the chunk after n Euler steps from noise (what vanilla inference emits). f32 []."""
+  A, mask = batch["actions"], batch["mask"]
+  d_a = A.shape[-1]
+  x = vanilla_chunk(host, params, batch, jax.random.normal(key, A.shape, jnp.float32), n_steps=n_steps)
   sq = jnp.sum(jnp.square(x - A), axis=-1)
   return jnp.sum(sq * mask) / (d_a * jnp.maximum(jnp.sum(mask), 1.0))
 
