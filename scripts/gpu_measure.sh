@@ -31,8 +31,8 @@
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
 #           and flower-1.0b
 #   speed9  speed7 in one process per preset with limits that hold a cold 3.5B compile (~25 min; each
-#           rung's JSON is saved as it finishes): lawam-2.3b's donated ladder, pi05-3.5b's and
-#           flower-1.0b's (staircase, vanilla10; split, fused), the --nodonate A/B of lawam-2.3b's
+#           rung's JSON is saved as it finishes): flower-1.0b's, pi05-3.5b's and lawam-2.3b's
+#           ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate A/B of lawam-2.3b's
 #           staircase split rung, lawam-2.3b's traced stages
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
@@ -142,7 +142,7 @@ case $stage in
     done
     ;;
   speed9)
-    for p in lawam-2.3b:400 pi05-3.5b:400 flower-1.0b:300; do
+    for p in flower-1.0b:300 pi05-3.5b:400 lawam-2.3b:400; do
       run "${p%%-*}_ladder" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
         --schedules=staircase,vanilla10 --rungs=split,fused --out="$out/bench_${p%%-*}_ladder.json"
     done
