@@ -71,6 +71,8 @@ def define_flags() -> None:
   flags.DEFINE_boolean("refresh", True, "staircase/gated: re-encode the newest observation at every "
                        "boundary (Algorithm 1); --norefresh is the ablation that keeps each chunk's "
                        "first observation")
+  flags.DEFINE_boolean("refresh_backbone", False, "staircase/gated diagnostic: also re-run the backbone "
+                       "on the newest observation at every boundary (a backbone pass per sub-chunk)")
   flags.DEFINE_string("out", None, "result JSON path")
 
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
@@ -328,7 +330,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
                       dynamic: bool = False, seed: int = 0, split: str = "test", batch_size: int = 0,
                       max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
                       preset: str | None = None, which: str = "best", tasks=None,
-                      refresh: bool = True) -> list[dict[str, Any]]:
+                      refresh: bool = True, refresh_backbone: bool = False) -> list[dict[str, Any]]:
   """Evaluates several settings of one checkpoint in one compiled rollout; one result dict each.
 
   Args:
@@ -341,6 +343,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
       tasks when evaluating its suite, else every task of the suite).
     refresh: False evaluates the staircase / gated ablation whose expert keeps each chunk's first
       observation (samplers.make_schedule(refresh=False)); result config "refresh" records it.
+    refresh_backbone: True evaluates the staircase / gated diagnostic that also re-runs the backbone
+      at every boundary (make_schedule(refresh_backbone=True)); config "refresh_backbone".
   Returns:
     One result per variant, in order, each as `evaluate` returns it. The episodes and keys are those
     of the variant evaluated alone, and so are the outcomes up to batch-dependent floating point
@@ -375,7 +379,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
     elif v["schedule"] == "staircase":  # the gate that never fires
       v["threshold"], v["min_commit"] = math.inf, cfg.K
   first = variants[0]
-  ablation = {} if refresh else {"refresh": False}
+  ablation = dict({} if refresh else {"refresh": False},
+                  **({"refresh_backbone": True} if refresh_backbone else {}))
   kw = dict(_schedule_kw(first, n_steps), **ablation)
   if first["schedule"] == "vanilla" and emit != samplers.default_emit(cfg, first["h_exec"]):
     kw["emit"] = emit
@@ -402,7 +407,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
       logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
                    spd["device"])
     settings = policy_lib.schedule_settings(cfg, v["schedule"], n_steps, v["h_exec"], v["threshold"],
-                                            v["min_commit"], refresh)
+                                            v["min_commit"], refresh, refresh_backbone)
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
                   checkpoint_step=restored.step, objective=restored.objective,
                   train_seed=getattr(restored, "train_seed", None), suite=suite,
@@ -440,7 +445,8 @@ def main(argv):
                       seed=FLAGS.seed, split=FLAGS.split, batch_size=FLAGS.batch_size,
                       max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
                       preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label,
-                      tasks=FLAGS.tasks, refresh=FLAGS.refresh)
+                      tasks=FLAGS.tasks, refresh=FLAGS.refresh,
+                      refresh_backbone=FLAGS.refresh_backbone)
   except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
     raise SystemExit(f"eval: {err}") from None
   from sjax import results  # pylint: disable=g-import-not-at-top

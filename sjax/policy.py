@@ -138,13 +138,13 @@ def io_norm(cfg, norm) -> tuple[Callable[[dict], dict], Callable[[jax.Array], ja
 
 
 def schedule_settings(cfg, schedule: str, n_steps: int, h_exec: int, threshold: float,
-                      min_commit: int, refresh: bool = True) -> dict[str, Any]:
+                      min_commit: int, refresh: bool = True, refresh_backbone: bool = False) -> dict[str, Any]:
   """The schedule settings a result file stores (Policy.settings)."""
   gated = schedule == "gated"
   return {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
           "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
           "threshold": float(threshold) if gated else None, "min_commit": min_commit if gated else None,
-          "refresh": bool(refresh)}
+          "refresh": bool(refresh), "refresh_backbone": bool(refresh_backbone)}
 
 
 def _as_batched_key(keys):
@@ -156,7 +156,7 @@ def _as_batched_key(keys):
 
 def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,
                 threshold: float = math.inf, min_commit: int = 4, emit: int | None = None,
-                prompt_cache: bool = False, refresh: bool = True) -> Policy:
+                prompt_cache: bool = False, refresh: bool = True, refresh_backbone: bool = False) -> Policy:
   """A trained model + a schedule as a Policy.
 
   Args:
@@ -172,6 +172,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
       same e, z). A deployed controller (sjax.export) wants it: less work at each chunk start.
       Batched evaluation does not: the carry then holds every episode's prefix states.
     refresh: False for the staircase ablation without the per-boundary refresh (make_schedule).
+    refresh_backbone: the staircase diagnostic that re-runs the backbone at every boundary too.
   Returns:
     A Policy; the params to pass to its functions are the checkpoint's (`source.params`).
   Raises:
@@ -197,6 +198,10 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     if schedule == "vanilla":
       raise PolicyError("--norefresh is a staircase / gated ablation; vanilla reads one observation a chunk")
     kw["refresh"] = False
+  if refresh_backbone:
+    if schedule == "vanilla" or not refresh:
+      raise PolicyError("--refresh_backbone is a staircase / gated diagnostic and needs the refresh on")
+    kw["refresh_backbone"] = True
   plan_host = host._replace(plan=host.plan_cached) if prompt_cache else host
   sched = schedules.make_schedule(schedule, plan_host, cfg, **kw)
   tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
@@ -230,7 +235,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
   return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
                 tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
                 settings=schedule_settings(cfg, schedule, n_steps, h_exec, threshold, min_commit,
-                                           refresh),
+                                           refresh, refresh_backbone),
                 has_delta=schedule != "vanilla", start=start, proceed=proceed,
                 knobs=sched.knobs)
 

@@ -33,10 +33,13 @@ def label(result: Mapping[str, Any]) -> str:
     return str(c["label"])
   schedule = c.get("schedule", "?")
   if schedule == "vanilla":
-    return f"Vanilla, H_exec={c.get('h_exec')}"
+    steps = c.get("n_steps")
+    return f"Vanilla, H_exec={c.get('h_exec')}" + (
+        "" if steps in (None, 10) else f", {steps} step{'s' if steps != 1 else ''}")
   if schedule == "gated":
     return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}"
-  stale = "" if c.get("refresh", True) else ", no refresh"
+  stale = ("" if c.get("refresh", True) else ", no refresh") + (
+      ", backbone refreshed" if c.get("refresh_backbone") else "")
   return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')}){stale}"
 
 

@@ -84,11 +84,12 @@ _MATCH = {(f"{p}_staircase50", f"{p}_vanilla10") for p in ("libero", "plus")}
 
 def _policy(r: Mapping[str, Any]) -> str | None:
   """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None (the refresh
-  ablation is no plain schedule)."""
+  ablation and diagnostic, and vanilla with other than the default 10 Euler steps, are no plain
+  schedule)."""
   c = r["config"]
-  if c.get("refresh") is False:
+  if c.get("refresh") is False or c.get("refresh_backbone"):
     return None
-  if c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50):
+  if c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50) and c.get("n_steps", 10) == 10:
     return f"vanilla{c['h_exec']}"
   if c.get("schedule") == "staircase" and (c.get("h_exec") or c.get("H")) == 50:
     return "staircase50"
@@ -241,7 +242,8 @@ def _refresh_claim(studies) -> dict[str, Any]:
     for name, r in sorted(results.items()):
       c = r["config"]
       if (c.get("schedule") != "staircase" or (c.get("h_exec") or c.get("H")) != 50 or _host(r) != "lawam"
-          or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"):
+          or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"
+          or c.get("refresh_backbone")):
         continue
       cell = (c.get("workdir"), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
       cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))

@@ -221,3 +221,12 @@ def test_perturbation_and_dynamic_tables_keep_each_run_and_average_only_libero_p
     assert cam.strip() == avg.strip() != disp.strip()  # the average leaves the displace column out
   dyn = report.dynamic_table(rows)
   assert "seed 2026 |" in dyn and "seed 2027 |" in dyn
+
+
+def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_paper_default():
+  c = {"schedule": "vanilla", "h_exec": 10, "n_steps": 10}
+  assert report.label({"config": c}) == "Vanilla, H_exec=10"
+  assert report.label({"config": dict(c, n_steps=1)}) == "Vanilla, H_exec=10, 1 step"
+  st = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "n_steps": 10}
+  assert report.label({"config": dict(st, refresh=False)}).endswith(", no refresh")
+  assert report.label({"config": dict(st, refresh_backbone=True)}).endswith(", backbone refreshed")

@@ -177,6 +177,33 @@ def test_without_refresh_a_chunk_is_conditioned_on_its_first_observation_alone()
     schedules.make_schedule("vanilla", host, cfg, refresh=False)
 
 
+def test_backbone_refresh_replans_e_and_z_at_every_boundary_and_keeps_the_buffer():
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(11), cfg.K)
+  held = jax.tree.map(lambda a: jnp.repeat(a[:, :1], cfg.K, axis=1), obs)
+  run = lambda sched, o: schedules.run_chunk(sched, params, o, TOKENS, jax.random.PRNGKey(0))
+  diag = schedules.make_schedule("gated", host, cfg, refresh_backbone=True)
+  plain = schedules.make_schedule("gated", host, cfg)
+  # Fed o_0 at every boundary the backbone gives the chunk's own (e, z) again: Algorithm 1 exactly.
+  np.testing.assert_allclose(run(diag, held)[0], run(plain, held)[0], rtol=1e-6, atol=1e-6)
+  acts, info = run(diag, obs)
+  base, _ = run(plain, obs)
+  # The fake expert reads h alone, so equal actions say the buffer and tau were left as they were.
+  np.testing.assert_allclose(acts, base, rtol=1e-6, atol=1e-6)
+  assert bool(np.all(info["did_plan"]))  # a backbone pass at every boundary
+  # delta_j compares g(h_{j-1}, z_{j-1}), z from o_{j-1}'s plan, with h_j.
+  h = obs["proprio"]
+  z = h[:, :, :2].sum(-1)[:, :, None]
+  want = np.concatenate([np.zeros((B, 1)), np.mean((2.0 * h[:, :-1] + z[:, :-1] - h[:, 1:]) ** 2, -1)], 1)
+  np.testing.assert_allclose(info["delta"], want, rtol=1e-5, atol=1e-6)
+  for bad in (dict(refresh=False, refresh_backbone=True),):
+    with pytest.raises(ValueError, match="refresh_backbone"):
+      schedules.make_schedule("staircase", host, cfg, **bad)
+  with pytest.raises(ValueError, match="refresh_backbone"):
+    schedules.make_schedule("vanilla", host, cfg, refresh_backbone=True)
+
+
 @pytest.mark.parametrize("min_commit", [1, 2, 4, 5])
 def test_gate_never_ends_a_chunk_before_the_minimum_commit(min_commit):
   cfg = _cfg()

@@ -147,3 +147,14 @@ def test_our_own_perturbation_family_answers_none_of_the_libero_plus_claims():
            for p, s, k, h in (("v10", "vanilla", 90, 10), ("v50", "vanilla", 60, 50), ("st", "staircase", 88, 50))}
   s = summary.build_summary(files)
   assert all(s[k]["ours"] is None for k in ("plus_vanilla10", "plus_vanilla50", "plus_staircase50"))
+
+
+def test_sampler_step_variants_and_the_backbone_diagnostic_answer_no_claim():
+  files = {"v10.json": _result("vanilla", 60, h_exec=10), "st.json": _result("staircase", 50)}
+  one_step = _result("vanilla", 95, h_exec=10)
+  one_step["config"]["n_steps"] = 1
+  diag = _result("staircase", 99)
+  diag["config"]["refresh_backbone"] = True
+  s = summary.build_summary(dict(files, **{"v10_1step.json": one_step, "st_backbone.json": diag}))
+  assert s["libero_vanilla10"]["source"] == ["v10.json"] and s["libero_vanilla10"]["ours"] == 60.0
+  assert s["libero_staircase50"]["source"] == ["st.json"]

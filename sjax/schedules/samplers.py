@@ -230,7 +230,7 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unrol
 
 
 def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, threshold: float,
-                    min_commit: int, refresh: bool = True) -> Schedule:
+                    min_commit: int, refresh: bool = True, refresh_backbone: bool = False) -> Schedule:
   K, G = cfg.K, cfg.G
   n_sub = h_exec // G
   knob_names = ("h_exec", "threshold", "min_commit")
@@ -261,6 +261,9 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
 
   def boundary(params, carry, obs):
     need = carry.j == 0
+    if refresh_backbone:  # the diagnostic: (e, z) from o_j too (at j = 0 the same as the chunk's plan)
+      e, z = host.plan(params, obs, carry.tokens)
+      carry = carry.replace(e=e, z=z)
     h_obs = h = host.encode(params, obs)               # refresh: h_j = E(o_j)
     if not refresh:  # the ablation: the expert keeps the chunk's first h (and so its f_hat)
       h = jnp.where(need[:, None, None], h_obs, carry.h_chunk)
@@ -273,7 +276,8 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
     carry = carry.replace(x=flow.euler_step(carry.x, v, 1.0 / K), tau=carry.tau + 1.0 / K,
                           j=jnp.where(end, 0, j_next), f_prev=f_hat,
                           h_chunk=None if refresh else h)
-    info = {"did_plan": need, "expert_calls": jnp.ones(need.shape, jnp.int32), "delta": delta}
+    info = {"did_plan": need | refresh_backbone, "expert_calls": jnp.ones(need.shape, jnp.int32),
+            "delta": delta}
     return carry, actions, info
 
   def step(params, carry, obs):
@@ -296,7 +300,7 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
 def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
                   h_exec: int | None = None, threshold: float = math.inf,
                   min_commit: int = 4, unroll: bool = False, emit: int | None = None,
-                  refresh: bool = True) -> Schedule:
+                  refresh: bool = True, refresh_backbone: bool = False) -> Schedule:
   """A schedule over `host`; settings are checked here, before anything is traced.
 
   Args:
@@ -312,6 +316,10 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
     refresh: staircase / gated re-encode the newest observation at every boundary (Algorithm 1).
       False is an ablation: boundaries j >= 1 still encode o_j (for delta_j) but the expert and the
       predictor keep the chunk's first h, so the chunk is conditioned on o_0 alone, as vanilla's is.
+    refresh_backbone: staircase / gated also re-run the backbone on o_j at every boundary, so e and
+      z come from the newest observation too while the buffer is kept. A diagnostic, not a
+      deployment schedule (a backbone pass per sub-chunk): it tells the stale backbone context
+      apart from the partly denoised buffer as the cost of a chunk's later sub-chunks.
   """
   if name not in SCHEDULES:
     raise ValueError(f"unknown schedule {name!r}; choose from {SCHEDULES}{did_you_mean(name, SCHEDULES)}")
@@ -321,8 +329,9 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
   if not 1 <= h_exec <= cfg.H:
     raise ValueError(f"h_exec={h_exec} must be in [1, H={cfg.H}]")
   if name == "vanilla":
-    if not refresh:
-      raise ValueError("refresh=False is a staircase / gated ablation; vanilla reads one observation a chunk")
+    if not refresh or refresh_backbone:
+      raise ValueError("refresh=False and refresh_backbone=True are staircase / gated settings; "
+                       "vanilla reads one observation a chunk")
     if n_steps < 1:
       raise ValueError(f"n_steps={n_steps} must be >= 1")
     emit = default_emit(cfg, h_exec) if emit is None else int(emit)
@@ -335,8 +344,10 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
     raise ValueError(f"min_commit={min_commit} must be in [1, K={cfg.K}]")
   if math.isnan(threshold):
     raise ValueError("threshold must not be NaN")
+  if refresh_backbone and not refresh:
+    raise ValueError("refresh_backbone=True re-runs the backbone on o_j, which refresh=False holds")
   return _make_staircase(host, cfg, h_exec, name == "gated", float(threshold), int(min_commit),
-                         bool(refresh))
+                         bool(refresh), bool(refresh_backbone))
 
 
 def default_emit(cfg: ModelConfig, h_exec: int) -> int:
