@@ -318,8 +318,9 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
       predictor keep the chunk's first h, so the chunk is conditioned on o_0 alone, as vanilla's is.
     refresh_backbone: staircase / gated also re-run the backbone on o_j at every boundary, so e and
       z come from the newest observation too while the buffer is kept. A diagnostic, not a
-      deployment schedule (a backbone pass per sub-chunk): it tells the stale backbone context
-      apart from the partly denoised buffer as the cost of a chunk's later sub-chunks.
+      deployment schedule (a backbone pass per sub-chunk). Measured (BUILD_NOTES, tenth session):
+      an expert trained under Algorithm 1 reads (e, z) as anchored at the chunk's first step, so
+      sub-chunk j then emits the actions jG steps later than its positions (SR 0 in closed loop).
   """
   if name not in SCHEDULES:
     raise ValueError(f"unknown schedule {name!r}; choose from {SCHEDULES}{did_you_mean(name, SCHEDULES)}")
