@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import os
+import re
 from typing import Any, Mapping
 
 import numpy as np
@@ -27,20 +28,30 @@ Results = Mapping[str, Mapping[str, Any]]
 
 
 def label(result: Mapping[str, Any]) -> str:
-  """A row label like the paper's: 'Vanilla, H_exec=10', 'Staircase, H_exec=50', 'Gated p80'."""
+  """A row label like the paper's: 'Vanilla, H_exec=10', 'Staircase, H_exec=50', 'Gated p80'.
+
+  Results on other than the test episodes say so (", validation episodes"), and so does a schedule
+  run on the other objective's checkpoint (", staircase-trained"), so that a row never pools them
+  with the plain runs.
+  """
   c = result["config"]
+  split = c.get("split")
+  where = "" if split in (None, "test") else f", {split} episodes"
+  trained = {"vanilla": "staircase", "staircase": "vanilla", "gated": "vanilla"}.get(c.get("schedule"))
+  if trained and c.get("objective") == trained:  # a schedule run on the other objective's checkpoint
+    where = f", {trained}-trained" + where
   if c.get("label"):
-    return str(c["label"])
+    return str(c["label"]) + where
   schedule = c.get("schedule", "?")
   if schedule == "vanilla":
     steps = c.get("n_steps")
     return f"Vanilla, H_exec={c.get('h_exec')}" + (
-        "" if steps in (None, 10) else f", {steps} step{'s' if steps != 1 else ''}")
+        "" if steps in (None, 10) else f", {steps} step{'s' if steps != 1 else ''}") + where
   if schedule == "gated":
-    return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}"
+    return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}" + where
   stale = ("" if c.get("refresh", True) else ", no refresh") + (
       ", backbone refreshed" if c.get("refresh_backbone") else "")
-  return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')}){stale}"
+  return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')}){stale}{where}"
 
 
 def _pct(x: float | None) -> str:
@@ -311,21 +322,33 @@ def plot_sr_vs_speed(results: Results, path: str) -> bool:
 
 
 def plot_sr_vs_h_exec(results: Results, path: str) -> bool:
-  """SR against the vanilla execution horizon, with the staircase policy as a reference line."""
-  van = sorted((r["config"]["h_exec"], 100 * r["mean_sr"]) for r in results.values()
-               if _clean(r) and r["config"].get("schedule") == "vanilla" and r["config"].get("h_exec"))
-  if len(van) < 2:
+  """SR against the execution horizon: one line per policy (its label without the horizon),
+  episodes pooled over the runs of each point (seeds), vanilla and staircase alike."""
+  pooled: dict[str, dict[int, list[int]]] = {}
+  for r in results.values():
+    c = r["config"]
+    h = c.get("h_exec") or (c.get("H") if c.get("schedule") == "staircase" else None)
+    if (not _clean(r) or c.get("schedule") not in ("vanilla", "staircase") or not h
+        or c.get("split", "test") != "test"):
+      continue
+    family = re.sub(r"\s*H_exec=\d+,?", "", label(r)).replace(", (", " (").strip(", ")
+    cell = pooled.setdefault(family, {}).setdefault(int(h), [0, 0])
+    cell[0] += int(r["successes"])
+    cell[1] += int(r["episodes"])
+  if sum(len(v) for v in pooled.values()) < 2:
     return False
   plt = _plt()
-  fig, ax = plt.subplots(figsize=(4.5, 3.2))
-  ax.plot([v[0] for v in van], [v[1] for v in van], "o-", label="vanilla")
-  stair = [100 * r["mean_sr"] for r in results.values()
-           if _clean(r) and r["config"].get("schedule") == "staircase"]
-  if stair:
-    ax.axhline(max(stair), color="C3", ls="--", label="staircase (full chunk)")
+  fig, ax = plt.subplots(figsize=(7.5 if len(pooled) > 4 else 4.5, 3.4))
+  for family, cells in sorted(pooled.items()):
+    hs = sorted(cells)
+    style = "s-" if family.startswith("Staircase") else "o-"
+    ax.plot(hs, [100.0 * cells[h][0] / cells[h][1] for h in hs], style, ms=4, label=family)
   ax.set_xlabel("H_exec")
   ax.set_ylabel("success rate (%)")
-  ax.legend(fontsize=8)
+  if len(pooled) > 4:
+    ax.legend(fontsize=6, loc="center left", bbox_to_anchor=(1.02, 0.5))
+  else:
+    ax.legend(fontsize=8)
   ax.grid(alpha=0.3)
   _save(fig, path)
   return True

@@ -230,3 +230,7 @@ def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_pap
   st = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "n_steps": 10}
   assert report.label({"config": dict(st, refresh=False)}).endswith(", no refresh")
   assert report.label({"config": dict(st, refresh_backbone=True)}).endswith(", backbone refreshed")
+  assert report.label({"config": dict(c, split="validation")}) == "Vanilla, H_exec=10, validation episodes"
+  assert report.label({"config": dict(c, split="test", label="mine")}) == "mine"
+  assert report.label({"config": dict(c, objective="staircase")}) == "Vanilla, H_exec=10, staircase-trained"
+  assert report.label({"config": dict(c, objective="vanilla")}) == "Vanilla, H_exec=10"
