@@ -36,6 +36,8 @@ def define_flags() -> None:
   flags.DEFINE_list("vanilla_steps", ["1", "10"], "Euler step counts of the vanilla rows")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
   flags.DEFINE_string("out", None, "output JSON", required=True)
+  flags.register_validator("vanilla_steps", lambda v: all(n.isdigit() and int(n) >= 1 for n in v),
+                           "--vanilla_steps entries are integers >= 1")
 
 
 def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size: int = 64,
@@ -92,12 +94,7 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
 def main(argv):
   del argv
   from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
-  try:
-    vanilla_steps = [int(n) for n in FLAGS.vanilla_steps]
-  except ValueError:
-    raise app.UsageError(f"--vanilla_steps: {FLAGS.vanilla_steps} are not integers") from None
-  if any(n < 1 for n in vanilla_steps):
-    raise app.UsageError(f"--vanilla_steps: {FLAGS.vanilla_steps}: each must be >= 1")
+  vanilla_steps = tuple(int(n) for n in FLAGS.vanilla_steps)
   out = {}
   for entry in FLAGS.workdirs:
     name, sep, workdir = entry.partition("=")
@@ -105,7 +102,7 @@ def main(argv):
       raise app.UsageError(f"--workdirs: {entry!r} is not NAME=WORKDIR")
     try:
       out[name] = probe(workdir, data=FLAGS.data, batches=FLAGS.batches, batch_size=FLAGS.batch_size,
-                        which=FLAGS.which, vanilla_steps=tuple(vanilla_steps))
+                        which=FLAGS.which, vanilla_steps=vanilla_steps)
     except (ValueError, OSError) as err:  # CheckpointError, DatasetError, a missing dir: one line
       raise SystemExit(f"refresh_probe: {name}: {err}") from None
     r3 = lambda xs, d: [None if x is None else round(x, d) for x in xs]

@@ -26,14 +26,12 @@
 #           and fused rungs, lawam-2.3b's stages traced (--profile: device busy time vs wall time,
 #           top kernels: is the 6.8 ms backbone launch-bound or kernel-bound?), the --nodonate A/B,
 #           the donated export
-#   speed7  speed6 for a lease of ~15 minutes: the pi05-3.5b and flower-1.0b ladders first (the rows the
-#           issue's "done when" still lacks), then lawam-2.3b's donated ladder and its traced stages
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
-#           and flower-1.0b
-#   speed9  speed7 in one process per preset with limits that hold a cold 3.5B compile (~25 min; each
-#           rung's JSON is saved as it finishes): flower-1.0b's, pi05-3.5b's and lawam-2.3b's
-#           ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate A/B of lawam-2.3b's
-#           staircase split rung, lawam-2.3b's traced stages
+#           and flower-1.0b (ran in the ninth session)
+#   speed9  for one lease (~25 min), one process per preset under limits that hold a cold 3.5B
+#           compile (each rung's JSON is saved as it finishes): the flower-1.0b, pi05-3.5b and
+#           lawam-2.3b ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate
+#           A/B of lawam-2.3b's staircase split rung, lawam-2.3b's traced stages
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -124,16 +122,6 @@ case $stage in
     run lawam_nodonate 240 python3 -m experiments.bench $rows --nodonate --out="$out/bench_lawam_nodonate.json"
     run export_lawam 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
       --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
-    ;;
-  speed7)
-    run pi05_ladder 200 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase,vanilla10 \
-      --rungs=split,fused --warmup=10 --out="$out/bench_pi05_ladder.json"
-    run flower_ladder 200 python3 -m experiments.bench --preset=flower-1.0b --schedules=staircase,vanilla10 \
-      --rungs=split,fused --warmup=10 --out="$out/bench_flower_ladder.json"
-    run lawam_donate 300 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase,vanilla10 \
-      --rungs=split,fused --out="$out/bench_lawam_donate.json"
-    run lawam_profile 240 python3 -m experiments.bench --preset=lawam-2.3b --stages --profile \
-      --schedules=staircase --rungs=split --warmup=10 --out="$out/bench_lawam_profile.json"
     ;;
   speed8)
     for p in pi05-3.5b flower-1.0b; do
