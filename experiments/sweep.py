@@ -60,6 +60,9 @@ def define_flags() -> None:
   flags.DEFINE_list("groups", ["vanilla", "staircase", "gate"], f"groups to run, from {GROUPS}")
   flags.DEFINE_list("vanilla_h_exec", [str(h) for h in VANILLA_H_EXEC],
                     "vanilla group: the execution horizons to evaluate")
+  flags.DEFINE_list("staircase_h_exec", [],
+                    "staircase group: execution horizons below H to evaluate too (staircase_h{N}: "
+                    "the first N/G sub-chunks of every chunk, then replan; same compiled rollout)")
   flags.DEFINE_list("gate_percentiles", list(GATE_PERCENTILES),
                     "gate group: validation percentiles of the gate threshold")
   flags.DEFINE_list("commits", [str(c) for c in COMMITS],
@@ -88,6 +91,8 @@ def define_flags() -> None:
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
   flags.register_validator("vanilla_h_exec", lambda v: bool(v) and all(x.isdigit() and int(x) >= 1 for x in v),
                            "--vanilla_h_exec entries are positive integers")
+  flags.register_validator("staircase_h_exec", lambda v: all(x.isdigit() and int(x) >= 1 for x in v),
+                           "--staircase_h_exec entries are positive integers")
   flags.register_validator("gate_percentiles", lambda v: all(x in GATE_PERCENTILES for x in v),
                            f"--gate_percentiles entries are from {GATE_PERCENTILES}")
   flags.register_validator("commits", lambda v: all(x.isdigit() and int(x) >= 1 for x in v),
@@ -115,7 +120,7 @@ def _slug(text: str) -> str:
 def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
               level: int = 2, h_max: int = 50, latencies=("none",),
               turntable_speeds=(22.5,), vanilla_h_exec=VANILLA_H_EXEC,
-              gate_percentiles=GATE_PERCENTILES, commits=COMMITS) -> list[tuple[str, dict]]:
+              staircase_h_exec=(), gate_percentiles=GATE_PERCENTILES, commits=COMMITS) -> list[tuple[str, dict]]:
   """The sweep as (result name, evaluate kwargs) pairs, in a stable order.
 
   Latency jobs carry "latency" in their kwargs and run through experiments.eval_latency.
@@ -129,6 +134,8 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
              for h in map(int, vanilla_h_exec) if h <= h_max]
   if "staircase" in groups:
     jobs.append(("staircase", dict(workdir=workdir, schedule="staircase")))
+    jobs += [(f"staircase_h{h}", dict(workdir=workdir, schedule="staircase", h_exec=h))
+             for h in map(int, staircase_h_exec) if h < h_max]
   if "refresh" in groups:  # the ablation: is the per-boundary refresh what the staircase gains by?
     jobs.append(("staircase_norefresh", dict(workdir=workdir, schedule="staircase", refresh=False)))
   if "kg" in groups:
@@ -240,7 +247,8 @@ def main(argv):
                    groups=FLAGS.groups, workdirs=_pairs(FLAGS.workdirs),
                    host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max,
                    latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds,
-                   vanilla_h_exec=FLAGS.vanilla_h_exec, gate_percentiles=FLAGS.gate_percentiles,
+                   vanilla_h_exec=FLAGS.vanilla_h_exec, staircase_h_exec=FLAGS.staircase_h_exec,
+                   gate_percentiles=FLAGS.gate_percentiles,
                    commits=FLAGS.commits)
   status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                      seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,

@@ -14,24 +14,17 @@
 #           default flags and --stages (begin and proceed timed alone and their kernel counts: is a
 #           proceed call's 6 ms the program or the sequence?), the same with cuDNN fused attention
 #           (--override=attention=cudnn), the shipped export under jit, and flower-1.0b's stages
-#   speed5  what the eighth session's numbers ask next (issue 3; ~20 min): a proceed call costs 1.8 ms
-#           on fixed buffers and 5.3 ms in a chunk, where its carry moves every call and XLA
-#           re-records the CUDA graphs of a program whose buffers moved. lawam-2.3b's staircase and
-#           vanilla10 (split and fused) with the carry donated (the default now), the same with
-#           --nodonate (the old protocol, same card), the donated export, the rungs with command
-#           buffers off, pi05-3.5b's and flower-1.0b's split and fused rungs, the export with
-#           --prompt_cache
-#   speed6  speed5 reordered for one lease (~19 min), the issue's missing rows first: lawam-2.3b's
-#           donated ladder (staircase, vanilla10; split, fused), pi05-3.5b's and flower-1.0b's split
-#           and fused rungs, lawam-2.3b's stages traced (--profile: device busy time vs wall time,
-#           top kernels: is the 6.8 ms backbone launch-bound or kernel-bound?), the --nodonate A/B,
-#           the donated export
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
 #           and flower-1.0b (ran in the ninth session)
 #   speed9  for one lease (~25 min), one process per preset under limits that hold a cold 3.5B
 #           compile (each rung's JSON is saved as it finishes): the flower-1.0b, pi05-3.5b and
 #           lawam-2.3b ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate
 #           A/B of lawam-2.3b's staircase split rung, lawam-2.3b's traced stages
+#   speed10 what speed9's numbers ask next (~20 min): lawam-2.3b's stages traced with command buffers
+#           off (with them on, the trace saw ~5% of the kernels: a CUDA graph's kernels are not
+#           traced one by one), its split and fused rungs with command buffers off (the A/B of
+#           speed9's), the donated export with and without --prompt_cache, and the eager and cached
+#           rungs of all four schedules with the carry donated
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -95,33 +88,19 @@ case $stage in
     run flower_stages 240 python3 -m experiments.bench --preset=flower-1.0b --stages \
       --schedules=staircase --rungs=fused --warmup=10 --out="$out/bench_flower_stages.json"
     ;;
-  speed5)  # most wanted first: the donation A/B, the donated export, command buffers off, the ladders
+  speed10)  # what speed9's numbers ask next (~20 min, issue 3)
     rows="--preset=lawam-2.3b --schedules=staircase,vanilla10 --rungs=split,fused"
-    run lawam_donate 240 python3 -m experiments.bench $rows --out="$out/bench_lawam_donate.json"
-    run lawam_nodonate 240 python3 -m experiments.bench $rows --nodonate --out="$out/bench_lawam_nodonate.json"
+    XLA_FLAGS=--xla_gpu_enable_command_buffer= run lawam_profile_nocb 150 python3 -m experiments.bench \
+      --preset=lawam-2.3b --stages --profile --schedules=staircase --rungs=split \
+      --out="$out/bench_lawam_profile_nocb.json"
+    XLA_FLAGS=--xla_gpu_enable_command_buffer= run lawam_nocb 300 python3 -m experiments.bench $rows \
+      --out="$out/bench_lawam_nocb.json"
     run export_lawam 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
       --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
-    XLA_FLAGS=--xla_gpu_enable_command_buffer= run lawam_nocb 240 python3 -m experiments.bench $rows \
-      --out="$out/bench_lawam_nocb.json"
-    run pi05_ladder 240 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
-      --rungs=split,fused --warmup=10 --out="$out/bench_pi05_ladder.json"
-    run flower_ladder 300 python3 -m experiments.bench --preset=flower-1.0b --schedules=staircase \
-      --rungs=split,fused --warmup=10 --out="$out/bench_flower_ladder.json"
     run export_lawam_cached 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
       --schedule=staircase --prompt_cache --out=/tmp/exp_lawam_c --bench && cp /tmp/exp_lawam_c/bench.json $out/bench_export_lawam_cached.json"
-    ;;
-  speed6)
-    rows="--preset=lawam-2.3b --schedules=staircase,vanilla10 --rungs=split,fused"
-    run lawam_donate 300 python3 -m experiments.bench $rows --out="$out/bench_lawam_donate.json"
-    run pi05_ladder 240 python3 -m experiments.bench --preset=pi05-3.5b --schedules=staircase \
-      --rungs=split,fused --warmup=10 --out="$out/bench_pi05_ladder.json"
-    run flower_ladder 240 python3 -m experiments.bench --preset=flower-1.0b --schedules=staircase \
-      --rungs=split,fused --warmup=10 --out="$out/bench_flower_ladder.json"
-    run lawam_profile 300 python3 -m experiments.bench --preset=lawam-2.3b --stages --profile \
-      --schedules=staircase --rungs=split --out="$out/bench_lawam_profile.json"
-    run lawam_nodonate 240 python3 -m experiments.bench $rows --nodonate --out="$out/bench_lawam_nodonate.json"
-    run export_lawam 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
-      --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
+    run lawam_eager_cached 400 python3 -m experiments.bench --preset=lawam-2.3b \
+      --schedules=vanilla10,vanilla50,staircase,gated --rungs=eager,cached --out="$out/bench_lawam_eager_cached.json"
     ;;
   speed8)
     for p in pi05-3.5b flower-1.0b; do

@@ -58,6 +58,9 @@ if [ "$SUITE" = all ]; then EVAL_SUITES=${EVAL_SUITES:-spatial goal object long}
 first_suite=${EVAL_SUITES%% *}
 LATENCY_SUITE=${LATENCY_SUITE:-$first_suite} VANILLA_REST=${VANILLA_REST:-10,50}
 FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1}
+# STAIRCASE_H: the staircase's shorter execution horizons on the first suite (its first N/G
+# sub-chunks, then replan), in the staircase's rollout: where along the chunk it loses to vanilla.
+STAIRCASE_H=${STAIRCASE_H:-10,20,30}
 # LAST_GROUPS (e.g. gate) run on the first suite after every suite's rows, where a lease that ends
 # early costs them first (one more compile: the staircase and gate groups otherwise share one).
 LAST_GROUPS=${LAST_GROUPS:-}
@@ -88,9 +91,10 @@ sweep="$PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van $ev"
 # The static rows (libero_* of summary.json): every setting of one checkpoint that shares a program
 # runs in one rollout, so a suite costs about one compile per group of settings.
 for s in $EVAL_SUITES; do
-  if [ "$s" = "$first_suite" ]; then groups=$FIRST_GROUPS h=1,5,10,20,30,50; else groups=vanilla,staircase h=$VANILLA_REST; fi
-  trained && run "static_$s" 600 $sweep --groups=$groups --vanilla_h_exec=$h --suite=$s \
-    --out=$root/static/$s --nobench
+  if [ "$s" = "$first_suite" ]; then groups=$FIRST_GROUPS h=1,5,10,20,30,50 sh=$STAIRCASE_H
+  else groups=vanilla,staircase h=$VANILLA_REST sh=; fi
+  trained && run "static_$s" 600 $sweep --groups=$groups --vanilla_h_exec=$h --staircase_h_exec=$sh \
+    --suite=$s --out=$root/static/$s --nobench
 done
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
   --suite=$first_suite --out=$root/static/$first_suite --nobench

@@ -332,6 +332,24 @@ def measure(run: Callable, params, obs, tokens, key, h_exec: int, warmup: int = 
           "ttfa_ms": 1e3 * float(np.median(first))}
 
 
+def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | None) -> None:
+  """Adds `traced_fraction` (ops seen in the trace / kernels in the compiled program) to each stage
+  and warns when the trace missed most of them. On a GPU, kernels launched inside a command buffer
+  (a CUDA graph, XLA's default for fusions and cuBLAS calls) are not traced one by one, so busy_ms
+  then counts only the ops outside the graphs (eleventh session: 66 of 1308 for the lawam-2.3b plan,
+  0.23 ms busy in a 6.9 ms call), which says nothing about launch- vs kernel-bound."""
+  if not kernels:
+    return
+  for name, prof in profiles.items():
+    if kernels.get(name):
+      prof["traced_fraction"] = prof["ops"] / kernels[name]
+      if prof["traced_fraction"] < 0.5:
+        logging.warning("profile of %s saw %.0f of its %d kernels: command buffers hide their kernels "
+                        "from the trace, so busy_ms undercounts; rerun with "
+                        "XLA_FLAGS=--xla_gpu_enable_command_buffer= for a full trace",
+                        name, prof["ops"], kernels[name])
+
+
 def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS, warmup: int = 20,
               iters: int = 200, seed: int = 0, params: Any = None, stages: bool = False,
               profile: bool = False, on_update: Callable[[dict], None] | None = None, donate: bool = True) -> dict:
@@ -368,6 +386,7 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
       on_update(out)
   if profile:
     out["stages_profile"] = stage_profiles(host, params, obs, tokens, calls=calls)
+    _check_trace_coverage(out["stages_profile"], out.get("stages_kernels"))
     logging.info("stages (device busy ms / wall ms): %s", {
         k: (round(v["busy_ms"], 3), round(v["wall_ms"], 3)) for k, v in out["stages_profile"].items()})
     if on_update is not None:

@@ -86,9 +86,14 @@ def test_evaluation_seeds_are_disjoint_between_splits_and_stable():
 def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   jobs = dict(sweep_lib.plan_jobs(workdir="S", vanilla_workdir="V", groups=sweep_lib.GROUPS,
                                   workdirs=[("K3G10", "A")], host_workdirs=[("pi05", "P")], h_max=30,
-                                  latencies=["none", "300/40"], turntable_speeds=["22.5", "45"]))
+                                  latencies=["none", "300/40"], turntable_speeds=["22.5", "45"],
+                                  staircase_h_exec=["10", "20", "30"]))
   assert [j for j in jobs if j.startswith("vanilla_h")] == ["vanilla_h1", "vanilla_h5", "vanilla_h10",
                                                            "vanilla_h20", "vanilla_h30"]
+  # Staircase horizons below h_max share the staircase's program; h_max itself is "staircase".
+  assert [j for j in jobs if j.startswith("staircase_h")] == ["staircase_h10", "staircase_h20"]
+  assert jobs["staircase_h10"] == dict(workdir="S", schedule="staircase", h_exec=10)
+  assert sweep_lib._program(jobs["staircase_h10"]) == sweep_lib._program(jobs["staircase"])
   assert jobs["gated_commit3"]["threshold"] == -math.inf and jobs["gated_commit3"]["min_commit"] == 3
   assert {f"gated_p{p}" for p in (50, 70, 80, 90, 95)} <= set(jobs)
   assert sum(j.startswith("pert_") for j in jobs) == 7 * 3

@@ -138,6 +138,20 @@ def test_stage_profiles_see_each_stage_ops_in_the_trace(tiny_lawam):
   assert any("dot" in t["name"] for t in prof["velocity"]["top"]), prof["velocity"]["top"]
 
 
+def test_trace_coverage_flags_a_trace_that_missed_the_graphs_kernels(caplog):
+  # A CUDA-graph trace sees only the ops outside the graphs: the bench must say so, not report a
+  # busy time of a few percent as "launch-bound".
+  prof = {"plan_cached": {"ops": 66.0}, "velocity": {"ops": 650.0}}
+  bench._check_trace_coverage(prof, None)
+  assert "traced_fraction" not in prof["plan_cached"]
+  with caplog.at_level("WARNING"):
+    bench._check_trace_coverage(prof, {"plan_cached": 1308, "velocity": 655})
+  assert prof["plan_cached"]["traced_fraction"] == 66.0 / 1308
+  assert abs(prof["velocity"]["traced_fraction"] - 650 / 655) < 1e-12
+  warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+  assert len(warned) == 1 and "plan_cached" in warned[0] and "command_buffer" in warned[0]
+
+
 def test_preset_parameter_counts_are_within_ten_percent_of_nominal():
   for p in config.PRESETS:
     if p.nominal_params:
