@@ -36,6 +36,9 @@ flags.DEFINE_float("weight_decay", _D.weight_decay, "AdamW decoupled weight deca
 flags.DEFINE_float("ema_decay", _D.ema_decay, "EMA decay (with a (1+t)/(10+t) warm-up).")
 flags.DEFINE_integer("seed", _D.seed, "Seed of the initialisation, the batches and the noise.")
 flags.DEFINE_string("pretrained", None, "A workdir of experiments.pretrain (encoder, predictor, q).")
+flags.DEFINE_string("init_from", None, "A workdir of experiments.train whose latest EMA weights (and "
+                    "action normalisation) initialise every parameter, as the paper's arms start from "
+                    "one non-streaming checkpoint; instead of --pretrained.")
 flags.DEFINE_integer("eval_every", 100, "Steps between validation passes (EMA weights) and saves.")
 flags.DEFINE_integer("save_every", 100, "Steps between plain checkpoint saves.")
 flags.DEFINE_integer("log_every", 10, "Steps between progress lines / metrics rows.")
@@ -60,7 +63,7 @@ def main(argv):
   cli.quiet_orbax()
   run = loop.RunConfig(preset=FLAGS.preset, objective=FLAGS.schedule, data=FLAGS.data,
                        workdir=FLAGS.workdir, overrides=cli.parse_overrides(FLAGS.override),
-                       pretrained=FLAGS.pretrained, eval_every=FLAGS.eval_every,
+                       pretrained=FLAGS.pretrained, init_from=FLAGS.init_from, eval_every=FLAGS.eval_every,
                        save_every=FLAGS.save_every, log_every=FLAGS.log_every,
                        val_batches=FLAGS.val_batches)
   train = state_lib.TrainConfig(steps=FLAGS.steps, batch_size=FLAGS.batch_size, lr=FLAGS.lr,

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import jax
 import numpy as np
 import pytest
 
@@ -224,3 +225,29 @@ def test_flop_count_falls_back_to_the_cpu_cost_model_where_a_backend_gives_none(
       raise NotImplementedError("Lowered.cost_analysis not implemented on platform 'cuda'")
 
   assert state_lib.lowered_flops(NoCost()) == 2 * 64 * 32 * 16
+
+
+def test_init_from_starts_every_parameter_at_the_source_checkpoints_ema(dataset, staircase_run, tmp_path):
+  # The paper's arms both start from one non-streaming checkpoint: a vanilla run initialised from
+  # a finished workdir must begin at its EMA weights (a tiny lr keeps one step from moving them)
+  # and take over its action normalisation, not fit a new one.
+  src, _ = staircase_run
+  run_cfg = loop.RunConfig(preset="tiny", objective="vanilla", data=dataset, workdir=str(tmp_path / "ft"),
+                           init_from=str(src), eval_every=1, save_every=1, log_every=1)
+  train = state_lib.TrainConfig(steps=1, batch_size=4, lr=1e-9, lr_min=1e-10, warmup_steps=0, seed=5)
+  loop.run_training(run_cfg, train, host_factory=fake_factory)
+  want = ckpt.restore_for_eval(str(src), "latest")
+  got = ckpt.restore_for_eval(str(tmp_path / "ft"), "latest")
+  flat_want, flat_got = (jax.tree.leaves(r.params) for r in (want, got))
+  assert len(flat_want) == len(flat_got)
+  for a, b in zip(flat_want, flat_got):
+    np.testing.assert_allclose(b, a, atol=1e-6)
+  np.testing.assert_array_equal(got.norm["mean"], want.norm["mean"])
+  assert json.load(open(tmp_path / "ft" / "config.json"))["init_from"] == os.path.abspath(src)
+  with pytest.raises(ValueError, match="--pretrained or --init_from"):
+    loop.RunConfig(preset="tiny", objective="vanilla", data=dataset, workdir=str(tmp_path / "x"),
+                   pretrained="P", init_from=str(src))
+  other = loop.RunConfig(preset="tiny", objective="vanilla", data=dataset, workdir=str(tmp_path / "y"),
+                         overrides={"G": 5, "H": 25}, init_from=str(src))
+  with pytest.raises(ckpt.CheckpointError, match="init_from"):
+    loop.run_training(other, train, host_factory=fake_factory)

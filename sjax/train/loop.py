@@ -15,6 +15,7 @@ import time
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
@@ -38,6 +39,10 @@ class RunConfig:
   workdir: str
   overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
   pretrained: str | None = None
+  # A training workdir whose latest EMA weights initialise every parameter: the paper's LaWAM arms
+  # both start from one non-streaming checkpoint (appendix "LaWAM"), where --pretrained gives only
+  # the encoder, predictor and latent teacher.
+  init_from: str | None = None
   eval_every: int = 100
   save_every: int = 100
   log_every: int = 10
@@ -46,6 +51,9 @@ class RunConfig:
   def __post_init__(self):
     if self.objective not in losses.OBJECTIVES:
       raise ValueError(f"--schedule={self.objective!r} must be one of {losses.OBJECTIVES}")
+    if self.pretrained and self.init_from:
+      raise ValueError("give --pretrained or --init_from, not both (an --init_from checkpoint "
+                       "already holds its pretrained encoder, predictor and latent teacher)")
     for name in ("eval_every", "save_every", "log_every", "val_batches"):
       if getattr(self, name) < 1:
         raise ValueError(f"--{name}={getattr(self, name)} must be >= 1")
@@ -55,6 +63,7 @@ def config_json(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, Any]:
   return {"model": {"preset": run.preset, "overrides": dict(run.overrides)},
           "objective": run.objective, "train": dataclasses.asdict(train),
           "data": os.path.abspath(run.data), "pretrained": run.pretrained,
+          "init_from": run.init_from and os.path.abspath(run.init_from),
           "eval_every": run.eval_every, "save_every": run.save_every, "log_every": run.log_every,
           "val_batches": run.val_batches}
 
@@ -117,6 +126,20 @@ def load_pretrained(pretrained: str, cfg: config_lib.ModelConfig, params: dict[s
   return dict(params, **{k: loaded[k] for k in pretrain.PRETRAINED_KEYS})
 
 
+def load_init_from(init_from: str, cfg: config_lib.ModelConfig, params: dict[str, Any]) -> dict[str, Any]:
+  """params replaced by the latest EMA weights of training workdir init_from (same model only)."""
+  restored = ckpt.restore_for_eval(init_from, "latest")
+  if restored.config != cfg:
+    raise ckpt.CheckpointError(f"--init_from={init_from} holds preset {restored.config.name!r} with "
+                               f"other settings than this run's {cfg.name!r}; init from the same model")
+  want = jax.tree.map(lambda x: (x.shape, x.dtype), params)
+  got = jax.tree.map(lambda x: (x.shape, x.dtype), restored.params)
+  if jax.tree.structure(want) != jax.tree.structure(got) or want != got:
+    raise ckpt.CheckpointError(f"--init_from={init_from}: its parameters do not fit this host")
+  logging.info("initialised every parameter from %s (step %d, EMA)", init_from, restored.step)
+  return jax.tree.map(jnp.asarray, restored.params)
+
+
 def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: Callable | None = None,
                  devices=None) -> list[dict[str, Any]]:
   """Trains (or resumes) to train.steps; returns the metrics rows written to W/metrics.jsonl."""
@@ -126,6 +149,11 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   check_dataset_fits(cfg, meta, run.data)
   prepare_workdir(run, train)
   npath = data_lib.norm_path(run.workdir)
+  if run.init_from and not os.path.exists(npath):  # the weights expect their own action scaling
+    src = data_lib.norm_path(run.init_from)
+    if not os.path.exists(src):
+      raise ckpt.CheckpointError(f"--init_from={run.init_from}: {src} is missing (not a training workdir)")
+    data_lib.save_norm(npath, data_lib.load_norm(src))
   norm = data_lib.load_norm(npath) if os.path.exists(npath) else None
   tokenizer = models.Tokenizer(cfg.vocab_size, cfg.max_tokens)
   data = data_lib.load_data(run.data, H=cfg.H, K=cfg.K, batch_size=train.batch_size, seed=train.seed,
@@ -137,6 +165,8 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   params = host.init(jax.random.key(train.seed))
   if run.pretrained:
     params = load_pretrained(run.pretrained, cfg, params)
+  if run.init_from:
+    params = load_init_from(run.init_from, cfg, params)
   train = dataclasses.replace(train, frozen=tuple(k for k in train.frozen if k in params))
   mesh = state_lib.make_mesh(devices)
   tx = state_lib.make_optimizer(train, params)
