@@ -61,6 +61,10 @@ FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=
 # STAIRCASE_H: the staircase's shorter execution horizons on the first suite (its first N/G
 # sub-chunks, then replan), in the staircase's rollout: where along the chunk it loses to vanilla.
 STAIRCASE_H=${STAIRCASE_H:-10,20,30}
+# FINETUNE=1: both objectives continued from the trained vanilla checkpoint (--init_from), as the
+# paper's arms both start from one non-streaming checkpoint: the staircase FT_STEPS steps, vanilla
+# 1.9x as many (the streaming step's FLOPs ratio at base), then the first suite's rows of both.
+FINETUNE=${FINETUNE:-0} FT_STEPS=${FT_STEPS:-1000}
 # LAST_GROUPS (e.g. gate) run on the first suite after every suite's rows, where a lease that ends
 # early costs them first (one more compile: the staircase and gate groups otherwise share one).
 LAST_GROUPS=${LAST_GROUPS:-}
@@ -96,6 +100,17 @@ for s in $EVAL_SUITES; do
   trained && run "static_$s" 600 $sweep --groups=$groups --vanilla_h_exec=$h --staircase_h_exec=$sh \
     --suite=$s --out=$root/static/$s --nobench
 done
+if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
+  ft="--preset=$PRESET $host_override --data=$data --init_from=$van --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
+  run train_staircase_ft 330 $PY -m experiments.train $ft --schedule=staircase --workdir=$root/ft-staircase \
+    --steps=$FT_STEPS
+  run train_vanilla_ft 330 $PY -m experiments.train $ft --schedule=vanilla --workdir=$root/ft-vanilla \
+    --steps=$(( FT_STEPS * 19 / 10 ))
+  [ -e "$root/logs/train_staircase_ft.ok" ] && [ -e "$root/logs/train_vanilla_ft.ok" ] \
+    && run "static_${first_suite}_ft" 600 $PY -m experiments.sweep --workdir=$root/ft-staircase \
+      --vanilla_workdir=$root/ft-vanilla $ev --groups=vanilla,staircase --vanilla_h_exec=10,50 \
+      --staircase_h_exec=$STAIRCASE_H --suite=$first_suite --out=$root/static_ft/$first_suite --nobench
+fi
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
   --suite=$first_suite --out=$root/static/$first_suite --nobench
 # The dynamic rows under measured latency, then with a periodic controller's delays (ceil: a call
