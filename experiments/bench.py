@@ -49,7 +49,8 @@ def _valid_specs(specs):
   return True
 
 
-flags.register_validator("schedules", _valid_specs, "each entry: vanillaN, staircase or gated")
+flags.register_validator("schedules", _valid_specs,
+                         "each entry: vanillaN, vanillaNxS (S Euler steps), staircase or gated")
 flags.register_validator("rungs", lambda r: bool(r) and set(r) <= set(bench.RUNGS),
                          f"rungs must be a non-empty subset of {bench.RUNGS}")
 

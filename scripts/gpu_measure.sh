@@ -20,7 +20,8 @@
 #           compile (each rung's JSON is saved as it finishes): the flower-1.0b, pi05-3.5b and
 #           lawam-2.3b ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate
 #           A/B of lawam-2.3b's staircase split rung, lawam-2.3b's traced stages
-#   speed10 what speed9's numbers ask next (~20 min): lawam-2.3b's stages traced with command buffers
+#   speed10 what speed9's numbers ask next (~30 min): vanilla with the paper's 5 Euler steps a chunk
+#           (vanilla10x5, vanilla50x5; split, fused) for all three hosts, lawam-2.3b's stages traced with command buffers
 #           off (with them on, the trace saw ~5% of the kernels: a CUDA graph's kernels are not
 #           traced one by one), its split and fused rungs with command buffers off (the A/B of
 #           speed9's), the donated export with and without --prompt_cache, and the eager and cached
@@ -88,7 +89,13 @@ case $stage in
     run flower_stages 240 python3 -m experiments.bench --preset=flower-1.0b --stages \
       --schedules=staircase --rungs=fused --warmup=10 --out="$out/bench_flower_stages.json"
     ;;
-  speed10)  # what speed9's numbers ask next (~20 min, issue 3)
+  speed10)  # what speed9's numbers ask next (~30 min, issue 3)
+    # The paper's vanilla takes 5 denoiser passes a chunk (its Sec. 4: vanilla at H_exec 50 and the
+    # staircase both need five), ours 10 by default: its ratio is against vanilla10x5.
+    for p in lawam-2.3b:300 flower-1.0b:240 pi05-3.5b:360; do
+      run "${p%%-*}_vanilla_x5" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
+        --schedules=vanilla10x5,vanilla50x5 --rungs=split,fused --out="$out/bench_${p%%-*}_vanilla_x5.json"
+    done
     rows="--preset=lawam-2.3b --schedules=staircase,vanilla10 --rungs=split,fused"
     XLA_FLAGS=--xla_gpu_enable_command_buffer= run lawam_profile_nocb 150 python3 -m experiments.bench \
       --preset=lawam-2.3b --stages --profile --schedules=staircase --rungs=split \

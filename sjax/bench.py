@@ -39,17 +39,20 @@ from sjax.models import Host, Tokenizer, make_host
 from sjax.schedules import chunk_noise, example_keys, flow, make_schedule
 
 RUNGS = ("eager", "fused", "cached", "split")
-_SPEC = re.compile(r"^(vanilla)(\d+)$|^(staircase|gated)$")
+_SPEC = re.compile(r"^(vanilla)(\d+)(?:x(\d+))?$|^(staircase|gated)$")
 
 
 def parse_schedule(spec: str) -> tuple[str, dict]:
-  """'vanilla10' -> ('vanilla', {h_exec: 10, n_steps: 10}); 'staircase' / 'gated' -> (name, {})."""
+  """'vanilla10' -> ('vanilla', {h_exec: 10, n_steps: 10}); 'vanilla10x5' -> 5 Euler steps (the
+  paper's vanilla: 5 denoiser passes a chunk, as many as the staircase's K); 'staircase' /
+  'gated' -> (name, {})."""
   m = _SPEC.match(spec)
-  if not m:
-    raise ValueError(f"bad schedule spec {spec!r}: use vanillaN (N = H_exec), staircase or gated")
+  if not m or (m.group(3) is not None and int(m.group(3)) < 1):
+    raise ValueError(f"bad schedule spec {spec!r}: use vanillaN or vanillaNxS (N = H_exec, S = Euler "
+                     f"steps, default 10), staircase or gated")
   if m.group(1):
-    return "vanilla", {"h_exec": int(m.group(2)), "n_steps": 10}
-  return m.group(3), {}
+    return "vanilla", {"h_exec": int(m.group(2)), "n_steps": int(m.group(3) or 10)}
+  return m.group(4), {}
 
 
 def dummy_inputs(cfg: ModelConfig, key: jax.Array, batch: int = 1):

@@ -85,6 +85,15 @@ def test_changing_observation_j_changes_sub_chunks_from_j_on_only(tiny_lawam, ti
     assert not np.allclose(base[:, k * g:(k + 1) * g], changed[:, k * g:(k + 1) * g]), k
 
 
+def test_schedule_specs_name_the_horizon_and_the_euler_steps():
+  assert bench.parse_schedule("vanilla10") == ("vanilla", {"h_exec": 10, "n_steps": 10})
+  assert bench.parse_schedule("vanilla50x5") == ("vanilla", {"h_exec": 50, "n_steps": 5})
+  assert bench.parse_schedule("gated") == ("gated", {})
+  for bad in ("vanilla", "vanilla10x0", "vanilla10x", "stair"):
+    with pytest.raises(ValueError, match="vanillaNxS"):
+      bench.parse_schedule(bad)
+
+
 @pytest.mark.parametrize("spec", ["staircase", "vanilla10", "vanilla50"])
 def test_every_ladder_rung_gives_the_same_actions(spec, tiny_lawam, tiny_inputs):
   cfg, host, params = tiny_lawam
