@@ -120,7 +120,8 @@ def _slug(text: str) -> str:
 def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
               level: int = 2, h_max: int = 50, latencies=("none",),
               turntable_speeds=(22.5,), vanilla_h_exec=VANILLA_H_EXEC,
-              staircase_h_exec=(), gate_percentiles=GATE_PERCENTILES, commits=COMMITS) -> list[tuple[str, dict]]:
+              staircase_h_exec=(), gate_percentiles=GATE_PERCENTILES,
+              commits=COMMITS) -> list[tuple[str, dict]]:
   """The sweep as (result name, evaluate kwargs) pairs, in a stable order.
 
   Latency jobs carry "latency" in their kwargs and run through experiments.eval_latency.

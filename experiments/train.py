@@ -63,8 +63,9 @@ def main(argv):
   cli.quiet_orbax()
   run = loop.RunConfig(preset=FLAGS.preset, objective=FLAGS.schedule, data=FLAGS.data,
                        workdir=FLAGS.workdir, overrides=cli.parse_overrides(FLAGS.override),
-                       pretrained=FLAGS.pretrained, init_from=FLAGS.init_from, eval_every=FLAGS.eval_every,
-                       save_every=FLAGS.save_every, log_every=FLAGS.log_every,
+                       pretrained=FLAGS.pretrained, init_from=FLAGS.init_from,
+                       eval_every=FLAGS.eval_every, save_every=FLAGS.save_every,
+                       log_every=FLAGS.log_every,
                        val_batches=FLAGS.val_batches)
   train = state_lib.TrainConfig(steps=FLAGS.steps, batch_size=FLAGS.batch_size, lr=FLAGS.lr,
                                 lr_min=min(FLAGS.lr_min, FLAGS.lr), warmup_steps=FLAGS.warmup_steps,

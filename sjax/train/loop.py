@@ -126,7 +126,8 @@ def load_pretrained(pretrained: str, cfg: config_lib.ModelConfig, params: dict[s
   return dict(params, **{k: loaded[k] for k in pretrain.PRETRAINED_KEYS})
 
 
-def load_init_from(init_from: str, cfg: config_lib.ModelConfig, params: dict[str, Any]) -> dict[str, Any]:
+def load_init_from(init_from: str, cfg: config_lib.ModelConfig,
+                   params: dict[str, Any]) -> dict[str, Any]:
   """params replaced by the latest EMA weights of training workdir init_from (same model only)."""
   restored = ckpt.restore_for_eval(init_from, "latest")
   if restored.config != cfg:
