@@ -20,12 +20,12 @@
 #           compile (each rung's JSON is saved as it finishes): the flower-1.0b, pi05-3.5b and
 #           lawam-2.3b ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate
 #           A/B of lawam-2.3b's staircase split rung, lawam-2.3b's traced stages
-#   speed10 what speed9's numbers ask next (~30 min): vanilla with the paper's 5 Euler steps a chunk
-#           (vanilla10x5, vanilla50x5; split, fused) for all three hosts, lawam-2.3b's stages traced with command buffers
-#           off (with them on, the trace saw ~5% of the kernels: a CUDA graph's kernels are not
-#           traced one by one), its split and fused rungs with command buffers off (the A/B of
-#           speed9's), the donated export with and without --prompt_cache, and the eager and cached
-#           rungs of all four schedules with the carry donated
+#   speed10 what speed9's numbers ask next (~30 min): vanilla with the paper's 5 Euler steps a
+#           chunk (vanilla10x5, vanilla50x5; split, fused) for all three hosts, lawam-2.3b's stages
+#           traced with command buffers off (with them on, the trace saw ~5% of the kernels: a CUDA
+#           graph's kernels are not traced one by one), its split and fused rungs with command
+#           buffers off (the A/B of speed9's), the donated export with and without --prompt_cache,
+#           and the eager and cached rungs of all four schedules with the carry donated
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and

@@ -101,7 +101,7 @@ for s in $EVAL_SUITES; do
     --suite=$s --out=$root/static/$s --nobench
 done
 if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
-  ft="--preset=$PRESET $host_override --data=$data --init_from=$van --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
+  ft=${tr/--pretrained=$pre/--init_from=$van}  # the training flags, started from vanilla's weights
   run train_staircase_ft 330 $PY -m experiments.train $ft --schedule=staircase --workdir=$root/ft-staircase \
     --steps=$FT_STEPS
   run train_vanilla_ft 330 $PY -m experiments.train $ft --schedule=vanilla --workdir=$root/ft-vanilla \

@@ -135,7 +135,7 @@ def load_init_from(init_from: str, cfg: config_lib.ModelConfig,
                                f"other settings than this run's {cfg.name!r}; init from the same model")
   want = jax.tree.map(lambda x: (x.shape, x.dtype), params)
   got = jax.tree.map(lambda x: (x.shape, x.dtype), restored.params)
-  if jax.tree.structure(want) != jax.tree.structure(got) or want != got:
+  if want != got:  # nested dicts: unequal keys, shapes or dtypes
     raise ckpt.CheckpointError(f"--init_from={init_from}: its parameters do not fit this host")
   logging.info("initialised every parameter from %s (step %d, EMA)", init_from, restored.step)
   return jax.tree.map(jnp.asarray, restored.params)
