@@ -26,7 +26,8 @@ from sjax.train import cli
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("preset", "tiny", list(config.PRESET_NAMES), "Model preset to time.")
 flags.DEFINE_list("schedules", ["vanilla10", "vanilla50", "staircase", "gated"],
-                  "Schedules: vanillaN (N = H_exec, 10 Euler steps), staircase, gated.")
+                  "Schedules: vanillaN (N = H_exec, K Euler steps: the paper's), vanillaNxS (S steps), "
+                  "staircase, gated.")
 flags.DEFINE_list("rungs", list(bench.RUNGS), f"Ladder rungs to time, in order, from {bench.RUNGS}.")
 flags.DEFINE_bool("stages", False, "Also time each host function alone (plan, encode, predict, velocity) "
                   "and the split rung's begin and proceed programs, with their kernel counts.")

@@ -19,7 +19,7 @@ Each validation pass reads --val_windows windows (rounded up to whole batches of
 size), the same windows for both objectives at one batch size, the same noise at every pass.
 The readout errors are each objective's own inference (train/losses.py validation_metric):
 staircase, the executed sub-chunks along Algorithm 1 (K Euler steps, teacher-forced frames);
-vanilla, the whole chunk after 10 Euler steps. Both in normalised action units.
+vanilla, the whole chunk after K Euler steps (10 before the twelfth session). Both in normalised action units.
 """
 
 from __future__ import annotations

@@ -47,7 +47,7 @@ def define_flags() -> None:
                     "inference schedule")
   flags.DEFINE_integer("h_exec", None, "vanilla: actions executed per chunk (default H); "
                        "staircase/gated: must equal H or be omitted")
-  flags.DEFINE_integer("n_steps", 10, "vanilla: Euler steps per chunk")
+  flags.DEFINE_integer("n_steps", None, "vanilla: Euler steps per chunk (default K, the paper's)")
   flags.DEFINE_float("threshold", math.inf, "gated: replan when delta_j exceeds this "
                      "(-inf: commit-X with X = --min_commit); see --gate_percentile")
   flags.DEFINE_enum("gate_percentile", "none", GATE_PERCENTILES,
@@ -78,7 +78,7 @@ def define_flags() -> None:
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
   flags.register_validator("level", lambda v: 0 <= v <= 3, "--level must be in 0..3")
   flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
-  flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
+  flags.register_validator("n_steps", lambda v: v is None or v >= 1, "--n_steps must be >= 1")
   flags.register_validator("bench_calls", lambda v: v >= 1, "--bench_calls must be >= 1")
 
 
@@ -281,7 +281,7 @@ def speed(restored, schedule: str, kw: dict[str, Any], calls: int) -> dict[str, 
 VARIANT_KEYS = ("schedule", "h_exec", "threshold", "gate_percentile", "min_commit", "label")
 
 
-def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps: int = 10,
+def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps: int | None = None,
              threshold: float = math.inf, gate_percentile: str = "none", min_commit: int = 4,
              label: str | None = None, **common) -> dict[str, Any]:
   """Evaluates one (workdir, schedule, perturbation) setting; returns the result dict (not written).
@@ -325,7 +325,7 @@ def _schedule_kw(v: dict[str, Any], n_steps: int) -> dict[str, Any]:
   return kw
 
 
-def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per_task: int = 50,
+def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, episodes_per_task: int = 50,
                       suite: str | None = None, perturbation: str | None = None, level: int = 2,
                       dynamic: bool = False, seed: int = 0, split: str = "test", batch_size: int = 0,
                       max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
@@ -358,6 +358,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int = 10, episodes_per
   import numpy as np  # pylint: disable=g-import-not-at-top
   restored = get_restored(workdir, which)
   cfg = restored.config
+  n_steps = samplers.vanilla_steps(cfg, n_steps)  # None: K, the paper's
   variants, emit = _resolve(cfg, variants, n_steps)
   suite, tasks = suite_and_tasks(workdir, suite, tasks)
   if suite is None:

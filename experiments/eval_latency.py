@@ -40,7 +40,7 @@ def define_flags() -> None:
   flags.DEFINE_enum("schedule", "staircase", list(SCHEDULES), "inference schedule")
   flags.DEFINE_integer("h_exec", None, "vanilla: actions per chunk; staircase/gated: a multiple of "
                        "G; async_vanilla/rtc: steps between inference starts (default H - d_plan)")
-  flags.DEFINE_integer("n_steps", 10, "vanilla/async_vanilla/rtc: Euler steps per chunk")
+  flags.DEFINE_integer("n_steps", None, "vanilla/async_vanilla/rtc: Euler steps per chunk (default K, the paper's)")
   flags.DEFINE_float("threshold", math.inf, "gated: delta_j threshold")
   flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks before the gate may fire")
   flags.DEFINE_float("beta", 5.0, "rtc: maximum guidance weight")
@@ -69,7 +69,7 @@ def define_flags() -> None:
   flags.DEFINE_list("schedules", ["vanilla", "staircase", "rtc"], "measure mode: schedules")
 
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
-  flags.register_validator("n_steps", lambda v: v >= 1, "--n_steps must be >= 1")
+  flags.register_validator("n_steps", lambda v: v is None or v >= 1, "--n_steps must be >= 1")
   flags.register_validator("latency_iters", lambda v: v >= 1, "--latency_iters must be >= 1")
   flags.register_validator("turntable_speed", lambda v: v is None or 0 <= v <= MAX_TURNTABLE_DEG_S,
                            f"--turntable_speed must be in [0, {MAX_TURNTABLE_DEG_S}] deg/s")
@@ -130,7 +130,7 @@ def restore(workdir: str, which: str):
 
 
 def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: int | None = None,
-             n_steps: int = 10, threshold: float = math.inf, min_commit: int = 4, beta: float = 5.0,
+             n_steps: int | None = None, threshold: float = math.inf, min_commit: int = 4, beta: float = 5.0,
              suite: str | None = None, tasks=None, dynamic: bool = True, turntable_speed: float | None = None,
              episodes_per_task: int = 50, seed: int = 0, split: str = "test", max_steps: int = 0,
              latency_iters: int = 50, latency_rounding: str = "round", which: str = "best",
@@ -240,7 +240,7 @@ def plot(results_list, out_dir: str) -> list[str]:
   return written
 
 
-def measure_presets(presets, schedules, *, h_exec: int | None, n_steps: int, iters: int,
+def measure_presets(presets, schedules, *, h_exec: int | None, n_steps: int | None, iters: int,
                     control_hz: float = 20.0) -> dict:
   """Per-call latency (ms) and step delays of each preset x schedule, random weights, this device."""
   import jax  # pylint: disable=g-import-not-at-top

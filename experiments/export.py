@@ -19,7 +19,7 @@ from absl import app, flags, logging
 _WORKDIR = flags.DEFINE_string("workdir", None, "training workdir to export")
 _SCHEDULE = flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"], "schedule")
 _H_EXEC = flags.DEFINE_integer("h_exec", None, "vanilla: executed prefix (default H)")
-_N_STEPS = flags.DEFINE_integer("n_steps", 10, "vanilla: Euler steps per chunk")
+_N_STEPS = flags.DEFINE_integer("n_steps", None, "vanilla: Euler steps per chunk (default K, the paper's)")
 _THRESHOLD = flags.DEFINE_float("threshold", math.inf, "gated: delta threshold")
 _MIN_COMMIT = flags.DEFINE_integer("min_commit", 4, "gated: minimum sub-chunks per chunk")
 _BATCH = flags.DEFINE_integer("batch_size", 1, "batch size the export is specialised to")

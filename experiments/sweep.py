@@ -68,6 +68,7 @@ def define_flags() -> None:
   flags.DEFINE_list("commits", [str(c) for c in COMMITS],
                     "gate group: fixed commit-X rows (sub-chunks per chunk; empty for none)")
   flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
+  flags.DEFINE_integer("n_steps", None, "the vanilla family's Euler steps per chunk (default K, the paper's)")
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
   flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
   flags.DEFINE_integer("level", 2, "perturbation level (1..3) for the perturbations group")
@@ -183,7 +184,7 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
   from experiments import eval_latency  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
-  latency_keys = ("episodes_per_task", "suite", "seed", "max_steps", "which", "latency_rounding")
+  latency_keys = ("episodes_per_task", "suite", "seed", "max_steps", "which", "latency_rounding", "n_steps")
   status = {}
   t0 = time.perf_counter()
   pending = []
@@ -254,7 +255,7 @@ def main(argv):
   status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                      seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,
                      bench=FLAGS.bench, bench_calls=FLAGS.bench_calls, which=FLAGS.which,
-                     latency_rounding=FLAGS.latency_rounding)
+                     latency_rounding=FLAGS.latency_rounding, n_steps=FLAGS.n_steps)
   for name, s in status.items():
     print(f"{name}: {s}")
   if any(s.startswith("error") for s in status.values()):

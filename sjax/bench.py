@@ -36,22 +36,22 @@ from absl import logging
 
 from sjax.config import ModelConfig, count_params
 from sjax.models import Host, Tokenizer, make_host
-from sjax.schedules import chunk_noise, example_keys, flow, make_schedule
+from sjax.schedules import chunk_noise, example_keys, flow, make_schedule, vanilla_steps
 
 RUNGS = ("eager", "fused", "cached", "split")
 _SPEC = re.compile(r"^(vanilla)(\d+)(?:x(\d+))?$|^(staircase|gated)$")
 
 
 def parse_schedule(spec: str) -> tuple[str, dict]:
-  """'vanilla10' -> ('vanilla', {h_exec: 10, n_steps: 10}); 'vanilla10x5' -> 5 Euler steps (the
-  paper's vanilla: 5 denoiser passes a chunk, as many as the staircase's K); 'staircase' /
-  'gated' -> (name, {})."""
+  """'vanilla10' -> ('vanilla', {h_exec: 10}): K Euler steps a chunk (the paper's vanilla: as many
+  denoiser passes as the staircase, 5); 'vanilla10x10' -> 10 Euler steps; 'staircase' / 'gated' ->
+  (name, {})."""
   m = _SPEC.match(spec)
   if not m or (m.group(3) is not None and int(m.group(3)) < 1):
     raise ValueError(f"bad schedule spec {spec!r}: use vanillaN or vanillaNxS (N = H_exec, S = Euler "
-                     f"steps, default 10), staircase or gated")
+                     f"steps, default K), staircase or gated")
   if m.group(1):
-    return "vanilla", {"h_exec": int(m.group(2)), "n_steps": int(m.group(3) or 10)}
+    return "vanilla", {"h_exec": int(m.group(2)), **({"n_steps": int(m.group(3))} if m.group(3) else {})}
   return m.group(4), {}
 
 
@@ -293,7 +293,7 @@ def _eager_runner(host: Host, cfg: ModelConfig, name: str, **kw) -> Callable:
     tau = jnp.zeros((b,), jnp.float32)
     acts, times = [], []
     if name == "vanilla":
-      n = kw.get("n_steps", 10)
+      n = vanilla_steps(cfg, kw.get("n_steps"))
       h = encode(params, obs)
       f_hat = predict(params, h, z)
       for i in range(n):

@@ -97,10 +97,11 @@ def delays_from_ms(plan_ms: float, refresh_ms: float, control_hz: float, roundin
   return Delays(to_steps(plan_ms), to_steps(refresh_ms))
 
 
-def measure_call_ms(cfg, params, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,
+def measure_call_ms(cfg, params, schedule: str, *, n_steps: int | None = None, h_exec: int | None = None,
                     warmup: int = 20, iters: int = 200, seed: int = 0) -> dict[str, float]:
   """p50 latency (ms) of each call kind on this device, with the bench protocol (batch 1, warm-up,
-  block_until_ready around every call, fused rung): {"plan_ms", "refresh_ms"}.
+  block_until_ready around every call, fused rung): {"plan_ms", "refresh_ms"}. n_steps: the vanilla
+  family's Euler steps (default K).
 
   plan_ms is a chunk's first call (vanilla: backbone + n_steps passes, staircase/gated: backbone +
   refresh + one pass, rtc: backbone + n_steps guided passes); refresh_ms the other calls of a
@@ -134,7 +135,7 @@ def measure_call_ms(cfg, params, schedule: str, *, n_steps: int = 10, h_exec: in
   return {"plan_ms": 1e3 * float(np.median(first)), "refresh_ms": refresh}
 
 
-def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int = 10,
+def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int | None = None,
                         h_exec: int | None = None, threshold: float = math.inf, min_commit: int = 4,
                         beta: float | None = None) -> LatencyPolicy:
   """A policy for latency_rollout. source: Restored or (cfg, params, norm) as in sjax.policy.
@@ -159,6 +160,7 @@ def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int =
     return LatencyPolicy(pol, execution, delays, pol.emit, other)
   cfg, params, norm = (source.config, source.params, source.norm) if hasattr(source, "config") else source
   policy_lib.check_params(cfg, params)
+  n_steps = rtc.vanilla_steps(cfg, n_steps)
   try:
     sched = rtc.make_rtc_schedule(models.make_host(cfg), cfg, n_steps=n_steps, h_exec=h_exec,
                                   delay=delays.plan, beta=rtc.BETA if beta is None else beta,

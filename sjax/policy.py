@@ -16,7 +16,7 @@ lax.cond, see notes/INTERFACES.md). Instructions are tokenised on the host, once
 `policy.tokenize(list_of_str) -> np.int32 (n, L)`.
 
 Schedules (`make_policy(..., schedule)`):
-  vanilla    n_steps Euler steps from noise, then executes h_exec actions (1 <= h_exec <= H) and replans
+  vanilla    n_steps (default K) Euler steps from noise, then executes h_exec actions (1 <= h_exec <= H) and replans
   staircase  executes the whole chunk H = K x G, G actions per call, replanning once per K calls
              (h_exec, a multiple of G, may end each chunk earlier: fixed commitment)
   gated      staircase that replans early when delta_j > threshold after min_commit sub-chunks;
@@ -154,7 +154,7 @@ def _as_batched_key(keys):
   return jax.random.wrap_key_data(keys)
 
 
-def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None = None,
+def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: int | None = None,
                 threshold: float = math.inf, min_commit: int = 4, emit: int | None = None,
                 prompt_cache: bool = False, refresh: bool = True, refresh_backbone: bool = False) -> Policy:
   """A trained model + a schedule as a Policy.
@@ -163,7 +163,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
     source: a sjax.train.checkpoint.Restored, or a tuple (cfg: ModelConfig, params, norm) with
       norm = {"mean": f32 (A,), "std": f32 (A,)} (+ optional "proprio_mean", "proprio_std": f32 (P,)).
     schedule: "vanilla" | "staircase" | "gated".
-    n_steps: vanilla's Euler steps per chunk. h_exec: vanilla's executed prefix (default H).
+    n_steps: vanilla's Euler steps per chunk (default K, the paper's: samplers.vanilla_steps). h_exec: vanilla's executed prefix (default H).
     threshold, min_commit: the gate (gated only).
     emit: vanilla's actions per call (a divisor of h_exec; default: samplers.default_emit), so that
       knob h_exec can take every multiple of it (experiments.eval.evaluate_variants).
@@ -182,6 +182,7 @@ def make_policy(source, schedule: str, *, n_steps: int = 10, h_exec: int | None 
   from sjax.models import tokenizer as tokenizer_lib  # pylint: disable=g-import-not-at-top
 
   cfg, params, norm = (source.config, source.params, source.norm) if hasattr(source, "config") else source
+  n_steps = schedules.vanilla_steps(cfg, n_steps)
   h_exec = check_schedule(cfg, schedule, h_exec=h_exec, n_steps=n_steps, threshold=threshold,
                           min_commit=min_commit)
   check_params(cfg, params)

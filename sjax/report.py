@@ -44,9 +44,9 @@ def label(result: Mapping[str, Any]) -> str:
     return str(c["label"]) + where
   schedule = c.get("schedule", "?")
   if schedule == "vanilla":
-    steps = c.get("n_steps")
-    return f"Vanilla, H_exec={c.get('h_exec')}" + (
-        "" if steps in (None, 10) else f", {steps} step{'s' if steps != 1 else ''}") + where
+    steps = c.get("n_steps", 10)  # results from before n_steps was recorded took 10
+    return f"Vanilla, H_exec={c.get('h_exec')}" + (  # K steps (the paper's) go without saying
+        "" if steps == c.get("K", 5) else f", {steps} step{'s' if steps != 1 else ''}") + where
   if schedule == "gated":
     return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}" + where
   stale = ("" if c.get("refresh", True) else ", no refresh") + (

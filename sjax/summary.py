@@ -82,14 +82,26 @@ HOST_KEYS = tuple(PAPER_HOSTS)
 _MATCH = {(f"{p}_staircase50", f"{p}_vanilla10") for p in ("libero", "plus")}
 
 
+def _vanilla_steps(c: Mapping[str, Any]) -> int:
+  return int(c.get("n_steps", 10))  # results from before n_steps was recorded took 10
+
+
+def _paper_steps(r: Mapping[str, Any]) -> bool:
+  """Vanilla with the paper's K Euler steps a chunk (Sec. 4: five denoiser passes, as the staircase
+  makes); results of other schedules count as the paper's."""
+  c = r["config"]
+  return c.get("schedule") != "vanilla" or _vanilla_steps(c) == int(c.get("K", 5))
+
+
 def _policy(r: Mapping[str, Any]) -> str | None:
   """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None (the refresh
-  ablation and diagnostic, and vanilla with other than the default 10 Euler steps, are no plain
-  schedule)."""
+  ablation and diagnostic, and vanilla with Euler steps other than the paper's K or the 10 that
+  this project used until the twelfth session, are no plain schedule)."""
   c = r["config"]
   if c.get("refresh") is False or c.get("refresh_backbone"):
     return None
-  if c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50) and c.get("n_steps", 10) == 10:
+  if (c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50)
+      and (_paper_steps(r) or _vanilla_steps(c) == 10)):
     return f"vanilla{c['h_exec']}"
   if c.get("schedule") == "staircase" and (c.get("h_exec") or c.get("H")) == 50:
     return "staircase50"
@@ -130,11 +142,13 @@ def _latency_preferred(cands):
 
 
 def _one_per_cell(cands: list[tuple[str, Mapping]]) -> list[tuple[str, Mapping]]:
-  """One result per suite or family (the one with the most episodes), in cell order."""
+  """One result per suite or family (vanilla with the paper's Euler steps first, then the one with
+  the most episodes), in cell order."""
+  rank = lambda r: (_paper_steps(r), r["episodes"])
   by_cell: dict[str, tuple[str, Mapping]] = {}
   for c in cands:
     cell = _cell(c[1])
-    if cell not in by_cell or c[1]["episodes"] > by_cell[cell][1]["episodes"]:
+    if cell not in by_cell or rank(c[1]) > rank(by_cell[cell][1]):
       by_cell[cell] = c
   return [by_cell[k] for k in sorted(by_cell)]
 
@@ -152,10 +166,13 @@ def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None
   # Which weights answered (a verdict between a 2000-step and a 5000-step model should say so).
   steps = sorted({(c[1]["config"].get("preset"), c[1]["config"].get("objective"),
                    c[1]["config"].get("checkpoint_step")) for c in cands}, key=str)
-  return {"ours": round(ours, 2), "successes": successes, "n": episodes,
-          "ci": [round(100 * lo, 2), round(100 * hi, 2)],
-          "latency": latency_spec(cands[0][1]), "source": [c[0] for c in cands],
-          "checkpoints": [{"preset": p, "objective": o, "step": st} for p, o, st in steps]}
+  out = {"ours": round(ours, 2), "successes": successes, "n": episodes,
+         "ci": [round(100 * lo, 2), round(100 * hi, 2)],
+         "latency": latency_spec(cands[0][1]), "source": [c[0] for c in cands],
+         "checkpoints": [{"preset": p, "objective": o, "step": st} for p, o, st in steps]}
+  if all(c[1]["config"].get("schedule") == "vanilla" for c in cands):
+    out["n_steps"] = sorted({_vanilla_steps(c[1]["config"]) for c in cands})  # Euler steps a chunk
+  return out
 
 
 def _suite_mean(r: Mapping[str, Any]) -> float:

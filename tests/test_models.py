@@ -86,7 +86,8 @@ def test_changing_observation_j_changes_sub_chunks_from_j_on_only(tiny_lawam, ti
 
 
 def test_schedule_specs_name_the_horizon_and_the_euler_steps():
-  assert bench.parse_schedule("vanilla10") == ("vanilla", {"h_exec": 10, "n_steps": 10})
+  assert bench.parse_schedule("vanilla10") == ("vanilla", {"h_exec": 10})  # K steps: make_schedule's default
+  assert bench.parse_schedule("vanilla10x10") == ("vanilla", {"h_exec": 10, "n_steps": 10})
   assert bench.parse_schedule("vanilla50x5") == ("vanilla", {"h_exec": 50, "n_steps": 5})
   assert bench.parse_schedule("gated") == ("gated", {})
   for bad in ("vanilla", "vanilla10x0", "vanilla10x", "stair"):

@@ -118,7 +118,8 @@ def _expected_plans(steps, emit, calls_per_chunk):
 @pytest.mark.parametrize("schedule,h_exec,calls_per_chunk", [("staircase", None, 5), ("vanilla", 10, 1)])
 def test_backbone_runs_once_per_chunk_in_the_closed_loop(tiny, pixel_env, schedule, h_exec,
                                                          calls_per_chunk):
-  """Staircase: one backbone call per K = 5 boundaries (50 steps); vanilla(10): one per 10 steps."""
+  """Staircase: one backbone call per K = 5 boundaries (50 steps); vanilla(10): one per 10 steps,
+  with K expert passes each (the default Euler steps)."""
   cfg, params, norm = tiny
   pol = policy_lib.make_policy((cfg, params, norm), schedule, h_exec=h_exec)
   assert pol.emit == cfg.G
@@ -129,7 +130,8 @@ def test_backbone_runs_once_per_chunk_in_the_closed_loop(tiny, pixel_env, schedu
   expected = [_expected_plans(int(s), pol.emit, calls_per_chunk) for s in out["steps"]]
   np.testing.assert_array_equal(out["backbone_calls"], expected)
   np.testing.assert_array_equal(out["expert_calls"], -(-out["steps"] // pol.emit) * (
-      1 if schedule == "staircase" else 0) + (out["backbone_calls"] * 10 if schedule == "vanilla" else 0))
+      1 if schedule == "staircase" else 0) + (out["backbone_calls"] * cfg.K if schedule == "vanilla" else 0))
+  assert pol.settings["n_steps"] == cfg.K  # vanilla's default: the paper's K denoiser passes a chunk
   if schedule == "staircase":
     full = out["steps"] == pixel_env.max_steps
     assert np.all(out["backbone_calls"][full] == 2)

@@ -224,9 +224,10 @@ def test_perturbation_and_dynamic_tables_keep_each_run_and_average_only_libero_p
 
 
 def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_paper_default():
-  c = {"schedule": "vanilla", "h_exec": 10, "n_steps": 10}
-  assert report.label({"config": c}) == "Vanilla, H_exec=10"
+  c = {"schedule": "vanilla", "h_exec": 10, "n_steps": 5, "K": 5}
+  assert report.label({"config": c}) == "Vanilla, H_exec=10"  # the paper's K steps
   assert report.label({"config": dict(c, n_steps=1)}) == "Vanilla, H_exec=10, 1 step"
+  assert report.label({"config": dict(c, n_steps=10)}) == "Vanilla, H_exec=10, 10 steps"
   st = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "n_steps": 10}
   assert report.label({"config": dict(st, refresh=False)}).endswith(", no refresh")
   assert report.label({"config": dict(st, refresh_backbone=True)}).endswith(", backbone refreshed")

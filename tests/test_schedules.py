@@ -109,7 +109,8 @@ def test_backbone_runs_once_per_chunk_and_expert_K_times_when_jitted():
   params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(7), 3 * cfg.K)
   for name, kw, plans, vel in (("staircase", {}, 3, 3 * cfg.K),
                                ("vanilla", dict(n_steps=10, h_exec=50), 3, 30),
-                               ("vanilla", dict(n_steps=4, h_exec=10), 15, 60)):
+                               ("vanilla", dict(n_steps=4, h_exec=10), 15, 60),
+                               ("vanilla", dict(h_exec=50), 3, 3 * cfg.K)):  # default: the paper's K
     sched = schedules.make_schedule(name, host, cfg, **kw)
     n = 3 * cfg.K  # three staircase chunks' worth of calls
     def loop(p, o):

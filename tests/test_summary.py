@@ -158,3 +158,14 @@ def test_sampler_step_variants_and_the_backbone_diagnostic_answer_no_claim():
   s = summary.build_summary(dict(files, **{"v10_1step.json": one_step, "st_backbone.json": diag}))
   assert s["libero_vanilla10"]["source"] == ["v10.json"] and s["libero_vanilla10"]["ours"] == 60.0
   assert s["libero_staircase50"]["source"] == ["st.json"]
+
+
+def test_vanilla_with_the_papers_euler_steps_answers_before_ten_steps_and_says_which():
+  ten = _result("vanilla", 60, h_exec=10, n=200)  # recorded without n_steps: the old default 10
+  paper = _result("vanilla", 70, h_exec=10)
+  paper["config"]["n_steps"] = 5  # K
+  files = {"v10.json": ten, "st.json": _result("staircase", 50)}
+  s = summary.build_summary(files)
+  assert s["libero_vanilla10"]["n_steps"] == [10] and "n_steps" not in s["libero_staircase50"]
+  s = summary.build_summary(dict(files, **{"v10x5.json": paper}))  # fewer episodes, still first
+  assert s["libero_vanilla10"]["source"] == ["v10x5.json"] and s["libero_vanilla10"]["n_steps"] == [5]

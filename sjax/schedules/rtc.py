@@ -1,6 +1,6 @@
 """Real-time chunking (RTC, Black et al. 2025) and async vanilla: siblings of the vanilla schedule.
 
-  schedule = make_rtc_schedule(host, cfg, n_steps=10, h_exec=s, delay=d, beta=5.0, guided=True)
+  schedule = make_rtc_schedule(host, cfg, n_steps=None, h_exec=s, delay=d, beta=5.0, guided=True)
   carry = schedule.init(params, obs, tokens, key)
   carry, chunk (B, H, A), info = schedule.step(params, carry, obs)
 
@@ -36,7 +36,7 @@ import numpy as np
 from sjax.config import ModelConfig
 from sjax.models.hosts import Host, check_obs
 from sjax.schedules import flow
-from sjax.schedules.samplers import Schedule, chunk_noise, example_keys
+from sjax.schedules.samplers import Schedule, chunk_noise, example_keys, vanilla_steps
 
 RTC_SCHEDULES = ("async_vanilla", "rtc")
 BETA = 5.0  # the RTC paper's maximum guidance weight
@@ -97,12 +97,12 @@ def guided_denoise(host: Host, params, eps, grid, h, f_hat, e, target, weights, 
   return jax.lax.scan(body, eps, grid)[0]
 
 
-def make_rtc_schedule(host: Host, cfg: ModelConfig, *, n_steps: int = 10, h_exec: int | None = None,
+def make_rtc_schedule(host: Host, cfg: ModelConfig, *, n_steps: int | None = None, h_exec: int | None = None,
                       delay: int = 0, beta: float = BETA, guided: bool = True) -> Schedule:
   """RTC (guided=True) or async vanilla (guided=False) over `host`; checked before tracing.
 
   Args:
-    n_steps: Euler steps per chunk.
+    n_steps: Euler steps per chunk (default K, as vanilla's: samplers.vanilla_steps).
     h_exec: s, control steps between inference starts (default H - delay); delay <= s <= H - delay.
     delay: d, inference latency in control steps (the frozen prefix length); static.
     beta: maximum guidance weight (RTC paper: 5).
@@ -115,6 +115,7 @@ def make_rtc_schedule(host: Host, cfg: ModelConfig, *, n_steps: int = 10, h_exec
   H, A = cfg.H, cfg.action_dim
   delay = int(delay)
   h_exec = H - delay if h_exec is None else int(h_exec)
+  n_steps = vanilla_steps(cfg, n_steps)
   if n_steps < 1:
     raise ValueError(f"{name}: n_steps={n_steps} must be >= 1")
   if delay < 0:
@@ -124,7 +125,7 @@ def make_rtc_schedule(host: Host, cfg: ModelConfig, *, n_steps: int = 10, h_exec
                      f"[{max(1, delay)}, {H - delay}] for delay={delay} steps and H={H}")
   if not beta >= 0:
     raise ValueError(f"{name}: beta={beta} must be >= 0")
-  grid = flow.tau_grid(int(n_steps))
+  grid = flow.tau_grid(n_steps)
   w_static = jnp.asarray(prefix_weights(H, h_exec, delay))
   guide = guided and delay > 0  # d = 0: nothing is committed, so RTC is vanilla (module docstring)
 

@@ -1,11 +1,12 @@
 """Vanilla, staircase and gated schedules over the host protocol, all with one step shape.
 
-  schedule = make_schedule(name, host, cfg, n_steps=10, h_exec=None, threshold=inf, min_commit=4)
+  schedule = make_schedule(name, host, cfg, n_steps=None, h_exec=None, threshold=inf, min_commit=4)
   carry = schedule.init(params, obs, tokens, key)            # no model call: the first step plans
   carry, actions (B, emit, A), info = schedule.step(params, carry, obs)
 
 Each step call takes the newest observation and emits `emit` actions:
-  vanilla    plans (backbone + n_steps Euler steps over the whole chunk) on the first call of a
+  vanilla    plans (backbone + n_steps Euler steps over the whole chunk; default K, the paper's
+             vanilla: as many denoiser passes as the staircase makes) on the first call of a
              chunk and then serves the executed prefix of h_exec actions, `emit` per call:
              emit = G when G divides h_exec (replanning every h_exec / G calls), else emit =
              h_exec (one call per chunk). Observations of the serving calls are not read.
@@ -297,7 +298,14 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
                   lambda c: c.j == 0, knob_names)
 
 
-def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
+def vanilla_steps(cfg: ModelConfig, n_steps: int | None) -> int:
+  """Vanilla's Euler steps per chunk: n_steps, or K when None. The paper's vanilla makes as many
+  denoiser passes a chunk as the staircase (its Sec. 4: five, with K = 5), so that default compares
+  the two schedules at equal expert work."""
+  return cfg.K if n_steps is None else int(n_steps)
+
+
+def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | None = None,
                   h_exec: int | None = None, threshold: float = math.inf,
                   min_commit: int = 4, unroll: bool = False, emit: int | None = None,
                   refresh: bool = True, refresh_backbone: bool = False) -> Schedule:
@@ -305,7 +313,7 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
 
   Args:
     name: "vanilla" | "staircase" | "gated".
-    n_steps: vanilla Euler steps per chunk.
+    n_steps: vanilla Euler steps per chunk (default K: vanilla_steps).
     h_exec: actions executed per chunk (1..H; default H). Staircase/gated need a multiple of G.
     threshold: gate threshold on delta_j (inf: never ends early; see threshold_from_deltas).
     min_commit: sub-chunks the gate always executes before it may end a chunk (1..K).
@@ -333,12 +341,13 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int = 10,
     if not refresh or refresh_backbone:
       raise ValueError("refresh=False and refresh_backbone=True are staircase / gated settings; "
                        "vanilla reads one observation a chunk")
+    n_steps = vanilla_steps(cfg, n_steps)
     if n_steps < 1:
       raise ValueError(f"n_steps={n_steps} must be >= 1")
     emit = default_emit(cfg, h_exec) if emit is None else int(emit)
     if emit < 1 or h_exec % emit:
       raise ValueError(f"vanilla: emit={emit} must divide h_exec={h_exec}")
-    return _make_vanilla(host, cfg, int(n_steps), h_exec, bool(unroll), emit)
+    return _make_vanilla(host, cfg, n_steps, h_exec, bool(unroll), emit)
   if h_exec % cfg.G:
     raise ValueError(f"{name}: h_exec={h_exec} must be a multiple of G={cfg.G}")
   if name == "gated" and not 1 <= min_commit <= cfg.K:

@@ -197,11 +197,13 @@ def vanilla_chunk(host, params, batch: dict[str, Any], x0: jax.Array, *, n_steps
 
 
 def vanilla_readout_mse(host, params, batch: dict[str, Any], key: jax.Array, *, K: int,
-                        n_steps: int = 10) -> jax.Array:
-  """Masked MSE of the chunk after n Euler steps from noise (what vanilla inference emits). f32 []."""
+                        n_steps: int | None = None) -> jax.Array:
+  """Masked MSE of the chunk after n Euler steps from noise (what vanilla inference emits; default
+  K, vanilla's default steps). f32 []."""
   A, mask = batch["actions"], batch["mask"]
   d_a = A.shape[-1]
-  x = vanilla_chunk(host, params, batch, jax.random.normal(key, A.shape, jnp.float32), n_steps=n_steps)
+  x = vanilla_chunk(host, params, batch, jax.random.normal(key, A.shape, jnp.float32),
+                    n_steps=K if n_steps is None else n_steps)
   sq = jnp.sum(jnp.square(x - A), axis=-1)
   return jnp.sum(sq * mask) / (d_a * jnp.maximum(jnp.sum(mask), 1.0))
 
@@ -223,7 +225,7 @@ def validation_metric(objective: str, host, params, batch, key, *, K: int) -> di
   """The readout error of the objective's own inference schedule (lower is better), plus its loss.
 
   Staircase: the emitted sub-chunks' error along Algorithm 1 (teacher-forced boundary frames);
-  vanilla: the chunk after 10 Euler steps. Both are MSE in normalised action units, so comparable.
+  vanilla: the chunk after K Euler steps (vanilla inference's default). Both are MSE in normalised action units, so comparable.
   """
   k_loss, k_read = jax.random.split(key)
   out = objective_loss(objective, host, params, batch, k_loss, K=K)
