@@ -73,9 +73,12 @@ def define_flags() -> None:
                        "first observation")
   flags.DEFINE_boolean("refresh_backbone", False, "staircase/gated diagnostic: also re-run the backbone "
                        "on the newest observation at every boundary (a backbone pass per sub-chunk)")
+  flags.DEFINE_float("noise_scale", 1.0, "diagnostic: each chunk starts from noise_scale * N(0, I) "
+                     "(1: the flow's prior; 0: deterministic readouts)")
   flags.DEFINE_string("out", None, "result JSON path")
 
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
+  flags.register_validator("noise_scale", lambda v: 0 <= v < math.inf, "--noise_scale must be finite and >= 0")
   flags.register_validator("level", lambda v: 0 <= v <= 3, "--level must be in 0..3")
   flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
   flags.register_validator("n_steps", lambda v: v is None or v >= 1, "--n_steps must be >= 1")
@@ -330,7 +333,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
                       dynamic: bool = False, seed: int = 0, split: str = "test", batch_size: int = 0,
                       max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
                       preset: str | None = None, which: str = "best", tasks=None,
-                      refresh: bool = True, refresh_backbone: bool = False) -> list[dict[str, Any]]:
+                      refresh: bool = True, refresh_backbone: bool = False,
+                      noise_scale: float = 1.0) -> list[dict[str, Any]]:
   """Evaluates several settings of one checkpoint in one compiled rollout; one result dict each.
 
   Args:
@@ -345,6 +349,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
       observation (samplers.make_schedule(refresh=False)); result config "refresh" records it.
     refresh_backbone: True evaluates the staircase / gated diagnostic that also re-runs the backbone
       at every boundary (make_schedule(refresh_backbone=True)); config "refresh_backbone".
+    noise_scale: the sampling-temperature diagnostic (make_schedule(noise_scale=...)); config
+      "noise_scale".
   Returns:
     One result per variant, in order, each as `evaluate` returns it. The episodes and keys are those
     of the variant evaluated alone, and so are the outcomes up to batch-dependent floating point
@@ -381,7 +387,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
       v["threshold"], v["min_commit"] = math.inf, cfg.K
   first = variants[0]
   ablation = dict({} if refresh else {"refresh": False},
-                  **({"refresh_backbone": True} if refresh_backbone else {}))
+                  **({"refresh_backbone": True} if refresh_backbone else {}),
+                  **({"noise_scale": float(noise_scale)} if noise_scale != 1.0 else {}))
   kw = dict(_schedule_kw(first, n_steps), **ablation)
   if first["schedule"] == "vanilla" and emit != samplers.default_emit(cfg, first["h_exec"]):
     kw["emit"] = emit
@@ -408,7 +415,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
       logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
                    spd["device"])
     settings = policy_lib.schedule_settings(cfg, v["schedule"], n_steps, v["h_exec"], v["threshold"],
-                                            v["min_commit"], refresh, refresh_backbone)
+                                            v["min_commit"], refresh, refresh_backbone, noise_scale)
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
                   checkpoint_step=restored.step, objective=restored.objective,
                   train_seed=getattr(restored, "train_seed", None), suite=suite,
@@ -447,7 +454,7 @@ def main(argv):
                       max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
                       preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label,
                       tasks=FLAGS.tasks, refresh=FLAGS.refresh,
-                      refresh_backbone=FLAGS.refresh_backbone)
+                      refresh_backbone=FLAGS.refresh_backbone, noise_scale=FLAGS.noise_scale)
   except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
     raise SystemExit(f"eval: {err}") from None
   from sjax import results  # pylint: disable=g-import-not-at-top

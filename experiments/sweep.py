@@ -69,6 +69,8 @@ def define_flags() -> None:
                     "gate group: fixed commit-X rows (sub-chunks per chunk; empty for none)")
   flags.DEFINE_string("out", None, "results directory (one JSON per evaluation)")
   flags.DEFINE_integer("n_steps", None, "the vanilla family's Euler steps per chunk (default K, the paper's)")
+  flags.DEFINE_float("noise_scale", 1.0, "diagnostic: chunks start from noise_scale * N(0, I); "
+                     "names get _noise{X} (not with the latency group)")
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
   flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
   flags.DEFINE_integer("level", 2, "perturbation level (1..3) for the perturbations group")
@@ -252,10 +254,16 @@ def main(argv):
                    vanilla_h_exec=FLAGS.vanilla_h_exec, staircase_h_exec=FLAGS.staircase_h_exec,
                    gate_percentiles=FLAGS.gate_percentiles,
                    commits=FLAGS.commits)
+  extra = {}
+  if FLAGS.noise_scale != 1.0:  # the temperature diagnostic: its own file names, never a plain result's
+    if any("latency" in kw for _, kw in jobs):
+      raise app.UsageError("--noise_scale is not supported with --groups=latency")
+    jobs = [(f"{name}_noise{_slug(f'{FLAGS.noise_scale:g}')}", kw) for name, kw in jobs]
+    extra["noise_scale"] = FLAGS.noise_scale
   status = run_sweep(jobs, FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                      seed=FLAGS.seed, batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps,
                      bench=FLAGS.bench, bench_calls=FLAGS.bench_calls, which=FLAGS.which,
-                     latency_rounding=FLAGS.latency_rounding, n_steps=FLAGS.n_steps)
+                     latency_rounding=FLAGS.latency_rounding, n_steps=FLAGS.n_steps, **extra)
   for name, s in status.items():
     print(f"{name}: {s}")
   if any(s.startswith("error") for s in status.values()):

@@ -138,13 +138,15 @@ def io_norm(cfg, norm) -> tuple[Callable[[dict], dict], Callable[[jax.Array], ja
 
 
 def schedule_settings(cfg, schedule: str, n_steps: int, h_exec: int, threshold: float,
-                      min_commit: int, refresh: bool = True, refresh_backbone: bool = False) -> dict[str, Any]:
+                      min_commit: int, refresh: bool = True, refresh_backbone: bool = False,
+                      noise_scale: float = 1.0) -> dict[str, Any]:
   """The schedule settings a result file stores (Policy.settings)."""
   gated = schedule == "gated"
   return {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
           "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
           "threshold": float(threshold) if gated else None, "min_commit": min_commit if gated else None,
-          "refresh": bool(refresh), "refresh_backbone": bool(refresh_backbone)}
+          "refresh": bool(refresh), "refresh_backbone": bool(refresh_backbone),
+          "noise_scale": float(noise_scale)}
 
 
 def _as_batched_key(keys):
@@ -156,7 +158,8 @@ def _as_batched_key(keys):
 
 def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: int | None = None,
                 threshold: float = math.inf, min_commit: int = 4, emit: int | None = None,
-                prompt_cache: bool = False, refresh: bool = True, refresh_backbone: bool = False) -> Policy:
+                prompt_cache: bool = False, refresh: bool = True, refresh_backbone: bool = False,
+                noise_scale: float = 1.0) -> Policy:
   """A trained model + a schedule as a Policy.
 
   Args:
@@ -173,6 +176,8 @@ def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: in
       Batched evaluation does not: the carry then holds every episode's prefix states.
     refresh: False for the staircase ablation without the per-boundary refresh (make_schedule).
     refresh_backbone: the staircase diagnostic that re-runs the backbone at every boundary too.
+    noise_scale: the diagnostic that scales each chunk's starting noise (make_schedule; 1: the
+      flow's prior, 0: deterministic readouts).
   Returns:
     A Policy; the params to pass to its functions are the checkpoint's (`source.params`).
   Raises:
@@ -203,6 +208,10 @@ def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: in
     if schedule == "vanilla" or not refresh:
       raise PolicyError("--refresh_backbone is a staircase / gated diagnostic and needs the refresh on")
     kw["refresh_backbone"] = True
+  if not 0.0 <= noise_scale < math.inf:
+    raise PolicyError(f"--noise_scale={noise_scale} must be finite and >= 0")
+  if noise_scale != 1.0:
+    kw["noise_scale"] = float(noise_scale)
   plan_host = host._replace(plan=host.plan_cached) if prompt_cache else host
   sched = schedules.make_schedule(schedule, plan_host, cfg, **kw)
   tok = tokenizer_lib.Tokenizer(cfg.vocab_size, cfg.max_tokens)
@@ -236,7 +245,7 @@ def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: in
   return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
                 tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
                 settings=schedule_settings(cfg, schedule, n_steps, h_exec, threshold, min_commit,
-                                           refresh, refresh_backbone),
+                                           refresh, refresh_backbone, noise_scale),
                 has_delta=schedule != "vanilla", start=start, proceed=proceed,
                 knobs=sched.knobs)
 

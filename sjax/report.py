@@ -40,6 +40,8 @@ def label(result: Mapping[str, Any]) -> str:
   trained = {"vanilla": "staircase", "staircase": "vanilla", "gated": "vanilla"}.get(c.get("schedule"))
   if trained and c.get("objective") == trained:  # a schedule run on the other objective's checkpoint
     where = f", {trained}-trained" + where
+  if c.get("noise_scale", 1.0) != 1.0:  # the sampling-temperature diagnostic
+    where = f", noise x{float(c['noise_scale']):g}" + where
   if c.get("label"):
     return str(c["label"]) + where
   schedule = c.get("schedule", "?")

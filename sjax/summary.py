@@ -95,10 +95,10 @@ def _paper_steps(r: Mapping[str, Any]) -> bool:
 
 def _policy(r: Mapping[str, Any]) -> str | None:
   """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None (the refresh
-  ablation and diagnostic, and vanilla with Euler steps other than the paper's K or the 10 that
+  ablation and diagnostic, scaled starting noise, and vanilla with Euler steps other than the paper's K or the 10 that
   this project used until the twelfth session, are no plain schedule)."""
   c = r["config"]
-  if c.get("refresh") is False or c.get("refresh_backbone"):
+  if c.get("refresh") is False or c.get("refresh_backbone") or c.get("noise_scale", 1.0) != 1.0:
     return None
   if (c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50)
       and (_paper_steps(r) or _vanilla_steps(c) == 10)):
@@ -260,7 +260,7 @@ def _refresh_claim(studies) -> dict[str, Any]:
       c = r["config"]
       if (c.get("schedule") != "staircase" or (c.get("h_exec") or c.get("H")) != 50 or _host(r) != "lawam"
           or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"
-          or c.get("refresh_backbone")):
+          or c.get("refresh_backbone") or c.get("noise_scale", 1.0) != 1.0):
         continue
       cell = (c.get("workdir"), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
       cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))

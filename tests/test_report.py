@@ -228,6 +228,7 @@ def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_pap
   assert report.label({"config": c}) == "Vanilla, H_exec=10"  # the paper's K steps
   assert report.label({"config": dict(c, n_steps=1)}) == "Vanilla, H_exec=10, 1 step"
   assert report.label({"config": dict(c, n_steps=10)}) == "Vanilla, H_exec=10, 10 steps"
+  assert report.label({"config": dict(c, noise_scale=0.0)}) == "Vanilla, H_exec=10, noise x0"
   st = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "n_steps": 10}
   assert report.label({"config": dict(st, refresh=False)}).endswith(", no refresh")
   assert report.label({"config": dict(st, refresh_backbone=True)}).endswith(", backbone refreshed")

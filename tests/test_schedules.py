@@ -86,16 +86,17 @@ def test_staircase_with_one_boundary_equals_vanilla_with_one_step():
   np.testing.assert_allclose(a_st, a_va, atol=1e-5)
 
 
-def test_vanilla_equals_hand_written_euler_loop():
+@pytest.mark.parametrize("noise_scale", [1.0, 0.5])
+def test_vanilla_equals_hand_written_euler_loop(noise_scale):
   cfg = _cfg()
   host = fake_host(cfg, nonlinear=True)
   params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(5), 5)
   key = jax.random.PRNGKey(6)
-  sched = schedules.make_schedule("vanilla", host, cfg, n_steps=7, h_exec=50)
+  sched = schedules.make_schedule("vanilla", host, cfg, n_steps=7, h_exec=50, noise_scale=noise_scale)
   acts, info = schedules.run_chunk(sched, params, obs, TOKENS, key)
   keys = schedules.example_keys(key, B)
   _, x = schedules.chunk_noise(keys, cfg.H, A)
-  x, h = np.asarray(x), np.asarray(obs["proprio"][:, 0]).mean(-1)[:, None, None]
+  x, h = noise_scale * np.asarray(x), np.asarray(obs["proprio"][:, 0]).mean(-1)[:, None, None]
   for i in range(7):
     x = x + (np.sin(x) * (1.0 + i / 7) + np.asarray(params["A"]) + h) / 7
   np.testing.assert_allclose(acts, x, atol=1e-4)
@@ -328,3 +329,19 @@ def test_per_episode_knobs_reproduce_each_settings_own_program():
                 {"threshold": jnp.zeros(B)})
   with pytest.raises(ValueError, match="emit=4 must divide h_exec=10"):
     schedules.make_schedule("vanilla", host, cfg, h_exec=10, emit=4)
+
+
+def test_zero_noise_makes_every_readout_independent_of_the_key():
+  """noise_scale=0 (the temperature diagnostic): the chunk is a function of the observations alone,
+  for vanilla and along Algorithm 1; with the prior's noise two keys differ."""
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(8), cfg.K)
+  for name, kw in (("vanilla", dict(n_steps=3)), ("staircase", {})):
+    run = lambda scale, k: schedules.run_chunk(
+        schedules.make_schedule(name, host, cfg, noise_scale=scale, **kw), params, obs, TOKENS,
+        jax.random.PRNGKey(k))[0]
+    np.testing.assert_array_equal(run(0.0, 1), run(0.0, 2))
+    assert not np.allclose(run(1.0, 1), run(1.0, 2)), name
+  with pytest.raises(ValueError, match="noise_scale"):
+    schedules.make_schedule("staircase", host, cfg, noise_scale=-1.0)

@@ -155,6 +155,9 @@ def test_sampler_step_variants_and_the_backbone_diagnostic_answer_no_claim():
   one_step["config"]["n_steps"] = 1
   diag = _result("staircase", 99)
   diag["config"]["refresh_backbone"] = True
+  cold = _result("staircase", 98)
+  cold["config"]["noise_scale"] = 0.0
+  files["st_noise0.json"] = cold  # the temperature diagnostic answers no claim either
   s = summary.build_summary(dict(files, **{"v10_1step.json": one_step, "st_backbone.json": diag}))
   assert s["libero_vanilla10"]["source"] == ["v10.json"] and s["libero_vanilla10"]["ours"] == 60.0
   assert s["libero_staircase50"]["source"] == ["st.json"]

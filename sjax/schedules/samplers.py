@@ -176,8 +176,12 @@ def _plan_shapes(host: Host, params, obs, tokens):
   return jax.eval_shape(lambda: (host.plan(params, obs, tokens), host.encode(params, obs)))
 
 
+def _scaled(eps: jax.Array, noise_scale: float) -> jax.Array:
+  return eps if noise_scale == 1.0 else eps * noise_scale  # 1: the same program as before the knob
+
+
 def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unroll: bool,
-                  emit: int) -> Schedule:
+                  emit: int, noise_scale: float = 1.0) -> Schedule:
   calls = h_exec // emit
   grid = flow.tau_grid(n_steps)
 
@@ -195,6 +199,7 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unrol
     """c with a new key and the chunk denoised from new noise under plan_out = (e, z)."""
     e, z = plan_out
     keys, eps = chunk_noise(c.key, cfg.H, cfg.action_dim)
+    eps = _scaled(eps, noise_scale)
     h = host.encode(params, obs)
     f_hat = host.predict(params, h, z)
     def body(x, tau):
@@ -231,7 +236,8 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unrol
 
 
 def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, threshold: float,
-                    min_commit: int, refresh: bool = True, refresh_backbone: bool = False) -> Schedule:
+                    min_commit: int, refresh: bool = True, refresh_backbone: bool = False,
+                    noise_scale: float = 1.0) -> Schedule:
   K, G = cfg.K, cfg.G
   n_sub = h_exec // G
   knob_names = ("h_exec", "threshold", "min_commit")
@@ -258,7 +264,7 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
     """c at the start of a chunk: (e, z) = plan_out, the buffer new noise at tau = 0."""
     e, z = plan_out
     keys, eps = chunk_noise(c.key, cfg.H, cfg.action_dim)
-    return c.replace(key=keys, e=e, z=z, x=eps, tau=jnp.zeros_like(c.tau))
+    return c.replace(key=keys, e=e, z=z, x=_scaled(eps, noise_scale), tau=jnp.zeros_like(c.tau))
 
   def boundary(params, carry, obs):
     need = carry.j == 0
@@ -308,7 +314,8 @@ def vanilla_steps(cfg: ModelConfig, n_steps: int | None) -> int:
 def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | None = None,
                   h_exec: int | None = None, threshold: float = math.inf,
                   min_commit: int = 4, unroll: bool = False, emit: int | None = None,
-                  refresh: bool = True, refresh_backbone: bool = False) -> Schedule:
+                  refresh: bool = True, refresh_backbone: bool = False,
+                  noise_scale: float = 1.0) -> Schedule:
   """A schedule over `host`; settings are checked here, before anything is traced.
 
   Args:
@@ -329,6 +336,10 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
       deployment schedule (a backbone pass per sub-chunk). Measured (BUILD_NOTES, tenth session):
       an expert trained under Algorithm 1 reads (e, z) as anchored at the chunk's first step, so
       sub-chunk j then emits the actions jG steps later than its positions (SR 0 in closed loop).
+    noise_scale: the chunk's starting noise is noise_scale * N(0, I) (1: the flow's prior). A
+      diagnostic (sampling temperature), not the paper's method: 0 makes every readout a
+      deterministic function of the observations, so what is left of the later sub-chunks' loss
+      is not sampling noise.
   """
   if name not in SCHEDULES:
     raise ValueError(f"unknown schedule {name!r}; choose from {SCHEDULES}{did_you_mean(name, SCHEDULES)}")
@@ -337,6 +348,9 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
   h_exec = cfg.H if h_exec is None else int(h_exec)
   if not 1 <= h_exec <= cfg.H:
     raise ValueError(f"h_exec={h_exec} must be in [1, H={cfg.H}]")
+  noise_scale = float(noise_scale)
+  if not 0.0 <= noise_scale < math.inf:
+    raise ValueError(f"noise_scale={noise_scale} must be finite and >= 0")
   if name == "vanilla":
     if not refresh or refresh_backbone:
       raise ValueError("refresh=False and refresh_backbone=True are staircase / gated settings; "
@@ -347,7 +361,7 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
     emit = default_emit(cfg, h_exec) if emit is None else int(emit)
     if emit < 1 or h_exec % emit:
       raise ValueError(f"vanilla: emit={emit} must divide h_exec={h_exec}")
-    return _make_vanilla(host, cfg, n_steps, h_exec, bool(unroll), emit)
+    return _make_vanilla(host, cfg, n_steps, h_exec, bool(unroll), emit, noise_scale)
   if h_exec % cfg.G:
     raise ValueError(f"{name}: h_exec={h_exec} must be a multiple of G={cfg.G}")
   if name == "gated" and not 1 <= min_commit <= cfg.K:
@@ -357,7 +371,7 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
   if refresh_backbone and not refresh:
     raise ValueError("refresh_backbone=True re-runs the backbone on o_j, which refresh=False holds")
   return _make_staircase(host, cfg, h_exec, name == "gated", float(threshold), int(min_commit),
-                         bool(refresh), bool(refresh_backbone))
+                         bool(refresh), bool(refresh_backbone), noise_scale)
 
 
 def default_emit(cfg: ModelConfig, h_exec: int) -> int:
