@@ -89,7 +89,9 @@ case ",$FIRST_GROUPS," in *,vanilla,*)
     --workdir=$van --vanilla_workdir=$van $ev --groups=vanilla --vanilla_h_exec=1,5,10,20,30,50 \
     --suite=$first_suite --out=$root/static/$first_suite --nobench ;;
 esac
-[ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
+# STAIRCASE_STEPS=0 skips the from-scratch staircase (and so the static sweeps that compare it):
+# a lease for FINETUNE=1 alone.
+[ "$STAIRCASE_STEPS" != 0 ] && [ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
 trained() { [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; }
 sweep="$PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van $ev"
 # The static rows (libero_* of summary.json): every setting of one checkpoint that shares a program
