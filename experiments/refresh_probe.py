@@ -3,7 +3,7 @@ and against what the vanilla sampler emits from the same noise.
 
   python -m experiments.refresh_probe --workdirs=lawam-2026=W1,flower-2026=W2 --out=probe.json \
       [--data=DIR (default: each workdir's training data)] [--batches=8 --batch_size=64] \
-      [--vanilla_steps=1,10]
+      [--vanilla_steps=1,10] [--noise_scale=1]
 
 On the validation windows of the training data (demonstration frames at every boundary, as in
 training), runs Algorithm 1's K-boundary readout (sjax.train.losses.streaming_terms) twice from the
@@ -17,6 +17,7 @@ where it replans): n = 1 equals the staircase on sub-chunk 0, which is a one-pas
 staircase's sub-chunk 0 against vanilla's n = 10 says what that one pass costs. Only steps inside the episode count: training supervises the padding past an
 episode's end too (its last action repeated), which is trivially predictable and would make the
 later sub-chunks look solved; `valid[K]` is the fraction of each sub-chunk's steps that count.
+`--noise_scale=X` starts both samplers from X N(0, I) (make_schedule's temperature diagnostic).
 Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K], mse_vanilla{n: [K]},
 valid[K]}}.
 """
@@ -35,13 +36,15 @@ def define_flags() -> None:
   flags.DEFINE_integer("batch_size", 64, "windows per batch", lower_bound=1)
   flags.DEFINE_list("vanilla_steps", ["1", "10"], "Euler step counts of the vanilla rows")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+  flags.DEFINE_float("noise_scale", 1.0, "the samplers start from noise_scale * N(0, I)", lower_bound=0.0)
   flags.DEFINE_string("out", None, "output JSON", required=True)
   flags.register_validator("vanilla_steps", lambda v: all(n.isdigit() and int(n) >= 1 for n in v),
                            "--vanilla_steps entries are integers >= 1")
 
 
 def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size: int = 64,
-          which: str = "best", seed: int = 0, vanilla_steps: tuple[int, ...] = (1, 10)) -> dict:
+          which: str = "best", seed: int = 0, vanilla_steps: tuple[int, ...] = (1, 10),
+          noise_scale: float = 1.0) -> dict:
   """Per-sub-chunk readout MSE of one checkpoint with the refresh and with it held (module doc)."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -61,7 +64,7 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
 
   @jax.jit
   def errors(params, batch, key):
-    x0 = jax.random.normal(key, batch["actions"].shape, jnp.float32)
+    x0 = noise_scale * jax.random.normal(key, batch["actions"].shape, jnp.float32)
     w = own[:, None, :] * batch["mask"][None]  # (K, B, H): in-episode steps of sub-chunk j
     pooled = lambda sq: jnp.stack([jnp.sum(w * sq, axis=(1, 2)), cfg.action_dim * jnp.sum(w, (1, 2))])
     out = [pooled(losses.streaming_terms(host, params, batch, x0, K=cfg.K, refresh=r).sq)  # (K, B, H)
@@ -85,7 +88,7 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
     gain = 1.0 - mse[0] / mse[1]
   as_list = lambda a: [None if np.isnan(v) else float(v) for v in a]  # JSON has no NaN
   return {"workdir": workdir, "objective": restored.objective, "step": restored.step,
-          "train_seed": restored.train_seed, "windows": batches * batch_size,
+          "train_seed": restored.train_seed, "windows": batches * batch_size, "noise_scale": noise_scale,
           "mse_fresh": as_list(mse[0]), "mse_held": as_list(mse[1]), "gain": as_list(gain),
           "mse_vanilla": {str(n): as_list(m) for n, m in zip(vanilla_steps, mse[2:])},
           "valid": np.stack(valid).mean(0).tolist()}
@@ -102,7 +105,7 @@ def main(argv):
       raise app.UsageError(f"--workdirs: {entry!r} is not NAME=WORKDIR")
     try:
       out[name] = probe(workdir, data=FLAGS.data, batches=FLAGS.batches, batch_size=FLAGS.batch_size,
-                        which=FLAGS.which, vanilla_steps=vanilla_steps)
+                        which=FLAGS.which, vanilla_steps=vanilla_steps, noise_scale=FLAGS.noise_scale)
     except (ValueError, OSError) as err:  # CheckpointError, DatasetError, a missing dir: one line
       raise SystemExit(f"refresh_probe: {name}: {err}") from None
     r3 = lambda xs, d: [None if x is None else round(x, d) for x in xs]

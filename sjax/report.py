@@ -83,18 +83,20 @@ def _sort_key(r: Mapping[str, Any]):
 
 
 def _run_names(rs) -> dict[int, str]:
-  """{id(result): its row name}: the label, plus the run (", seed N", else the workdir's name) where
-  one (host, label) comes from more than one trained checkpoint."""
-  runs = collections.defaultdict(set)
+  """{id(result): its row name}: the label, plus the run where one (host, label) comes from more
+  than one trained checkpoint: ", seed N" where that seed is the run's alone, else the workdir's name."""
+  runs = collections.defaultdict(dict)  # (host, label) -> {(workdir, step): train seed}
   for r in rs:
     c = r["config"]
-    runs[c.get("host", "-"), label(r)].add((c.get("workdir"), c.get("checkpoint_step")))
+    runs[c.get("host", "-"), label(r)][c.get("workdir"), c.get("checkpoint_step")] = c.get("train_seed")
   out = {}
   for r in rs:
     c, name = r["config"], label(r)
-    if len(runs[c.get("host", "-"), name]) > 1:
+    group = runs[c.get("host", "-"), name]
+    if len(group) > 1:
       seed = c.get("train_seed")
-      name = f"{name}, seed {seed}" if seed is not None else f"{name}, {os.path.basename(str(c.get('workdir')))}"
+      own_seed = seed is not None and list(group.values()).count(seed) == 1
+      name = f"{name}, seed {seed}" if own_seed else f"{name}, {os.path.basename(str(c.get('workdir')))}"
     out[id(r)] = name
   return out
 
@@ -327,13 +329,15 @@ def plot_sr_vs_h_exec(results: Results, path: str) -> bool:
   """SR against the execution horizon: one line per policy (its label without the horizon),
   episodes pooled over the runs of each point (seeds), vanilla and staircase alike."""
   pooled: dict[str, dict[int, list[int]]] = {}
-  for r in results.values():
-    c = r["config"]
-    h = c.get("h_exec") or (c.get("H") if c.get("schedule") == "staircase" else None)
-    if (not _clean(r) or c.get("schedule") not in ("vanilla", "staircase") or not h
-        or c.get("split", "test") != "test"):
-      continue
-    family = re.sub(r"\s*H_exec=\d+,?", "", label(r)).replace(", (", " (").strip(", ")
+  horizon = lambda c: c.get("h_exec") or (c.get("H") if c.get("schedule") == "staircase" else None)
+  rs = [r for r in results.values()
+        if _clean(r) and r["config"].get("schedule") in ("vanilla", "staircase") and horizon(r["config"])
+        and r["config"].get("split", "test") == "test"]
+  names = _run_names(rs)  # runs that seeds do not tell apart (two recipes of one seed) keep their own line
+  for r in rs:
+    h = horizon(r["config"])
+    family = re.sub(r"\s*H_exec=\d+,?", "", re.sub(r", seed \d+$", "", names[id(r)]))
+    family = family.replace(", (", " (").strip(", ")
     cell = pooled.setdefault(family, {}).setdefault(int(h), [0, 0])
     cell[0] += int(r["successes"])
     cell[1] += int(r["episodes"])
@@ -411,7 +415,8 @@ def runs_by_policy(results: Results) -> dict[tuple, list[Mapping[str, Any]]]:
 
   A training run is a workdir; a run evaluated twice keeps its larger evaluation. The key holds the
   task names, so that studies on different task sets never share a row. Policies trained once are
-  left out.
+  left out, and so are policies with two workdirs of one training seed (e.g. 2000 and 4000 steps
+  of one recipe): they differ in more than the seed.
   """
   groups: dict[tuple, dict[str, Mapping[str, Any]]] = {}
   for r in results.values():
@@ -423,8 +428,12 @@ def runs_by_policy(results: Results) -> dict[tuple, list[Mapping[str, Any]]]:
     run = str(c.get("workdir"))
     if run not in runs or r["episodes"] > runs[run]["episodes"]:
       runs[run] = r
+  def replicates(runs) -> bool:  # two runs of one training seed are two recipes, not seed noise
+    seeds = [r["config"].get("train_seed") for r in runs]
+    known = [x for x in seeds if x is not None]
+    return len(runs) >= 2 and len(set(known)) == len(known)
   return {k: sorted(v.values(), key=lambda r: str(r["config"].get("workdir")))
-          for k, v in sorted(groups.items()) if len(v) >= 2}
+          for k, v in sorted(groups.items()) if replicates(list(v.values()))}
 
 
 def seeds_table(results: Results) -> str | None:

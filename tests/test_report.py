@@ -185,6 +185,9 @@ def test_seed_table_pools_the_runs_of_a_policy_trained_more_than_once(tmp_path):
   assert "sr_by_seed.png" in out["written"]
   assert (tmp_path / "sr_by_seed.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
   assert report.seeds_table({"once": once}) is None
+  longer = _result("staircase", 0.8, h_exec=50, seed=4, n=40)  # seed 2026 trained for longer
+  longer["config"].update(workdir="/runs/st2026-long", train_seed=2026)
+  assert report.seeds_table({"a": runs["st2026"], "b": longer}) is None
 
 
 def test_k_by_g_plot_needs_two_chunkings_not_two_runs_of_one(tmp_path):
@@ -201,6 +204,10 @@ def test_main_table_names_the_run_of_a_policy_trained_twice():
   table = report.main_table({"a": a, "b": b})
   assert "(K=5, G=10), seed 2026 |" in table and "(K=5, G=10), st-b |" in table
   assert ", seed" not in report.main_table({"a": a})  # one run: the plain label
+  c = _result("staircase", 0.5, h_exec=50, seed=3)
+  c["config"].update(workdir="/runs/st-c", train_seed=2026)  # a second run of seed 2026
+  table = report.main_table({"a": a, "b": b, "c": c})
+  assert "(K=5, G=10), st-a |" in table and "(K=5, G=10), st-c |" in table and "seed 2026" not in table
 
 
 def test_perturbation_and_dynamic_tables_keep_each_run_and_average_only_libero_plus_families():
