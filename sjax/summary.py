@@ -53,6 +53,7 @@ PAPER = {
 # The staircase's SR gain over vanilla at H_exec=50, points (paper Sec. "Transferability").
 PAPER_HOSTS = {"hosts_lawam": 15.25, "hosts_pi05": 30.15, "hosts_flower": 14.05}
 _Z95 = 1.959964  # two-sided 5%
+OBJECTIVES = ("staircase", "vanilla")  # result config "objective" (also "init": untrained weights)
 
 
 def _horizon_claims(prefix: str, where: str) -> dict[str, tuple[list[tuple[str, str]], str]]:
@@ -95,11 +96,15 @@ def _paper_steps(r: Mapping[str, Any]) -> bool:
 
 def _policy(r: Mapping[str, Any]) -> str | None:
   """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None (the refresh
-  ablation and diagnostic, scaled starting noise, and vanilla with Euler steps other than the paper's K or the 10 that
+  ablation and diagnostic, scaled starting noise, a schedule on the other objective's checkpoint,
+  and vanilla with Euler steps other than the paper's K or the 10 that
   this project used until the twelfth session, are no plain schedule)."""
   c = r["config"]
   if c.get("refresh") is False or c.get("refresh_backbone") or c.get("noise_scale", 1.0) != 1.0:
     return None
+  trained = {"vanilla": "vanilla", "staircase": "staircase"}.get(c.get("schedule"))
+  if c.get("objective") in OBJECTIVES and c["objective"] != trained:
+    return None  # a schedule run on the other objective's checkpoint (e.g. Algorithm 1 on vanilla)
   if (c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50)
       and (_paper_steps(r) or _vanilla_steps(c) == 10)):
     return f"vanilla{c['h_exec']}"

@@ -158,6 +158,9 @@ def test_sampler_step_variants_and_the_backbone_diagnostic_answer_no_claim():
   cold = _result("staircase", 98)
   cold["config"]["noise_scale"] = 0.0
   files["st_noise0.json"] = cold  # the temperature diagnostic answers no claim either
+  streamed = _result("staircase", 97)
+  streamed["config"]["objective"] = "vanilla"  # Algorithm 1 on a vanilla-trained checkpoint
+  files["st_on_vanilla.json"] = streamed
   s = summary.build_summary(dict(files, **{"v10_1step.json": one_step, "st_backbone.json": diag}))
   assert s["libero_vanilla10"]["source"] == ["v10.json"] and s["libero_vanilla10"]["ours"] == 60.0
   assert s["libero_staircase50"]["source"] == ["st.json"]
