@@ -65,6 +65,9 @@ STAIRCASE_H=${STAIRCASE_H:-10,20,30}
 # paper's arms both start from one non-streaming checkpoint: the staircase FT_STEPS steps, vanilla
 # 1.9x as many (the streaming step's FLOPs ratio at base), then the first suite's rows of both.
 FINETUNE=${FINETUNE:-0} FT_STEPS=${FT_STEPS:-1000}
+# ALG1=1: the trained vanilla checkpoint run with Algorithm 1 at STAIRCASE_H and H (no streaming
+# training; on the CPU recipe it streamed as well as the streaming-trained staircase).
+ALG1=${ALG1:-1}
 # LAST_GROUPS (e.g. gate) run on the first suite after every suite's rows, where a lease that ends
 # early costs them first (one more compile: the staircase and gate groups otherwise share one).
 LAST_GROUPS=${LAST_GROUPS:-}
@@ -113,6 +116,9 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
       --vanilla_workdir=$root/ft-vanilla $ev --groups=vanilla,staircase --vanilla_h_exec=10,50 \
       --staircase_h_exec=$STAIRCASE_H --suite=$first_suite --out=$root/static_ft/$first_suite --nobench
 fi
+[ "$ALG1" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ] && run "static_${first_suite}_vanilla_alg1" 400 \
+  $PY -m experiments.sweep --workdir=$van $ev --groups=staircase --staircase_h_exec=$STAIRCASE_H \
+  --suite=$first_suite --out=$root/static_vanilla_alg1/$first_suite --nobench
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
   --suite=$first_suite --out=$root/static/$first_suite --nobench
 # The dynamic rows under measured latency, then with a periodic controller's delays (ceil: a call
