@@ -78,7 +78,8 @@ def define_flags() -> None:
   flags.DEFINE_string("out", None, "result JSON path")
 
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
-  flags.register_validator("noise_scale", lambda v: 0 <= v < math.inf, "--noise_scale must be finite and >= 0")
+  flags.register_validator("noise_scale", lambda v: 0 <= v < math.inf,
+                           "--noise_scale must be finite and >= 0")
   flags.register_validator("level", lambda v: 0 <= v <= 3, "--level must be in 0..3")
   flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
   flags.register_validator("n_steps", lambda v: v is None or v >= 1, "--n_steps must be >= 1")

@@ -40,7 +40,8 @@ def define_flags() -> None:
   flags.DEFINE_enum("schedule", "staircase", list(SCHEDULES), "inference schedule")
   flags.DEFINE_integer("h_exec", None, "vanilla: actions per chunk; staircase/gated: a multiple of "
                        "G; async_vanilla/rtc: steps between inference starts (default H - d_plan)")
-  flags.DEFINE_integer("n_steps", None, "vanilla/async_vanilla/rtc: Euler steps per chunk (default K, the paper's)")
+  flags.DEFINE_integer("n_steps", None,
+                       "vanilla/async_vanilla/rtc: Euler steps per chunk (default K, the paper's)")
   flags.DEFINE_float("threshold", math.inf, "gated: delta_j threshold")
   flags.DEFINE_integer("min_commit", 4, "gated: sub-chunks before the gate may fire")
   flags.DEFINE_float("beta", 5.0, "rtc: maximum guidance weight")

@@ -16,7 +16,8 @@ lax.cond, see notes/INTERFACES.md). Instructions are tokenised on the host, once
 `policy.tokenize(list_of_str) -> np.int32 (n, L)`.
 
 Schedules (`make_policy(..., schedule)`):
-  vanilla    n_steps (default K) Euler steps from noise, then executes h_exec actions (1 <= h_exec <= H) and replans
+  vanilla    n_steps (default K) Euler steps from noise, then executes h_exec actions
+             (1 <= h_exec <= H) and replans
   staircase  executes the whole chunk H = K x G, G actions per call, replanning once per K calls
              (h_exec, a multiple of G, may end each chunk earlier: fixed commitment)
   gated      staircase that replans early when delta_j > threshold after min_commit sub-chunks;
@@ -166,7 +167,8 @@ def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: in
     source: a sjax.train.checkpoint.Restored, or a tuple (cfg: ModelConfig, params, norm) with
       norm = {"mean": f32 (A,), "std": f32 (A,)} (+ optional "proprio_mean", "proprio_std": f32 (P,)).
     schedule: "vanilla" | "staircase" | "gated".
-    n_steps: vanilla's Euler steps per chunk (default K, the paper's: samplers.vanilla_steps). h_exec: vanilla's executed prefix (default H).
+    n_steps: vanilla's Euler steps per chunk (default K, the paper's: samplers.vanilla_steps).
+    h_exec: vanilla's executed prefix (default H).
     threshold, min_commit: the gate (gated only).
     emit: vanilla's actions per call (a divisor of h_exec; default: samplers.default_emit), so that
       knob h_exec can take every multiple of it (experiments.eval.evaluate_variants).

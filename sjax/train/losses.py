@@ -225,7 +225,8 @@ def validation_metric(objective: str, host, params, batch, key, *, K: int) -> di
   """The readout error of the objective's own inference schedule (lower is better), plus its loss.
 
   Staircase: the emitted sub-chunks' error along Algorithm 1 (teacher-forced boundary frames);
-  vanilla: the chunk after K Euler steps (vanilla inference's default). Both are MSE in normalised action units, so comparable.
+  vanilla: the chunk after K Euler steps (vanilla inference's default). Both are MSE in normalised
+  action units, so comparable.
   """
   k_loss, k_read = jax.random.split(key)
   out = objective_loss(objective, host, params, batch, k_loss, K=K)
