@@ -101,6 +101,32 @@ def _run_names(rs) -> dict[int, str]:
   return out
 
 
+def _pool_suites(group: list[Mapping[str, Any]]) -> tuple[dict[str, float], list[Mapping[str, Any]]]:
+  """One checkpoint and policy's results -> ({suite: SR}, the results used).
+
+  A suite evaluated twice with one evaluation seed (a rerun) counts its larger evaluation, never
+  both. One-suite results of different evaluation seeds (disjoint episodes) are pooled per suite.
+  """
+  largest: dict[tuple, Mapping[str, Any]] = {}
+  for r in sorted(group, key=lambda r: -r["episodes"]):
+    largest.setdefault((tuple(sorted(r["per_suite"])), r["config"].get("seed")), r)
+  if all(len(r["per_suite"]) == 1 for r in largest.values()):
+    counts: dict[str, list[int]] = {}
+    for r in largest.values():
+      cell = counts.setdefault(next(iter(r["per_suite"])), [0, 0])
+      cell[0] += int(r["successes"])
+      cell[1] += int(r["episodes"])
+    return {k: n / max(d, 1) for k, (n, d) in counts.items()}, list(largest.values())
+  per_suite: dict[str, float] = {}
+  taken = []
+  for r in sorted(group, key=lambda r: -r["episodes"]):
+    if set(r["per_suite"]) - set(per_suite):
+      taken.append(r)
+      for suite, sr in r["per_suite"].items():
+        per_suite.setdefault(suite, sr)
+  return per_suite, taken
+
+
 def main_table(results: Results) -> str | None:
   """Main comparison: SR per suite, average, act/s and TTFA for every unperturbed static result.
 
@@ -122,14 +148,7 @@ def main_table(results: Results) -> str | None:
   rows = []
   for (host, _, _, _), group in merged.items():
     name = names[id(group[0])]
-    per_suite: dict[str, float] = {}
-    taken = []  # a suite evaluated twice (e.g. a rerun): the larger evaluation, never both
-    for r in sorted(group, key=lambda r: -r["episodes"]):
-      if set(r["per_suite"]) - set(per_suite):
-        taken.append(r)
-        for s, sr in r["per_suite"].items():
-          per_suite.setdefault(s, sr)
-    group = taken
+    per_suite, group = _pool_suites(group)
     successes, episodes = sum(r["successes"] for r in group), sum(r["episodes"] for r in group)
     avg = group[0]["mean_sr"] if len(group) == 1 else float(np.mean(list(per_suite.values())))
     lo, hi = group[0]["mean_sr_ci"] if len(group) == 1 else wilson_interval(successes, episodes)

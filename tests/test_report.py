@@ -151,10 +151,15 @@ def test_gate_curve_without_bench_speeds_uses_actions_per_backbone_call(tmp_path
   assert os.path.getsize(tmp_path / "gate.png") > 0
 
 
-def test_a_suite_evaluated_twice_counts_once_in_its_row():
+def test_a_suite_evaluated_twice_counts_once_in_its_row_and_evaluation_seeds_pool():
   files = {"a/st.json": _result("staircase", 1.0, h_exec=50), "b/st.json": _result("staircase", 1.0, h_exec=50)}
   row = [line for line in report.main_table(files).splitlines() if "Staircase" in line]
   assert len(row) == 1 and "100.0 [83.9, 100.0]" in row[0]  # 20 of 20, not 40 of 40
+  other_seed = _result("staircase", 0.0, h_exec=50)
+  other_seed["config"]["seed"] = 1  # another evaluation seed: disjoint episodes, pooled
+  files["c/st_seed1.json"] = other_seed
+  row = [line for line in report.main_table(files).splitlines() if "Staircase" in line]
+  assert len(row) == 1 and "| 50.0 | 50.0 [" in row[0]  # 20 of 40
 
 
 def test_seed_table_pools_the_runs_of_a_policy_trained_more_than_once(tmp_path):
