@@ -36,7 +36,8 @@ def define_flags() -> None:
   flags.DEFINE_integer("batch_size", 64, "windows per batch", lower_bound=1)
   flags.DEFINE_list("vanilla_steps", ["1", "10"], "Euler step counts of the vanilla rows")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
-  flags.DEFINE_float("noise_scale", 1.0, "the samplers start from noise_scale * N(0, I)", lower_bound=0.0)
+  flags.DEFINE_float("noise_scale", 1.0, "the samplers start from noise_scale * N(0, I)")
+  flags.register_validator("noise_scale", lambda v: 0 <= v < float("inf"), "--noise_scale must be finite and >= 0")
   flags.DEFINE_string("out", None, "output JSON", required=True)
   flags.register_validator("vanilla_steps", lambda v: all(n.isdigit() and int(n) >= 1 for n in v),
                            "--vanilla_steps entries are integers >= 1")

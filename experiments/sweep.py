@@ -22,6 +22,9 @@ Groups (file names under DIR in brackets):
   dynamic        turntable tasks for staircase, vanilla(10), vanilla(50)        [dynamic_{policy}]
   hosts          each --host_workdirs checkpoint with staircase, vanilla(10), vanilla(50)
                                                                                 [host_{name}_{policy}]
+                 (one checkpoint runs both schedules, so these answer no hosts_* claim of
+                 sjax/summary.py, which needs each objective's own checkpoint: run the vanilla and
+                 staircase groups on a host's two trainings for that)
   latency        dynamic tasks under inference latency (experiments.eval_latency): vanilla(10),
                  vanilla(20), vanilla(50), async vanilla, RTC and staircase at every --latencies x
                  --turntable_speeds point, then the SR-vs-latency and SR-vs-speed plots
@@ -72,6 +75,9 @@ def define_flags() -> None:
   flags.DEFINE_float("noise_scale", 1.0, "diagnostic: chunks start from noise_scale * N(0, I); "
                      "names get _noise{X} (not with the latency group)")
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
+  flags.register_validator("n_steps", lambda v: v is None or v >= 1, "--n_steps must be >= 1")
+  flags.register_validator("noise_scale", lambda v: 0 <= v < math.inf,
+                           "--noise_scale must be finite and >= 0")
   flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
   flags.DEFINE_integer("level", 2, "perturbation level (1..3) for the perturbations group")
   flags.DEFINE_integer("seed", 0, "evaluation seed")
@@ -177,6 +183,18 @@ def _program(kw: dict) -> tuple:
   return (family,) + rest
 
 
+def _done(path: str, n_steps: int | None) -> bool:
+  """A complete result at path that ran the requested Euler steps (a vanilla-family result from
+  before the default became K took 10: rerun, not skipped, when K is asked for)."""
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  if not results.is_complete(path):
+    return False
+  c = results.load(path)["config"]
+  if c.get("schedule") not in ("vanilla", "async_vanilla", "rtc"):
+    return True
+  return int(c.get("n_steps", 10)) == (int(c.get("K", 5)) if n_steps is None else n_steps)
+
+
 def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   """Runs each job not yet complete under out_dir; returns {name: "done" | "skipped" | error}.
 
@@ -191,7 +209,7 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   t0 = time.perf_counter()
   pending = []
   for name, kw in jobs:
-    if results.is_complete(os.path.join(out_dir, f"{name}.json")):
+    if _done(os.path.join(out_dir, f"{name}.json"), common.get("n_steps")):
       status[name] = "skipped"
     else:
       pending.append((name, kw))

@@ -405,7 +405,8 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
       logging.info("%s %s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%.0f s with compile)", spec, rung,
                    r["latency_ms_p50"], r["actions_per_second"], r["ttfa_ms"],
                    time.perf_counter() - t0)
-      entry.update(r, device=device, h_exec=h_exec, schedule=name)
+      entry.update(r, device=device, h_exec=h_exec, schedule=name,
+                   **({"n_steps": vanilla_steps(cfg, kw.get("n_steps"))} if name == "vanilla" else {}))
       out["schedules"][spec] = entry
       if on_update is not None:
         on_update(out)

@@ -82,16 +82,17 @@ def _sort_key(r: Mapping[str, Any]):
   return (c.get("host", ""), order.get(c.get("schedule"), 3), c.get("h_exec") or 0, label(r))
 
 
-def _run_names(rs) -> dict[int, str]:
+def _run_names(rs, key=None) -> dict[int, str]:
   """{id(result): its row name}: the label, plus the run where one (host, label) comes from more
   than one trained checkpoint: ", seed N" where that seed is the run's alone, else the workdir's name."""
-  runs = collections.defaultdict(dict)  # (host, label) -> {(workdir, step): train seed}
+  key = key or label  # what a row is named by (the SR-vs-H_exec plot: the label without H_exec)
+  runs = collections.defaultdict(dict)  # (host, name) -> {(workdir, step): train seed}
   for r in rs:
     c = r["config"]
-    runs[c.get("host", "-"), label(r)][c.get("workdir"), c.get("checkpoint_step")] = c.get("train_seed")
+    runs[c.get("host", "-"), key(r)][c.get("workdir"), c.get("checkpoint_step")] = c.get("train_seed")
   out = {}
   for r in rs:
-    c, name = r["config"], label(r)
+    c, name = r["config"], key(r)
     group = runs[c.get("host", "-"), name]
     if len(group) > 1:
       seed = c.get("train_seed")
@@ -224,11 +225,13 @@ def latency_line_name(r: Mapping[str, Any]) -> str:
   where it has one (async/RTC default to H - d, which moves with the delay: one line for all)."""
   c, lat = r["config"], r.get("latency", {})
   sched, h = c.get("schedule", "?"), c.get("h_exec")
+  steps = int(c.get("n_steps", 10))  # results from before n_steps was recorded took 10
+  steps = "" if sched not in ("vanilla", "async_vanilla", "rtc") or steps == c.get("K", 5) else f" x{steps}"
   if sched == "vanilla" and h is not None:
-    return f"vanilla({h})"
+    return f"vanilla({h}){steps}"
   if sched in ("async_vanilla", "rtc") and h is not None:
     default = c.get("H") is not None and h == c["H"] - int(lat.get("d_plan") or 0)
-    return f"{sched}({'H-d' if default else h})"
+    return f"{sched}({'H-d' if default else h}){steps}"
   return sched
 
 
@@ -352,11 +355,12 @@ def plot_sr_vs_h_exec(results: Results, path: str) -> bool:
   rs = [r for r in results.values()
         if _clean(r) and r["config"].get("schedule") in ("vanilla", "staircase") and horizon(r["config"])
         and r["config"].get("split", "test") == "test"]
-  names = _run_names(rs)  # runs that seeds do not tell apart (two recipes of one seed) keep their own line
+  family_of = lambda r: re.sub(r"\s*H_exec=\d+,?", "", label(r)).replace(", (", " (").strip(", ")
+  # Runs that seeds do not tell apart (two recipes of one seed) keep a line each; seeds pool.
+  names = _run_names(rs, key=family_of)
   for r in rs:
     h = horizon(r["config"])
-    family = re.sub(r"\s*H_exec=\d+,?", "", re.sub(r", seed \d+$", "", names[id(r)]))
-    family = family.replace(", (", " (").strip(", ")
+    family = re.sub(r", seed \d+$", "", names[id(r)])
     cell = pooled.setdefault(family, {}).setdefault(int(h), [0, 0])
     cell[0] += int(r["successes"])
     cell[1] += int(r["episodes"])

@@ -117,7 +117,8 @@ def test_sweep_resumes_by_skipping_complete_results_and_groups_settings_into_one
   def fake_variants(variants, **kw):
     calls.append([v.get("h_exec", v["schedule"]) for v in variants])
     return [results.summarize(["a"], ["s"], np.zeros(2, np.int32), np.ones(2, bool), np.ones(2),
-                              np.ones(2), np.ones(2), np.zeros(2, bool), None, config=dict(kw, **v))
+                              np.ones(2), np.ones(2), np.zeros(2, bool), None,
+                              config=dict(kw, **v, K=5, n_steps=kw.get("n_steps") or 5))
             for v in variants]
   monkeypatch.setattr(eval_lib, "evaluate_variants", fake_variants)
   jobs = [("vanilla_h10", dict(workdir="V", schedule="vanilla", h_exec=10)),
@@ -135,6 +136,13 @@ def test_sweep_resumes_by_skipping_complete_results_and_groups_settings_into_one
   calls.clear()
   sweep_lib.run_sweep(jobs, str(tmp_path))
   assert calls == [[50]]  # only what is missing reruns
+  old = results.load(str(tmp_path / "vanilla_h10.json"))
+  old["config"]["n_steps"] = 10  # a result from when vanilla's default took 10 Euler steps
+  results.write(str(tmp_path / "vanilla_h10.json"), old)
+  calls.clear()
+  sweep_lib.run_sweep(jobs, str(tmp_path))
+  assert calls == [[10]]  # redone at the K steps asked for, not skipped
+  assert sweep_lib.run_sweep(jobs, str(tmp_path), n_steps=10)["vanilla_h10"] == "done"
   # A bad setting fails alone: its program-mates are retried one by one and still land.
   def picky(variants, **kw):
     if any(v.get("h_exec") == 60 for v in variants):

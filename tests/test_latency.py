@@ -260,11 +260,12 @@ def test_turntable_speed_needs_the_dynamic_scene_and_the_actuator_range():
   assert spun.max_steps == dyn.max_steps and spun.step == dyn.step  # everything else is the env's
 
 
-def test_latency_plot_lines_name_the_call_period():
-  name = lambda sched, h, d: report.latency_line_name(
-      {"config": {"schedule": sched, "h_exec": h, "H": 50}, "latency": {"d_plan": d}})
+def test_latency_plot_lines_name_the_call_period_and_steps_other_than_K():
+  name = lambda sched, h, d, steps=5: report.latency_line_name(
+      {"config": {"schedule": sched, "h_exec": h, "H": 50, "K": 5, "n_steps": steps}, "latency": {"d_plan": d}})
   assert name("vanilla", 10, 6) == "vanilla(10)" and name("staircase", 50, 6) == "staircase"
   assert name("rtc", 44, 6) == name("rtc", 48, 2) == "rtc(H-d)" and name("async_vanilla", 10, 6) == "async_vanilla(10)"
+  assert name("vanilla", 10, 6, steps=10) == "vanilla(10) x10"  # steps other than K: a line of its own
 
 
 def test_eval_latency_end_to_end_on_the_turntable_names_horizon_and_delays():

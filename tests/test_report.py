@@ -26,7 +26,7 @@ def _result(schedule, sr, *, h_exec=10, K=5, G=10, aps=100.0, host="lawam", gate
   rng = np.random.default_rng(seed)
   task_id = np.repeat(np.arange(2), n // 2)
   success = rng.random(n) < sr
-  config = {"schedule": schedule, "h_exec": h_exec, "K": K, "G": G, "H": K * G, "host": host,
+  config = {"schedule": schedule, "h_exec": h_exec, "K": K, "G": G, "H": K * G, "host": host, "n_steps": K,
             "gate": gate, "perturbation": perturbation, "dynamic": dynamic, "suite": suite}
   r = results.summarize(["a", "b"], [suite, suite], task_id, success, np.full(n, 100),
                         np.full(n, 10), np.full(n, 50), np.zeros(n, bool),
@@ -248,3 +248,15 @@ def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_pap
   assert report.label({"config": dict(c, split="test", label="mine")}) == "mine"
   assert report.label({"config": dict(c, objective="staircase")}) == "Vanilla, H_exec=10, staircase-trained"
   assert report.label({"config": dict(c, objective="vanilla")}) == "Vanilla, H_exec=10"
+
+
+def test_sr_vs_h_exec_lines_tell_apart_two_recipes_of_one_seed_at_every_horizon():
+  """Recipe a at H_exec 10 and 50, recipe b (same seed) at 10 only: two lines, not a split third."""
+  rs = []
+  for workdir, h in (("/r/a", 10), ("/r/a", 50), ("/r/b", 10)):
+    r = _result("vanilla", 0.5, h_exec=h)
+    r["config"].update(workdir=workdir, checkpoint_step=1, train_seed=0, n_steps=5)
+    rs.append(r)
+  family = lambda r: "Vanilla"  # the plot's key: the label without its horizon
+  assert sorted(set(report._run_names(rs, key=family).values())) == ["Vanilla, a", "Vanilla, b"]
+  assert len(set(report._run_names(rs).values())) == 3  # per label, H_exec=50 has one run only
