@@ -190,9 +190,8 @@ def _done(path: str, n_steps: int | None) -> bool:
   if not results.is_complete(path):
     return False
   c = results.load(path)["config"]
-  if c.get("schedule") not in ("vanilla", "async_vanilla", "rtc"):
-    return True
-  return int(c.get("n_steps", 10)) == (int(c.get("K", 5)) if n_steps is None else n_steps)
+  steps = results.euler_steps(c)
+  return steps is None or steps == (int(c.get("K", 5)) if n_steps is None else n_steps)
 
 
 def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:

@@ -146,7 +146,7 @@ def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int |
   """
   from sjax import models  # pylint: disable=g-import-not-at-top
   from sjax.models import tokenizer as tokenizer_lib  # pylint: disable=g-import-not-at-top
-  from sjax.schedules import rtc  # pylint: disable=g-import-not-at-top
+  from sjax.schedules import rtc, vanilla_steps  # pylint: disable=g-import-not-at-top
   if schedule not in LATENCY_SCHEDULES:
     raise PolicyError(f"--schedule={schedule!r} is not one of {LATENCY_SCHEDULES}")
   delays = Delays(int(delays.plan), int(delays.refresh))
@@ -160,7 +160,7 @@ def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int |
     return LatencyPolicy(pol, execution, delays, pol.emit, other)
   cfg, params, norm = (source.config, source.params, source.norm) if hasattr(source, "config") else source
   policy_lib.check_params(cfg, params)
-  n_steps = rtc.vanilla_steps(cfg, n_steps)
+  n_steps = vanilla_steps(cfg, n_steps)
   try:
     sched = rtc.make_rtc_schedule(models.make_host(cfg), cfg, n_steps=n_steps, h_exec=h_exec,
                                   delay=delays.plan, beta=rtc.BETA if beta is None else beta,

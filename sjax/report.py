@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from envs.dataset import atomic_write
-from sjax.results import latency_spec, wilson_interval
+from sjax.results import euler_steps, latency_spec, other_objective, paper_steps, wilson_interval
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 EXTRA_FAMILIES = ("displace",)  # ours, after the average of LIBERO-Plus's seven
@@ -37,8 +37,8 @@ def label(result: Mapping[str, Any]) -> str:
   c = result["config"]
   split = c.get("split")
   where = "" if split in (None, "test") else f", {split} episodes"
-  trained = {"vanilla": "staircase", "staircase": "vanilla", "gated": "vanilla"}.get(c.get("schedule"))
-  if trained and c.get("objective") == trained:  # a schedule run on the other objective's checkpoint
+  trained = other_objective(c)
+  if trained:  # a schedule run on the other objective's checkpoint
     where = f", {trained}-trained" + where
   if c.get("noise_scale", 1.0) != 1.0:  # the sampling-temperature diagnostic
     where = f", noise x{float(c['noise_scale']):g}" + where
@@ -46,9 +46,9 @@ def label(result: Mapping[str, Any]) -> str:
     return str(c["label"]) + where
   schedule = c.get("schedule", "?")
   if schedule == "vanilla":
-    steps = c.get("n_steps", 10)  # results from before n_steps was recorded took 10
+    steps = euler_steps(c)
     return f"Vanilla, H_exec={c.get('h_exec')}" + (  # K steps (the paper's) go without saying
-        "" if steps == c.get("K", 5) else f", {steps} step{'s' if steps != 1 else ''}") + where
+        "" if paper_steps(c) else f", {steps} step{'s' if steps != 1 else ''}") + where
   if schedule == "gated":
     return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}" + where
   stale = ("" if c.get("refresh", True) else ", no refresh") + (
@@ -225,8 +225,7 @@ def latency_line_name(r: Mapping[str, Any]) -> str:
   where it has one (async/RTC default to H - d, which moves with the delay: one line for all)."""
   c, lat = r["config"], r.get("latency", {})
   sched, h = c.get("schedule", "?"), c.get("h_exec")
-  steps = int(c.get("n_steps", 10))  # results from before n_steps was recorded took 10
-  steps = "" if sched not in ("vanilla", "async_vanilla", "rtc") or steps == c.get("K", 5) else f" x{steps}"
+  steps = "" if paper_steps(c) else f" x{euler_steps(c)}"
   if sched == "vanilla" and h is not None:
     return f"vanilla({h}){steps}"
   if sched in ("async_vanilla", "rtc") and h is not None:

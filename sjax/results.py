@@ -162,6 +162,31 @@ def latency_spec(result: Mapping[str, Any]) -> str:
   return f"{spec} (ceil)" if lat.get("rounding") == "ceil" else spec
 
 
+VANILLA_FAMILY = ("vanilla", "async_vanilla", "rtc")  # the schedules with n_steps Euler steps a chunk
+_OWN_OBJECTIVE = {"vanilla": "vanilla", "staircase": "staircase", "gated": "staircase"}
+
+
+def euler_steps(config: Mapping[str, Any]) -> int | None:
+  """A vanilla-family result's Euler steps a chunk (10 for results from before n_steps was
+  recorded, the default until the twelfth session); None for the staircase and the gate."""
+  if config.get("schedule") not in VANILLA_FAMILY:
+    return None
+  return int(config.get("n_steps", 10))
+
+
+def paper_steps(config: Mapping[str, Any]) -> bool:
+  """True unless a vanilla-family result took other than the paper's K Euler steps a chunk."""
+  steps = euler_steps(config)
+  return steps is None or steps == int(config.get("K", 5))
+
+
+def other_objective(config: Mapping[str, Any]) -> str | None:
+  """The checkpoint's objective where it is not the schedule's own (Algorithm 1 on a vanilla-trained
+  checkpoint: "vanilla"), else None."""
+  own, objective = _OWN_OBJECTIVE.get(config.get("schedule")), config.get("objective")
+  return objective if own and objective in ("vanilla", "staircase") and objective != own else None
+
+
 def validate(result: Mapping[str, Any], where: str = "result") -> None:
   """Raises ResultError naming the first field of the contract that is missing or malformed."""
   missing = [f for f in REQUIRED_FIELDS if f not in result]

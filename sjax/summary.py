@@ -43,7 +43,7 @@ import math
 from typing import Any, Mapping
 
 from envs.perturb import LIBERO_PLUS_FAMILIES
-from sjax.results import latency_spec, wilson_interval
+from sjax.results import euler_steps, latency_spec, other_objective, paper_steps, wilson_interval
 
 PAPER = {
     "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
@@ -53,7 +53,6 @@ PAPER = {
 # The staircase's SR gain over vanilla at H_exec=50, points (paper Sec. "Transferability").
 PAPER_HOSTS = {"hosts_lawam": 15.25, "hosts_pi05": 30.15, "hosts_flower": 14.05}
 _Z95 = 1.959964  # two-sided 5%
-OBJECTIVES = ("staircase", "vanilla")  # result config "objective" (also "init": untrained weights)
 
 
 def _horizon_claims(prefix: str, where: str) -> dict[str, tuple[list[tuple[str, str]], str]]:
@@ -83,17 +82,6 @@ HOST_KEYS = tuple(PAPER_HOSTS)
 _MATCH = {(f"{p}_staircase50", f"{p}_vanilla10") for p in ("libero", "plus")}
 
 
-def _vanilla_steps(c: Mapping[str, Any]) -> int:
-  return int(c.get("n_steps", 10))  # results from before n_steps was recorded took 10
-
-
-def _paper_steps(r: Mapping[str, Any]) -> bool:
-  """Vanilla with the paper's K Euler steps a chunk (Sec. 4: five denoiser passes, as the staircase
-  makes); results of other schedules count as the paper's."""
-  c = r["config"]
-  return c.get("schedule") != "vanilla" or _vanilla_steps(c) == int(c.get("K", 5))
-
-
 def _policy(r: Mapping[str, Any]) -> str | None:
   """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None (the refresh
   ablation and diagnostic, scaled starting noise, a schedule on the other objective's checkpoint,
@@ -102,11 +90,10 @@ def _policy(r: Mapping[str, Any]) -> str | None:
   c = r["config"]
   if c.get("refresh") is False or c.get("refresh_backbone") or c.get("noise_scale", 1.0) != 1.0:
     return None
-  trained = {"vanilla": "vanilla", "staircase": "staircase"}.get(c.get("schedule"))
-  if c.get("objective") in OBJECTIVES and c["objective"] != trained:
+  if other_objective(c):
     return None  # a schedule run on the other objective's checkpoint (e.g. Algorithm 1 on vanilla)
   if (c.get("schedule") == "vanilla" and c.get("h_exec") in (10, 20, 50)
-      and (_paper_steps(r) or _vanilla_steps(c) == 10)):
+      and (paper_steps(c) or euler_steps(c) == 10)):
     return f"vanilla{c['h_exec']}"
   if c.get("schedule") == "staircase" and (c.get("h_exec") or c.get("H")) == 50:
     return "staircase50"
@@ -149,7 +136,7 @@ def _latency_preferred(cands):
 def _one_per_cell(cands: list[tuple[str, Mapping]]) -> list[tuple[str, Mapping]]:
   """One result per suite or family (vanilla with the paper's Euler steps first, then the one with
   the most episodes), in cell order."""
-  rank = lambda r: (_paper_steps(r), r["episodes"])
+  rank = lambda r: (paper_steps(r["config"]), r["episodes"])  # the paper's K Euler steps first
   by_cell: dict[str, tuple[str, Mapping]] = {}
   for c in cands:
     cell = _cell(c[1])
@@ -176,7 +163,7 @@ def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None
          "latency": latency_spec(cands[0][1]), "source": [c[0] for c in cands],
          "checkpoints": [{"preset": p, "objective": o, "step": st} for p, o, st in steps]}
   if all(c[1]["config"].get("schedule") == "vanilla" for c in cands):
-    out["n_steps"] = sorted({_vanilla_steps(c[1]["config"]) for c in cands})  # Euler steps a chunk
+    out["n_steps"] = sorted({euler_steps(c[1]["config"]) for c in cands})  # Euler steps a chunk
   return out
 
 
