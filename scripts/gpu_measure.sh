@@ -30,7 +30,7 @@
 #           paper's K = 5 Euler steps (now vanillaN's default) at H_exec 10 and 50, then the
 #           staircase, in one process on one card; split and fused rungs (the twelfth session's
 #           run, staircase first, reached only the staircase: ~220 s for init and the first
-#           compile, ~60 s for each further rung)
+#           compile, ~60 s for each further rung); RUNGS=fused runs one rung (~6 min)
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -116,7 +116,7 @@ case $stage in
     ;;
   speed11)  # the ratio against the paper's vanilla (5 Euler steps), on one card (issue 3)
     run lawam_vs_paper_vanilla 600 python3 -m experiments.bench --preset=lawam-2.3b \
-      --schedules=vanilla10,vanilla50,staircase --rungs=split,fused \
+      --schedules=vanilla10,vanilla50,staircase --rungs="${RUNGS:-split,fused}" \
       --out="$out/bench_lawam_vs_paper_vanilla.json"
     ;;
   speed8)

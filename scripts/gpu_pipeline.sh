@@ -92,6 +92,10 @@ case ",$FIRST_GROUPS," in *,vanilla,*)
     --workdir=$van --vanilla_workdir=$van $ev --groups=vanilla --vanilla_h_exec=1,5,10,20,30,50 \
     --suite=$first_suite --out=$root/static/$first_suite --nobench ;;
 esac
+# One evaluation, before any further training: what streaming training adds over Algorithm 1 alone.
+[ "$ALG1" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ] && run "static_${first_suite}_vanilla_alg1" 400 \
+  $PY -m experiments.sweep --workdir=$van $ev --groups=staircase --staircase_h_exec=$STAIRCASE_H \
+  --suite=$first_suite --out=$root/static_vanilla_alg1/$first_suite --nobench
 # STAIRCASE_STEPS=0 skips the from-scratch staircase (and so the static sweeps that compare it):
 # a lease for FINETUNE=1 alone.
 [ "$STAIRCASE_STEPS" != 0 ] && [ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
@@ -116,9 +120,6 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
       --vanilla_workdir=$root/ft-vanilla $ev --groups=vanilla,staircase --vanilla_h_exec=10,50 \
       --staircase_h_exec=$STAIRCASE_H --suite=$first_suite --out=$root/static_ft/$first_suite --nobench
 fi
-[ "$ALG1" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ] && run "static_${first_suite}_vanilla_alg1" 400 \
-  $PY -m experiments.sweep --workdir=$van $ev --groups=staircase --staircase_h_exec=$STAIRCASE_H \
-  --suite=$first_suite --out=$root/static_vanilla_alg1/$first_suite --nobench
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
   --suite=$first_suite --out=$root/static/$first_suite --nobench
 # The dynamic rows under measured latency, then with a periodic controller's delays (ceil: a call
