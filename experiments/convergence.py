@@ -15,6 +15,20 @@ ROOT/.done/NAME records the same flags is skipped; an interrupted one resumes fr
 
 --stages=train,report picks what to do; the report covers every OBJECTIVE-bN run under ROOT, so
 batch sizes trained by separate invocations (e.g. with other --steps) land in one report.
+
+Success rate against steps (the paper's batch-size figure) with --sr_steps=M1,M2,...: every run is
+trained milestone by milestone (each a resume of the same run: the cosine horizon stays --steps),
+and at each milestone both objectives' checkpoints of a batch size are evaluated closed loop in one
+experiments.sweep launch (staircase at H_exec = H, vanilla at --sr_vanilla_h_exec) into
+ROOT/sr/bB/stepM; the report adds
+
+  ROOT/sr.json            per batch size and milestone: each policy's success rate, its Wilson
+                          interval, episodes and cumulative training FLOPs
+  ROOT/sr.png             success rate against step, one panel per batch size
+
+  python -m experiments.convergence --data=runs/diag/data --pretrained=runs/diag/pretrain \
+      --preset=small --seed=2026 --steps=2000 --batch_sizes=4,16 --eval_every=100 \
+      --sr_steps=500,1000,2000 --root=runs/bsweep
 Each validation pass reads --val_windows windows (rounded up to whole batches of the run's batch
 size), the same windows for both objectives at one batch size, the same noise at every pass.
 The readout errors are each objective's own inference (train/losses.py validation_metric):
@@ -53,6 +67,15 @@ def define_flags() -> None:
   flags.DEFINE_integer("seed", 0, "seed of every run (init, batches, noise)")
   flags.DEFINE_string("root", "runs/conv", "output root")
   flags.DEFINE_list("stages", list(STAGES), f"what to do, from {STAGES}")
+  flags.DEFINE_list("sr_steps", [], "milestone steps at which both objectives are evaluated closed "
+                    "loop (train stage; each <= --steps); empty: no success rates")
+  flags.DEFINE_integer("sr_episodes", 50, "test episodes per task at each milestone", lower_bound=1)
+  flags.DEFINE_list("sr_vanilla_h_exec", ["10", "50"], "vanilla's execution horizons at each milestone")
+  flags.DEFINE_integer("sr_seed", 0, "evaluation seed of the milestone sweeps")
+  flags.register_validator("sr_steps", lambda v: all(s.isdigit() and int(s) > 0 for s in v),
+                           "--sr_steps must be positive integers")
+  flags.register_validator("sr_vanilla_h_exec", lambda v: len(v) > 0 and all(s.isdigit() and int(s) > 0 for s in v),
+                           "--sr_vanilla_h_exec must be positive integers")
   flags.register_validator("batch_sizes", lambda v: len(v) > 0 and all(s.isdigit() and int(s) > 0 for s in v),
                            "--batch_sizes must be positive integers")
   flags.register_validator("objectives", lambda v: len(v) > 0 and all(o in OBJECTIVES for o in v),
@@ -66,8 +89,10 @@ def run_name(objective: str, batch_size: int) -> str:
 
 def plan(root: str, *, data: str, pretrained: str | None, preset: str, steps: int,
          batch_sizes: Sequence[int], objectives: Sequence[str] = OBJECTIVES, eval_every: int = 25,
-         val_windows: int = 64, seed: int = 0) -> list[tuple[str, dict[str, Any]]]:
-  """(run name, experiments.train flags) for every objective x batch size."""
+         val_windows: int = 64, seed: int = 0,
+         decay_steps: int | None = None) -> list[tuple[str, dict[str, Any]]]:
+  """(run name, experiments.train flags) for every objective x batch size; decay_steps fixes the
+  cosine horizon (default: steps), so that training to a milestone and resuming is one run."""
   runs = []
   for b in batch_sizes:
     for objective in objectives:
@@ -76,6 +101,8 @@ def plan(root: str, *, data: str, pretrained: str | None, preset: str, steps: in
                               workdir=os.path.join(root, name), steps=steps, batch_size=b, seed=seed,
                               eval_every=eval_every, save_every=eval_every,
                               val_batches=max(1, math.ceil(val_windows / b)))))
+      if decay_steps is not None:  # absent otherwise, so earlier runs' markers still match
+        runs[-1][1]["decay_steps"] = decay_steps
   return runs
 
 
@@ -95,6 +122,119 @@ def train_all(root: str, runs, launch: Callable | None = None) -> list[str]:
         "stage": name, "args": args, "finished": time.time(), "wall_s": time.perf_counter() - t0})
     launched.append(name)
   return launched
+
+
+def sr_dir(root: str, batch_size: int, step: int) -> str:
+  return os.path.join(root, "sr", f"b{batch_size}", f"step{step}")
+
+
+def latest_checkpoint(workdir: str) -> int | None:
+  """The newest complete checkpoint step of a training workdir (None when there is none)."""
+  from sjax.train import checkpoint as ckpt  # pylint: disable=g-import-not-at-top
+  if not os.path.isdir(ckpt.checkpoint_dir(workdir)):
+    return None
+  steps = ckpt.make_manager(workdir, read_only=True).all_steps()
+  return max(steps) if steps else None
+
+
+def train_and_evaluate(root: str, milestones: Sequence[int], plan_at: Callable[[int], list],
+                       batch_sizes: Sequence[int], sweep_args: Mapping[str, Any],
+                       launch: Callable | None = None,
+                       latest: Callable[[str], int | None] = latest_checkpoint) -> list[str]:
+  """For each milestone M, ascending: trains every run of plan_at(M) to M, then evaluates each batch
+  size's two checkpoints at step M with one experiments.sweep launch into sr_dir(root, B, M).
+
+  A milestone sweep whose marker records the same flags is skipped; one whose checkpoints are no
+  longer at step M (the runs went further before) is skipped with a warning, never run on the wrong
+  step. Returns the names of the sweeps launched.
+  """
+  from experiments import run as run_lib  # pylint: disable=g-import-not-at-top
+  launch = launch or run_lib._launch  # pylint: disable=protected-access
+  launched = []
+
+  def sweep(b, m):
+    st, van = (os.path.join(root, run_name(o, b)) for o in ("staircase", "vanilla"))
+    return f"sr-b{b}-step{m}", st, van, dict(
+        workdir=st, vanilla_workdir=van, out=sr_dir(root, b, m), which="latest",
+        groups="vanilla,staircase", bench=False, **sweep_args)
+
+  for m in sorted(set(int(m) for m in milestones)):
+    pending = [sweep(b, m) for b in batch_sizes]
+    pending = [p for p in pending if not run_lib._marked(root, p[0], p[3])]  # pylint: disable=protected-access
+    if not pending:
+      continue
+    # Never "train" a run back to an earlier milestone: it stands past it already.
+    train_all(root, [(n, a) for n, a in plan_at(m) if (latest(a["workdir"]) or 0) <= m], launch)
+    for name, st, van, args in pending:
+      at = {latest(st), latest(van)}
+      if at != {m}:
+        logging.warning("%s: checkpoints are at steps %s, not %d; not evaluated", name, sorted(at, key=str), m)
+        continue
+      launch(name, "sweep", args, root)
+      run_lib._mark(root, name, args)  # pylint: disable=protected-access
+      launched.append(name)
+  return launched
+
+
+def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+  """sr.json's content: every milestone sweep's results under ROOT/sr, by batch size and step."""
+  from envs.dataset import read_json  # pylint: disable=g-import-not-at-top
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  flops = {(int(r["batch_size"]), r["objective"]): r.get("flops_per_step") for r in runs.values()}
+  out: dict[str, dict[str, dict[str, Any]]] = {}
+  base = os.path.join(root, "sr")
+  for bdir in sorted(os.listdir(base)) if os.path.isdir(base) else []:
+    if not re.fullmatch(r"b[0-9]+", bdir):
+      continue
+    b = int(bdir[1:])
+    for sdir in os.listdir(os.path.join(base, bdir)):
+      if not re.fullmatch(r"step[0-9]+", sdir):
+        continue
+      step = int(sdir[4:])
+      for fname in sorted(os.listdir(os.path.join(base, bdir, sdir))):
+        if not fname.endswith(".json") or not fname.startswith(("staircase", "vanilla_h")):
+          continue
+        r = read_json(os.path.join(base, bdir, sdir, fname))
+        cfg = r.get("config", {})
+        if cfg.get("checkpoint_step") != step:  # a result of another step under this name
+          logging.warning("%s: checkpoint_step %s, not %d; left out", fname, cfg.get("checkpoint_step"), step)
+          continue
+        policy = fname[:-5]
+        fps = flops.get((b, cfg.get("objective")))
+        lo, hi = results.wilson_interval(int(r["successes"]), int(r["episodes"]))
+        out.setdefault(str(b), {}).setdefault(policy, {})[str(step)] = {
+            "sr": 100.0 * r["mean_sr"], "ci": [100.0 * lo, 100.0 * hi], "episodes": r["episodes"],
+            "training_flops": step * fps if fps else None}
+  for b in out.values():
+    for policy, by_step in b.items():
+      b[policy] = dict(sorted(by_step.items(), key=lambda kv: int(kv[0])))
+  return out
+
+
+def plot_sr(sr: Mapping[str, Any], path: str) -> bool:
+  """Success rate against training step, one panel per batch size (Wilson 95% intervals)."""
+  from sjax import report  # pylint: disable=g-import-not-at-top
+  if not sr:
+    return False
+  plt = report._plt()  # pylint: disable=protected-access
+  sizes = sorted(sr, key=int)
+  fig, axes = plt.subplots(1, len(sizes), figsize=(4.2 * len(sizes), 3.4), sharey=True, squeeze=False)
+  for ax, b in zip(axes[0], sizes):
+    for i, (policy, by_step) in enumerate(sorted(sr[b].items())):
+      steps = [int(s) for s in by_step]
+      ys = [v["sr"] for v in by_step.values()]
+      err = [[y - v["ci"][0] for y, v in zip(ys, by_step.values())],
+             [v["ci"][1] - y for y, v in zip(ys, by_step.values())]]
+      color = COLORS["staircase"] if policy.startswith("staircase") else f"C{i % 3}"
+      ax.errorbar(steps, ys, yerr=err, color=color, marker="o", ms=4, capsize=3, label=policy)
+    ax.set_title(f"batch {b}")
+    ax.set_xlabel("training step")
+    ax.grid(alpha=0.3)
+  axes[0, 0].set_ylabel("success rate (%)")
+  axes[0, 0].set_ylim(-2, 102)
+  axes[0, 0].legend(fontsize=7)
+  report._save(fig, path)  # pylint: disable=protected-access
+  return True
 
 
 def read_metrics(path: str) -> list[dict[str, Any]]:
@@ -222,7 +362,7 @@ def assemble(root: str, names: Sequence[str]) -> dict[str, Any]:
       runs[name] = r
   return {"runs": runs, "comparison": compare(runs), "written": time.time(),
           "metric": "val_readout_mse: each objective's own inference readout on held-out windows "
-                    "(staircase: executed sub-chunks along Algorithm 1; vanilla: chunk after 10 "
+                    "(staircase: executed sub-chunks along Algorithm 1; vanilla: chunk after K "
                     "Euler steps), EMA weights, normalised action units"}
 
 
@@ -271,20 +411,37 @@ def write_outputs(root: str, names: Sequence[str] = ()) -> dict[str, Any]:
   summary = assemble(root, list(dict.fromkeys(list(names) + discover(root))))
   write_json(os.path.join(root, "convergence.json"), summary)
   plot(summary, os.path.join(root, "convergence.png"))
+  sr = assemble_sr(root, summary["runs"])
+  if sr:
+    write_json(os.path.join(root, "sr.json"), sr)
+    plot_sr(sr, os.path.join(root, "sr.png"))
+    summary["sr"] = sr
   return summary
 
 
 def main(argv):
   del argv
   root = FLAGS.root
-  runs = plan(root, data=FLAGS.data, pretrained=FLAGS.pretrained, preset=FLAGS.preset,
-              steps=FLAGS.steps, batch_sizes=[int(b) for b in FLAGS.batch_sizes],
-              objectives=FLAGS.objectives, eval_every=FLAGS.eval_every,
-              val_windows=FLAGS.val_windows, seed=FLAGS.seed)
+  milestones = sorted({int(m) for m in FLAGS.sr_steps})
+  if milestones and milestones[-1] > FLAGS.steps:
+    raise app.UsageError(f"--sr_steps={','.join(FLAGS.sr_steps)}: every milestone must be <= --steps={FLAGS.steps}")
+  if milestones and set(FLAGS.objectives) != set(OBJECTIVES):
+    raise app.UsageError("--sr_steps evaluates both objectives: leave --objectives at its default")
+  batch_sizes = [int(b) for b in FLAGS.batch_sizes]
+  plan_at = lambda steps: plan(  # pylint: disable=g-long-lambda
+      root, data=FLAGS.data, pretrained=FLAGS.pretrained, preset=FLAGS.preset, steps=steps,
+      batch_sizes=batch_sizes, objectives=FLAGS.objectives, eval_every=FLAGS.eval_every,
+      val_windows=FLAGS.val_windows, seed=FLAGS.seed,
+      decay_steps=FLAGS.steps if milestones else None)
+  runs = plan_at(FLAGS.steps)
   if "train" in FLAGS.stages:
     if not FLAGS.data:
       raise app.UsageError("--data is required to train")
     os.makedirs(root, exist_ok=True)
+    if milestones:
+      train_and_evaluate(root, milestones, plan_at, batch_sizes, dict(
+          episodes_per_task=FLAGS.sr_episodes, vanilla_h_exec=",".join(FLAGS.sr_vanilla_h_exec),
+          seed=FLAGS.sr_seed))
     train_all(root, runs)
   if "report" in FLAGS.stages:
     summary = write_outputs(root, [n for n, _ in runs])
@@ -299,6 +456,10 @@ def main(argv):
       if c.get("steps_to_reach"):
         r = c["steps_to_reach"]
         print(f"  steps to reach {r['level']:.4f}: vanilla {r['vanilla']}, staircase {r['staircase']}")
+    for b, by_policy in summary.get("sr", {}).items():
+      print(f"batch {b}: success rate (%) by step")
+      for policy, by_step in by_policy.items():
+        print(f"  {policy:14s} " + "  ".join(f"{s}: {v['sr']:.1f}" for s, v in by_step.items()))
     print(f"wrote {os.path.join(root, 'convergence.json')} and convergence.png")
 
 

@@ -67,3 +67,64 @@ def test_assemble_matches_steps_reads_flops_and_plots(tmp_path):
   assert abs(m["staircase"][0] - 0.9) < 1e-9 and 0.5 < m["staircase"][1] < 0.9
   with open(os.path.join(root, "convergence.png"), "rb") as f:
     assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_milestones_train_then_sweep_each_batch_once_at_its_step(tmp_path):
+  root = str(tmp_path)
+  plan_at = lambda m: conv.plan(root, data="D", pretrained="P", preset="tiny", steps=m,
+                                batch_sizes=[4], eval_every=4, decay_steps=8)
+  assert all(a["decay_steps"] == 8 and a["steps"] == 4 for _, a in plan_at(4))
+  assert "decay_steps" not in conv.plan(root, data="D", pretrained="P", preset="tiny", steps=4,
+                                        batch_sizes=[4])[0][1]  # earlier markers still match
+  at = {}
+  calls = []
+
+  def launch(name, module, args, r):
+    calls.append((name, module, args))
+    if module == "train":
+      at[args["workdir"]] = args["steps"]
+
+  sweep = dict(episodes_per_task=3, vanilla_h_exec="10,50", seed=0)
+  got = conv.train_and_evaluate(root, [8, 4], plan_at, [4], sweep, launch, latest=at.get)
+  assert got == ["sr-b4-step4", "sr-b4-step8"]
+  assert [(n, m) for n, m, _ in calls] == [
+      ("vanilla-b4", "train"), ("staircase-b4", "train"), ("sr-b4-step4", "sweep"),
+      ("vanilla-b4", "train"), ("staircase-b4", "train"), ("sr-b4-step8", "sweep")]
+  args = calls[2][2]
+  assert args["workdir"].endswith("staircase-b4") and args["vanilla_workdir"].endswith("vanilla-b4")
+  assert args["out"] == conv.sr_dir(root, 4, 4) and args["which"] == "latest" and args["bench"] is False
+  calls.clear()
+  assert conv.train_and_evaluate(root, [4, 8], plan_at, [4], sweep, launch, latest=at.get) == []
+  assert calls == []  # every training and sweep marked complete
+  # A new milestone below where the runs stand is not evaluated on the wrong checkpoint.
+  assert conv.train_and_evaluate(root, [6], plan_at, [4], sweep, launch, latest=at.get) == []
+  assert calls == []
+
+
+def _fake_result(root, b, step, name, objective, successes, episodes, checkpoint_step=None):
+  d = conv.sr_dir(root, b, step)
+  os.makedirs(d, exist_ok=True)
+  with open(os.path.join(d, name + ".json"), "w") as f:
+    json.dump({"mean_sr": successes / episodes, "successes": successes, "episodes": episodes,
+               "config": {"objective": objective, "checkpoint_step": checkpoint_step or step}}, f)
+
+
+def test_sr_report_reads_each_milestone_with_flops_and_plots(tmp_path):
+  root = str(tmp_path)
+  _fake_run(root, "vanilla-b4", "vanilla", 4, 1e9, [1.0, 0.8])
+  _fake_run(root, "staircase-b4", "staircase", 4, 3e9, [0.9, 0.5])
+  _fake_result(root, 4, 4, "staircase", "staircase", 10, 50)
+  _fake_result(root, 4, 8, "staircase", "staircase", 40, 50)
+  _fake_result(root, 4, 8, "vanilla_h10", "vanilla", 25, 50)
+  _fake_result(root, 4, 4, "vanilla_h10", "vanilla", 5, 50, checkpoint_step=8)  # wrong step: out
+  summary = conv.write_outputs(root)
+  sr = summary["sr"]["4"]
+  assert list(sr["staircase"]) == ["4", "8"] and sr["staircase"]["8"]["sr"] == 80.0
+  assert sr["staircase"]["4"]["training_flops"] == 12e9 and sr["vanilla_h10"]["8"]["training_flops"] == 8e9
+  assert list(sr["vanilla_h10"]) == ["8"]
+  lo, hi = sr["vanilla_h10"]["8"]["ci"]
+  assert lo < 50.0 < hi
+  with open(os.path.join(root, "sr.json")) as f:
+    assert json.load(f) == json.loads(json.dumps(summary["sr"]))
+  with open(os.path.join(root, "sr.png"), "rb") as f:
+    assert f.read(8) == b"\x89PNG\r\n\x1a\n"
