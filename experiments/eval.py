@@ -419,7 +419,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
                                             v["min_commit"], refresh, refresh_backbone, noise_scale)
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
                   checkpoint_step=restored.step, objective=restored.objective,
-                  train_seed=getattr(restored, "train_seed", None), suite=suite,
+                  train_seed=getattr(restored, "train_seed", None),
+                  train_run_id=getattr(restored, "run_id", None), suite=suite,
                   dynamic=dynamic, perturbation=perturbation, level=level if perturbation else None,
                   seed=seed, split=split, episodes_per_task=episodes_per_task,
                   max_steps=max_steps or env.max_steps, gate=v["gate"], label=v["label"],

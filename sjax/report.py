@@ -15,7 +15,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from envs.dataset import atomic_write
-from sjax.results import euler_steps, latency_spec, other_objective, paper_steps, wilson_interval
+from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, training_run,
+                          wilson_interval)
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 EXTRA_FAMILIES = ("displace",)  # ours, after the average of LIBERO-Plus's seven
@@ -84,20 +85,26 @@ def _sort_key(r: Mapping[str, Any]):
 
 def _run_names(rs, key=None) -> dict[int, str]:
   """{id(result): its row name}: the label, plus the run where one (host, label) comes from more
-  than one trained checkpoint: ", seed N" where that seed is the run's alone, else the workdir's name."""
+  than one trained checkpoint: ", seed N" where that seed is the run's alone, else the workdir's name
+  (and the run id where two trainings share one path)."""
   key = key or label  # what a row is named by (the SR-vs-H_exec plot: the label without H_exec)
-  runs = collections.defaultdict(dict)  # (host, name) -> {(workdir, step): train seed}
+  runs = collections.defaultdict(dict)  # (host, name) -> {((workdir, run id), step): train seed}
   for r in rs:
     c = r["config"]
-    runs[c.get("host", "-"), key(r)][c.get("workdir"), c.get("checkpoint_step")] = c.get("train_seed")
+    runs[c.get("host", "-"), key(r)][training_run(c), c.get("checkpoint_step")] = c.get("train_seed")
   out = {}
   for r in rs:
     c, name = r["config"], key(r)
     group = runs[c.get("host", "-"), name]
     if len(group) > 1:
       seed = c.get("train_seed")
-      own_seed = seed is not None and list(group.values()).count(seed) == 1
-      name = f"{name}, seed {seed}" if own_seed else f"{name}, {os.path.basename(str(c.get('workdir')))}"
+      base = os.path.basename(str(c.get("workdir")))
+      if seed is not None and list(group.values()).count(seed) == 1:
+        name = f"{name}, seed {seed}"
+      elif sum(os.path.basename(str(w)) == base for (w, _), _ in group) == 1:
+        name = f"{name}, {base}"
+      else:  # one path, two trainings (two machines): the run id tells them apart
+        name = f"{name}, {base} {c.get('train_run_id') or '(no run id)'}"
     out[id(r)] = name
   return out
 
@@ -144,7 +151,7 @@ def main_table(results: Results) -> str | None:
   merged: dict[tuple, list] = {}
   for r in rows_in:
     c = r["config"]
-    merged.setdefault((c.get("host", "-"), label(r), c.get("workdir"), c.get("checkpoint_step")), []).append(r)
+    merged.setdefault((c.get("host", "-"), label(r), training_run(c), c.get("checkpoint_step")), []).append(r)
   names = _run_names(rows_in)
   rows = []
   for (host, _, _, _), group in merged.items():
@@ -435,7 +442,8 @@ def plot_k_by_g(results: Results, path: str) -> bool:
 def runs_by_policy(results: Results) -> dict[tuple, list[Mapping[str, Any]]]:
   """Clean results of one policy trained more than once: {(host, preset, tasks, label): [result]}.
 
-  A training run is a workdir; a run evaluated twice keeps its larger evaluation. The key holds the
+  A training run is a workdir and its run id (results.training_run); a run evaluated twice keeps its
+  larger evaluation. The key holds the
   task names, so that studies on different task sets never share a row. Policies trained once are
   left out, and so are policies with two workdirs of one training seed (e.g. 2000 and 4000 steps
   of one recipe): they differ in more than the seed.
@@ -447,7 +455,7 @@ def runs_by_policy(results: Results) -> dict[tuple, list[Mapping[str, Any]]]:
     c = r["config"]
     key = (c.get("host", "-"), c.get("preset", "-"), tuple(sorted(r["per_task"])), label(r))
     runs = groups.setdefault(key, {})
-    run = str(c.get("workdir"))
+    run = training_run(c)
     if run not in runs or r["episodes"] > runs[run]["episodes"]:
       runs[run] = r
   def replicates(runs) -> bool:  # two runs of one training seed are two recipes, not seed noise

@@ -16,7 +16,8 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       and the number of unstable (NaN physics) episodes
   throughput          closed-loop evaluation speed: env_steps_per_second, episodes_per_second, wall_s
   delta               percentiles of the future-prediction error delta_j seen in the rollout
-  config              everything that names the evaluation (workdir, schedule, h_exec, K, G, ...)
+  config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
+                      K, G, ...)
 
 Success rates are fractions; the report prints percentages like the paper.
 """
@@ -164,6 +165,14 @@ def latency_spec(result: Mapping[str, Any]) -> str:
 
 VANILLA_FAMILY = ("vanilla", "async_vanilla", "rtc")  # the schedules with n_steps Euler steps a chunk
 _OWN_OBJECTIVE = {"vanilla": "vanilla", "staircase": "staircase", "gated": "staircase"}
+
+
+def training_run(config: Mapping[str, Any]) -> tuple[Any, Any]:
+  """The training a result's checkpoint came from: (workdir, run id). The run id (W/config.json's
+  run_id, recorded as train_run_id since the thirteenth session) tells apart two trainings made in
+  one path, e.g. the same pipeline ROOT on two leased machines; older results have None, and one
+  workdir then stands for one run."""
+  return config.get("workdir"), config.get("train_run_id")
 
 
 def euler_steps(config: Mapping[str, Any]) -> int | None:

@@ -43,7 +43,8 @@ import math
 from typing import Any, Mapping
 
 from envs.perturb import LIBERO_PLUS_FAMILIES
-from sjax.results import euler_steps, latency_spec, other_objective, paper_steps, wilson_interval
+from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, training_run,
+                          wilson_interval)
 
 PAPER = {
     "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
@@ -254,7 +255,7 @@ def _refresh_claim(studies) -> dict[str, Any]:
           or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"
           or c.get("refresh_backbone") or c.get("noise_scale", 1.0) != 1.0):
         continue
-      cell = (c.get("workdir"), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
+      cell = (training_run(c), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
       cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))
     pairs = [(v[True], v[False]) for v in cells.values() if len(v) == 2]
     if pairs:

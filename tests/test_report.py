@@ -260,3 +260,25 @@ def test_sr_vs_h_exec_lines_tell_apart_two_recipes_of_one_seed_at_every_horizon(
   family = lambda r: "Vanilla"  # the plot's key: the label without its horizon
   assert sorted(set(report._run_names(rs, key=family).values())) == ["Vanilla, a", "Vanilla, b"]
   assert len(set(report._run_names(rs).values())) == 3  # per label, H_exec=50 has one run only
+
+
+def test_two_trainings_in_one_path_are_two_rows_and_one_training_stays_one():
+  """One pipeline ROOT on two machines: same workdir, seed and step; the run id tells them apart."""
+  rows = {}
+  for name, run_id, sr in (("a", "r1", 0.8), ("b", "r2", 0.2), ("c", "r2", 0.3)):
+    r = _result("vanilla", sr, h_exec=10)
+    r["config"].update(workdir="/tmp/p/root/train-vanilla", checkpoint_step=3800, train_seed=2026,
+                       train_run_id=run_id, seed={"a": 0, "b": 0, "c": 1}[name])
+    rows[name] = r
+  table = report.main_table(rows)
+  lines = [ln for ln in table.splitlines() if ln.startswith("| lawam | Vanilla")]
+  assert len(lines) == 2  # r1, and r2's two evaluation seeds pooled
+  r1 = next(ln for ln in lines if "train-vanilla r1 |" in ln)
+  r2 = next(ln for ln in lines if "train-vanilla r2 |" in ln)
+  assert r1.split("|")[3].strip() == f"{100 * rows['a']['per_suite']['spatial']:.1f}"
+  pooled = {k: rows[k]["successes"] for k in "bc"}, {k: rows[k]["episodes"] for k in "bc"}
+  assert r2.split("|")[3].strip() == f"{100 * sum(pooled[0].values()) / sum(pooled[1].values()):.1f}"
+  assert results.training_run(rows["a"]["config"]) != results.training_run(rows["b"]["config"])
+  del rows["a"]  # one training: no run named
+  assert [ln for ln in report.main_table(rows).splitlines() if "Vanilla" in ln][0].split("|")[2].strip() \
+      == "Vanilla, H_exec=10"

@@ -144,11 +144,15 @@ def test_run_resumed_after_sigkill_matches_an_uninterrupted_run(dataset, tmp_pat
     proc.send_signal(signal.SIGKILL)
     proc.wait()
   target = _latest(killed) + 4
+  run_id = ckpt.read_config(killed)["run_id"]
   resumed = run(dataset, killed, steps=target, decay_steps=400, eval_every=6, save_every=3,
                 log_every=1)
   fresh = run(dataset, tmp_path / "fresh", steps=target, decay_steps=400, eval_every=6,
               save_every=target, log_every=1)
   assert [r["step"] for r in resumed] == list(range(1, target + 1))  # no gaps, no duplicates
+  # A resume is the same training (its run id stays); a fresh run of the same flags is another.
+  assert ckpt.restore_for_eval(killed, "latest").run_id == run_id
+  assert ckpt.read_config(str(tmp_path / "fresh"))["run_id"] not in (None, run_id)
   a, b = resumed[-1], fresh[-1]
   for key in ("loss", "l_act", "l_f", "grad_norm", "val_readout_mse"):
     np.testing.assert_allclose(a[key], b[key], rtol=1e-5, err_msg=key)

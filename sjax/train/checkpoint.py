@@ -117,6 +117,7 @@ class Restored(NamedTuple):
   objective: str
   step: int
   train_seed: int | None = None  # the training run's --seed (None: an untrained init:PRESET)
+  run_id: str | None = None  # W/config.json's run_id (None: an untrained init or an older workdir)
 
 
 def read_config(workdir: str) -> dict[str, Any]:
@@ -170,4 +171,4 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   params = jax.tree.map(np.asarray, out.ema)
   return Restored(config=cfg, params=params, norm=norm.as_arrays(),
                   objective=cfg_json["objective"], step=int(step),
-                  train_seed=cfg_json.get("train", {}).get("seed"))
+                  train_seed=cfg_json.get("train", {}).get("seed"), run_id=cfg_json.get("run_id"))

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import os
 import time
+import uuid
 from typing import Any, Callable
 
 import jax
@@ -69,16 +70,20 @@ def config_json(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, Any]:
 
 
 def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, Any]:
-  """Writes W/config.json, or checks that an existing one describes the same model and objective."""
+  """Writes W/config.json, or checks that an existing one describes the same model and objective.
+
+  A new workdir gets a random run_id that every resume keeps: results name their training by
+  (workdir, run_id), so two trainings in one path (one pipeline ROOT on two machines) stay apart.
+  """
   new = config_json(run, train)
   path = ckpt.config_path(run.workdir)
-  if os.path.exists(path):
-    old = ckpt.read_config(run.workdir)
-    for key in IDENTITY:
-      if old.get(key) != new[key]:
-        raise ckpt.CheckpointError(
-            f"{path} was made with {key}={old.get(key)!r}, this run asks for {new[key]!r}; "
-            f"use another --workdir or the same settings")
+  old = ckpt.read_config(run.workdir) if os.path.exists(path) else {}
+  for key in IDENTITY if old else ():
+    if old.get(key) != new[key]:
+      raise ckpt.CheckpointError(
+          f"{path} was made with {key}={old.get(key)!r}, this run asks for {new[key]!r}; "
+          f"use another --workdir or the same settings")
+  new["run_id"] = old.get("run_id") or uuid.uuid4().hex[:12]
   os.makedirs(run.workdir, exist_ok=True)
   dataset_lib.write_json(path, new)
   return new
