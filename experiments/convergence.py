@@ -211,6 +211,14 @@ def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, A
   return out
 
 
+def _policy_name(policy: str) -> str:
+  """A sweep file name as a legend entry: vanilla_h10 -> "vanilla, H_exec=10"."""
+  m = re.fullmatch(r"(vanilla|staircase)_h([0-9]+)", policy)
+  if m:
+    return f"{m.group(1)}, H_exec={m.group(2)}"
+  return "staircase, H_exec=H" if policy == "staircase" else policy
+
+
 def plot_sr(sr: Mapping[str, Any], path: str) -> bool:
   """Success rate against training step, one panel per batch size (Wilson 95% intervals)."""
   from sjax import report  # pylint: disable=g-import-not-at-top
@@ -226,7 +234,7 @@ def plot_sr(sr: Mapping[str, Any], path: str) -> bool:
       err = [[y - v["ci"][0] for y, v in zip(ys, by_step.values())],
              [v["ci"][1] - y for y, v in zip(ys, by_step.values())]]
       color = COLORS["staircase"] if policy.startswith("staircase") else f"C{i % 3}"
-      ax.errorbar(steps, ys, yerr=err, color=color, marker="o", ms=4, capsize=3, label=policy)
+      ax.errorbar(steps, ys, yerr=err, color=color, marker="o", ms=4, capsize=3, label=_policy_name(policy))
     ax.set_title(f"batch {b}")
     ax.set_xlabel("training step")
     ax.grid(alpha=0.3)

@@ -68,6 +68,10 @@ FINETUNE=${FINETUNE:-0} FT_STEPS=${FT_STEPS:-1000}
 # ALG1=1: the trained vanilla checkpoint run with Algorithm 1 at STAIRCASE_H and H (no streaming
 # training; on the CPU recipe it streamed as well as the streaming-trained staircase).
 ALG1=${ALG1:-1}
+# ONE_STEP=1: the trained vanilla checkpoint with one Euler step at H_exec 10 and 50 (Algorithm 1's
+# first sub-chunk on it is one-step vanilla: 89.4% against 79.0 for five steps at base, thirteenth
+# session); its own folder, since its files share the five-step results' names.
+ONE_STEP=${ONE_STEP:-1}
 # LAST_GROUPS (e.g. gate) run on the first suite after every suite's rows, where a lease that ends
 # early costs them first (one more compile: the staircase and gate groups otherwise share one).
 LAST_GROUPS=${LAST_GROUPS:-}
@@ -96,6 +100,9 @@ esac
 [ "$ALG1" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ] && run "static_${first_suite}_vanilla_alg1" 400 \
   $PY -m experiments.sweep --workdir=$van $ev --groups=staircase --staircase_h_exec=$STAIRCASE_H \
   --suite=$first_suite --out=$root/static_vanilla_alg1/$first_suite --nobench
+[ "$ONE_STEP" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ] && run "static_${first_suite}_vanilla_1step" 300 \
+  $PY -m experiments.sweep --workdir=$van --vanilla_workdir=$van $ev --groups=vanilla --vanilla_h_exec=10,50 \
+  --n_steps=1 --suite=$first_suite --out=$root/static_vanilla_1step/$first_suite --nobench
 # STAIRCASE_STEPS=0 skips the from-scratch staircase (and so the static sweeps that compare it):
 # a lease for FINETUNE=1 alone.
 [ "$STAIRCASE_STEPS" != 0 ] && [ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
