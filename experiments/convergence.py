@@ -23,7 +23,9 @@ experiments.sweep launch (staircase at H_exec = H, vanilla at --sr_vanilla_h_exe
 ROOT/sr/bB/stepM; the report adds
 
   ROOT/sr.json            per batch size and milestone: each policy's success rate, its Wilson
-                          interval, episodes and cumulative training FLOPs
+                          interval, successes, episodes and cumulative training FLOPs; the
+                          report's --summary_convergence turns it into summary.json's
+                          convergence_bB claims
   ROOT/sr.png             success rate against step, one panel per batch size
 
   python -m experiments.convergence --data=runs/diag/data --pretrained=runs/diag/pretrain \
@@ -204,6 +206,7 @@ def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, A
         lo, hi = results.wilson_interval(int(r["successes"]), int(r["episodes"]))
         out.setdefault(str(b), {}).setdefault(policy, {})[str(step)] = {
             "sr": 100.0 * r["mean_sr"], "ci": [100.0 * lo, 100.0 * hi], "episodes": r["episodes"],
+            "successes": int(r["successes"]), "source": os.path.join(base, bdir, sdir, fname),
             "training_flops": step * fps if fps else None}
   for b in out.values():
     for policy, by_step in b.items():

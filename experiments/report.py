@@ -8,7 +8,8 @@ the result files (sjax/results.py); a table or plot whose inputs are absent is s
 With --summary=FILE it also writes the reproduction study's verdicts (sjax/summary.py): each paper
 claim with our number, the paper's and whether it holds, and prints them as a table. The claims
 come from --summary_results (directories in order of preference, default --results): each claim
-group is answered by the first directory that measured all of its policies.
+group is answered by the first directory that measured all of its policies. The convergence
+claims come from --summary_convergence (experiments.convergence's sr.json files).
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ _RESULTS = flags.DEFINE_list("results", None, "directories of result JSON files 
                              "several are merged, e.g. the seeds of one study)")
 _OUT = flags.DEFINE_string("out", None, "output directory for report.md and the plots")
 _SUMMARY = flags.DEFINE_string("summary", None, "also write the claims summary JSON here")
+_SUMMARY_CONVERGENCE = flags.DEFINE_list(
+    "summary_convergence", [], "sr.json files of experiments.convergence --sr_steps: their batch sizes "
+    "answer summary.json's convergence_bB claims (the first file that has a batch size answers it)")
 _SUMMARY_RESULTS = flags.DEFINE_list("summary_results", None,
                                      "result directories for --summary, preferred first (default: --results)")
 
@@ -40,7 +44,7 @@ def main(argv):
   logging.info("report from %d results: wrote %s; skipped %s", len(loaded), out["written"], out["skipped"])
   print(f"wrote {', '.join(out['written'])} to {_OUT.value}")
   if _SUMMARY.value:
-    from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
+    from envs.dataset import DatasetError, read_json, write_json  # pylint: disable=g-import-not-at-top
     from sjax import summary  # pylint: disable=g-import-not-at-top
     studies = []
     for d in _SUMMARY_RESULTS.value or _RESULTS.value:
@@ -50,6 +54,14 @@ def main(argv):
       except results.ResultError as err:
         raise SystemExit(f"report: --summary_results: {err}") from None
     claims = summary.build_summary(*studies)
+    merged_sr: dict = {}
+    for path in _SUMMARY_CONVERGENCE.value:
+      try:
+        for b, curves in read_json(path).items():
+          merged_sr.setdefault(b, curves)
+      except (OSError, DatasetError, AttributeError) as err:
+        raise SystemExit(f"report: --summary_convergence={path}: {err}") from None
+    claims.update(summary.convergence_claims(merged_sr))
     write_json(_SUMMARY.value, claims)
     print(summary.summary_table(claims))
 

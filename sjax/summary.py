@@ -31,6 +31,14 @@ The transfer claim (paper Table "hosts") has one key per host, its own study cho
                                           number beside it; holds when the staircase beats
                                           vanilla(50) and matches or beats vanilla(10)
 
+The convergence claim (paper Sec. "Training efficiency": at batch 4 the streaming objective reaches
+72.5 after 10k steps against vanilla's 32.2 after 25k; 14.3 points apart at batch 64) has one key
+per batch size of an experiments.convergence sr.json (convergence_claims):
+
+  convergence_b4, convergence_b16, ...   ours = the staircase's SR at H_exec = H minus vanilla(50)'s
+                                         at the last milestone both reached (equal steps), in points;
+                                         holds when it beats vanilla(50) and vanilla(10) there
+
 A claim is an ordering the paper reports, tested with a two-sided two-proportion z-test at 5% on
 the pooled episodes: "holds" is true when every ordering the key's claim makes is significant in
 the paper's direction, "partly" when some are (or all point the paper's way without significance),
@@ -53,6 +61,8 @@ PAPER = {
 }
 # The staircase's SR gain over vanilla at H_exec=50, points (paper Sec. "Transferability").
 PAPER_HOSTS = {"hosts_lawam": 15.25, "hosts_pi05": 30.15, "hosts_flower": 14.05}
+# Streaming minus vanilla, points, at the paper's two quoted batch sizes (Sec. "Training efficiency").
+PAPER_CONVERGENCE = {"convergence_b4": 40.3, "convergence_b64": 14.3}
 _Z95 = 1.959964  # two-sided 5%
 
 
@@ -299,6 +309,36 @@ def _host_claims(studies) -> dict[str, Any]:
   return out
 
 
+def convergence_claims(sr: Mapping[str, Mapping[str, Mapping[str, Mapping[str, Any]]]]) -> dict[str, Any]:
+  """convergence_bB keys from an sr.json ({batch: {policy file name: {step: entry}}}): the three
+  policies at the last milestone all three reached."""
+  names = {"staircase50": "staircase", "vanilla50": "vanilla_h50", "vanilla10": "vanilla_h10"}
+  out = {}
+  for b in sorted(sr, key=int):
+    curves = {p: sr[b].get(f, {}) for p, f in names.items()}
+    common = set.intersection(*(set(c) for c in curves.values()))
+    key = f"convergence_b{b}"
+    claim = (f"at batch {b}, the streaming objective reaches a higher success rate than vanilla at equal "
+             "training steps (ours: the staircase at H_exec=H minus vanilla(50), points, at the last "
+             "milestone; holds when it beats vanilla at 50 and at 10)")
+    if not common:
+      out[key] = {"ours": None, "paper": PAPER_CONVERGENCE.get(key), "unit": "points", "holds": None,
+                  "claim": claim}
+      continue
+    step = max(common, key=int)
+    numbers = {}
+    for p, c in curves.items():
+      e = c[step]
+      numbers[p] = {"ours": round(e["sr"], 2), "successes": int(e["successes"]), "n": int(e["episodes"]),
+                    "ci": [round(x, 2) for x in e["ci"]], "source": [e.get("source")], "step": int(step)}
+    out[key] = {"ours": round(numbers["staircase50"]["ours"] - numbers["vanilla50"]["ours"], 2),
+                "paper": PAPER_CONVERGENCE.get(key), "unit": "points", "step": int(step),
+                "holds": _verdict([("staircase50", "vanilla50"), ("staircase50", "vanilla10")], numbers,
+                                  match=set()),
+                "claim": claim, **numbers}
+  return out
+
+
 _HOLDS = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}
 
 
@@ -319,7 +359,8 @@ def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
           f"{e['vanilla50']['ours']:.1f}, vanilla(10) {e['vanilla10']['ours']:.1f}; "
           f"{e['staircase50']['n']} / {e['vanilla50']['n']} / {e['vanilla10']['n']} episodes)")
       holds = _HOLDS[e["holds"]]
-      rows.append(f"| {key} | {ours} | {e['paper']:+.1f} points | {holds} |")
+      paper = "not quoted" if e["paper"] is None else f"{e['paper']:+.1f} points"
+      rows.append(f"| {key} | {ours} | {paper} | {holds} |")
       continue
     ours = "not measured" if e["ours"] is None else f"{e['ours']:.1f} ({e['ci'][0]:.1f}-{e['ci'][1]:.1f}, {e['n']})"
     holds = _HOLDS[e["holds"]]

@@ -175,3 +175,22 @@ def test_vanilla_with_the_papers_euler_steps_answers_before_ten_steps_and_says_w
   assert s["libero_vanilla10"]["n_steps"] == [10] and "n_steps" not in s["libero_staircase50"]
   s = summary.build_summary(dict(files, **{"v10x5.json": paper}))  # fewer episodes, still first
   assert s["libero_vanilla10"]["source"] == ["v10x5.json"] and s["libero_vanilla10"]["n_steps"] == [5]
+
+
+def test_convergence_claims_compare_the_three_policies_at_their_last_common_milestone():
+  e = lambda s, n=50: {"sr": 100.0 * s / n, "successes": s, "episodes": n, "ci": [0.0, 100.0], "source": "f"}
+  sr = {"4": {"staircase": {"1000": e(10), "2000": e(40), "4000": e(45)},  # 4000: staircase only
+              "vanilla_h50": {"1000": e(0), "2000": e(5)},
+              "vanilla_h10": {"1000": e(20), "2000": e(38)}},
+        "16": {"staircase": {"2000": e(20)}, "vanilla_h50": {"2000": e(30)}, "vanilla_h10": {"2000": e(45)}},
+        "64": {"staircase": {"2000": e(20)}}}
+  c = summary.convergence_claims(sr)
+  b4 = c["convergence_b4"]
+  assert b4["step"] == 2000 and b4["ours"] == 70.0 and b4["paper"] == 40.3
+  assert b4["holds"] == "partly"  # beats vanilla(50) (z ~ 7), level with vanilla(10)
+  assert b4["vanilla10"]["successes"] == 38 and b4["staircase50"]["n"] == 50
+  assert c["convergence_b16"]["holds"] is False and c["convergence_b16"]["paper"] is None
+  assert c["convergence_b64"]["ours"] is None and c["convergence_b64"]["holds"] is None
+  table = summary.summary_table(c)
+  assert "| convergence_b4 | +70.0 points (staircase 80.0, vanilla(50) 10.0, vanilla(10) 76.0;" in table
+  assert "| convergence_b16 |" in table and "not quoted" in table
