@@ -80,13 +80,15 @@ def _clean(r: Mapping[str, Any]) -> bool:
 def _sort_key(r: Mapping[str, Any]):
   c = r["config"]
   order = {"vanilla": 0, "staircase": 1, "gated": 2}
-  return (c.get("host", ""), order.get(c.get("schedule"), 3), c.get("h_exec") or 0, label(r))
+  return (c.get("host", ""), order.get(c.get("schedule"), 3), c.get("h_exec") or 0, label(r),
+          str(c.get("workdir")), c.get("checkpoint_step") or 0)  # one run's steps in order
 
 
 def _run_names(rs, key=None) -> dict[int, str]:
   """{id(result): its row name}: the label, plus the run where one (host, label) comes from more
   than one trained checkpoint: ", seed N" where that seed is the run's alone, else the workdir's name
-  (and the run id where two trainings share one path)."""
+  (its parent's too where two workdirs share a name, and the run id where two trainings share one
+  path), and ", step N" where one training was evaluated at several checkpoint steps."""
   key = key or label  # what a row is named by (the SR-vs-H_exec plot: the label without H_exec)
   runs = collections.defaultdict(dict)  # (host, name) -> {((workdir, run id), step): train seed}
   for r in rs:
@@ -96,15 +98,22 @@ def _run_names(rs, key=None) -> dict[int, str]:
   for r in rs:
     c, name = r["config"], key(r)
     group = runs[c.get("host", "-"), name]
-    if len(group) > 1:
+    trainings = {run for run, _ in group}
+    mine = [k for k in group if k[0] == training_run(c)]
+    if len(trainings) > 1:
       seed = c.get("train_seed")
-      base = os.path.basename(str(c.get("workdir")))
-      if seed is not None and list(group.values()).count(seed) == 1:
+      paths = sorted({str(w) for w, _ in trainings})
+      # The shortest path tail (name, then parent/name) that tells the workdirs apart.
+      tails = [lambda w, n=n: "/".join(str(w).rstrip("/").split("/")[-n:]) for n in (1, 2)]
+      tail = next((t for t in tails if len({t(w) for w in paths}) == len(paths)), str)
+      if seed is not None and list(group.values()).count(seed) == len(mine):
         name = f"{name}, seed {seed}"
-      elif sum(os.path.basename(str(w)) == base for (w, _), _ in group) == 1:
-        name = f"{name}, {base}"
-      else:  # one path, two trainings (two machines): the run id tells them apart
-        name = f"{name}, {base} {c.get('train_run_id') or '(no run id)'}"
+      else:
+        name = f"{name}, {tail(c.get('workdir'))}"
+        if len(paths) < len(trainings):  # one path, two trainings (two machines): the run id
+          name = f"{name} {c.get('train_run_id') or '(no run id)'}"
+    if len(mine) > 1:  # one training at several checkpoint steps
+      name = f"{name}, step {c.get('checkpoint_step')}"
     out[id(r)] = name
   return out
 

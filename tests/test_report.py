@@ -282,3 +282,16 @@ def test_two_trainings_in_one_path_are_two_rows_and_one_training_stays_one():
   del rows["a"]  # one training: no run named
   assert [ln for ln in report.main_table(rows).splitlines() if "Vanilla" in ln][0].split("|")[2].strip() \
       == "Vanilla, H_exec=10"
+
+
+def test_one_training_at_several_steps_and_two_workdirs_of_one_name_are_named_apart():
+  rs = []
+  for workdir, step in (("/r/x/vanilla-b4", 1000), ("/r/x/vanilla-b4", 2000), ("/r/y/vanilla-b4", 2000)):
+    r = _result("vanilla", 0.5, h_exec=10)
+    r["config"].update(workdir=workdir, checkpoint_step=step, train_seed=2026, n_steps=5)
+    rs.append(r)
+  assert [report._run_names(rs)[id(r)] for r in rs] == [
+      "Vanilla, H_exec=10, x/vanilla-b4, step 1000", "Vanilla, H_exec=10, x/vanilla-b4, step 2000",
+      "Vanilla, H_exec=10, y/vanilla-b4"]
+  assert [report._run_names(rs[:2])[id(r)] for r in rs[:2]] == [  # one training: its steps only
+      "Vanilla, H_exec=10, step 1000", "Vanilla, H_exec=10, step 2000"]

@@ -72,7 +72,7 @@ def config_json(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, Any]:
 def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, Any]:
   """Writes W/config.json, or checks that an existing one describes the same model and objective.
 
-  A new workdir gets a random run_id that every resume keeps: results name their training by
+  A new workdir gets a random run_id that every resume keeps (older workdirs keep none): results name their training by
   (workdir, run_id), so two trainings in one path (one pipeline ROOT on two machines) stay apart.
   """
   new = config_json(run, train)
@@ -83,7 +83,8 @@ def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, A
       raise ckpt.CheckpointError(
           f"{path} was made with {key}={old.get(key)!r}, this run asks for {new[key]!r}; "
           f"use another --workdir or the same settings")
-  new["run_id"] = old.get("run_id") or uuid.uuid4().hex[:12]
+  # A workdir made before run ids stays without one, so its results before and after this resume agree.
+  new["run_id"] = old.get("run_id") if old else uuid.uuid4().hex[:12]
   os.makedirs(run.workdir, exist_ok=True)
   dataset_lib.write_json(path, new)
   return new
