@@ -50,6 +50,7 @@ from absl import app, flags, logging
 
 OBJECTIVES = ("vanilla", "staircase")
 COLORS = {"vanilla": "C0", "staircase": "C3"}  # sjax.report's convention: staircase in red
+SR_COLORS = {"staircase": "C3", "vanilla_h10": "C1", "vanilla_h50": "C2"}  # one colour per policy
 LINESTYLES = ("-", "--", ":", "-.")
 STAGES = ("train", "report")
 
@@ -131,12 +132,29 @@ def sr_dir(root: str, batch_size: int, step: int) -> str:
 
 
 def latest_checkpoint(workdir: str) -> int | None:
-  """The newest complete checkpoint step of a training workdir (None when there is none)."""
-  from sjax.train import checkpoint as ckpt  # pylint: disable=g-import-not-at-top
-  if not os.path.isdir(ckpt.checkpoint_dir(workdir)):
-    return None
-  steps = ckpt.make_manager(workdir, read_only=True).all_steps()
-  return max(steps) if steps else None
+  """The newest complete checkpoint step of a training workdir (None when there is none).
+
+  Read from the directory names (orbax renames a step's folder to its bare number only once it is
+  complete), not through orbax: importing sjax.train starts a JAX backend, and on a GPU this
+  launcher would then hold most of the memory its training and sweep subprocesses need.
+  """
+  d = os.path.join(workdir, "checkpoints")
+  steps = [int(n) for n in os.listdir(d) if n.isdigit()] if os.path.isdir(d) else []
+  return max(steps, default=None)
+
+
+def check_horizon(workdir: str, decay_steps: int) -> None:
+  """Refuses to go on with a run trained on another cosine horizon (its milestones would mix two
+  learning-rate schedules in one curve)."""
+  from envs.dataset import read_json  # pylint: disable=g-import-not-at-top
+  path = os.path.join(workdir, "config.json")
+  if not os.path.exists(path):
+    return
+  train = read_json(path).get("train", {})
+  had = train.get("decay_steps") or train.get("steps")
+  if had is not None and int(had) != int(decay_steps):
+    raise SystemExit(f"convergence: {workdir} was trained on a {had}-step cosine and this launch "
+                     f"asks for {decay_steps} (--steps): use another --root, or the same --steps")
 
 
 def train_and_evaluate(root: str, milestones: Sequence[int], plan_at: Callable[[int], list],
@@ -161,8 +179,16 @@ def train_and_evaluate(root: str, milestones: Sequence[int], plan_at: Callable[[
         groups="vanilla,staircase", bench=False, **sweep_args)
 
   for m in sorted(set(int(m) for m in milestones)):
+    for _, a in plan_at(m):
+      check_horizon(a["workdir"], a.get("decay_steps") or a["steps"])
     pending = [sweep(b, m) for b in batch_sizes]
     pending = [p for p in pending if not run_lib._marked(root, p[0], p[3])]  # pylint: disable=protected-access
+    for name, _, _, args in pending:
+      # A sweep that finished with other settings (episodes, seed, horizons) left files that a new
+      # sweep would skip as done, so its marker would then vouch for the old numbers.
+      if os.path.exists(run_lib._marker(root, name)):  # pylint: disable=protected-access
+        raise SystemExit(f"convergence: {name} was evaluated with other settings (see "
+                         f"{run_lib._marker(root, name)}); use another --root, or the same flags")  # pylint: disable=protected-access
     if not pending:
       continue
     # Never "train" a run back to an earlier milestone: it stands past it already.
@@ -180,7 +206,6 @@ def train_and_evaluate(root: str, milestones: Sequence[int], plan_at: Callable[[
 
 def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
   """sr.json's content: every milestone sweep's results under ROOT/sr, by batch size and step."""
-  from envs.dataset import read_json  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
   flops = {(int(r["batch_size"]), r["objective"]): r.get("flops_per_step") for r in runs.values()}
   out: dict[str, dict[str, dict[str, Any]]] = {}
@@ -189,14 +214,20 @@ def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, A
     if not re.fullmatch(r"b[0-9]+", bdir):
       continue
     b = int(bdir[1:])
+    if not os.path.isdir(os.path.join(base, bdir)):
+      continue
     for sdir in os.listdir(os.path.join(base, bdir)):
-      if not re.fullmatch(r"step[0-9]+", sdir):
+      if not re.fullmatch(r"step[0-9]+", sdir) or not os.path.isdir(os.path.join(base, bdir, sdir)):
         continue
       step = int(sdir[4:])
       for fname in sorted(os.listdir(os.path.join(base, bdir, sdir))):
         if not fname.endswith(".json") or not fname.startswith(("staircase", "vanilla_h")):
           continue
-        r = read_json(os.path.join(base, bdir, sdir, fname))
+        try:
+          r = results.load(os.path.join(base, bdir, sdir, fname))
+        except results.ResultError as err:  # an interrupted or foreign file: left out, said why
+          logging.warning("%s", err)
+          continue
         cfg = r.get("config", {})
         if cfg.get("checkpoint_step") != step:  # a result of another step under this name
           logging.warning("%s: checkpoint_step %s, not %d; left out", fname, cfg.get("checkpoint_step"), step)
@@ -231,12 +262,13 @@ def plot_sr(sr: Mapping[str, Any], path: str) -> bool:
   sizes = sorted(sr, key=int)
   fig, axes = plt.subplots(1, len(sizes), figsize=(4.2 * len(sizes), 3.4), sharey=True, squeeze=False)
   for ax, b in zip(axes[0], sizes):
-    for i, (policy, by_step) in enumerate(sorted(sr[b].items())):
-      steps = [int(s) for s in by_step]
-      ys = [v["sr"] for v in by_step.values()]
-      err = [[y - v["ci"][0] for y, v in zip(ys, by_step.values())],
-             [v["ci"][1] - y for y, v in zip(ys, by_step.values())]]
-      color = COLORS["staircase"] if policy.startswith("staircase") else f"C{i % 3}"
+    for policy, by_step in sorted(sr[b].items()):
+      points = sorted(by_step.items(), key=lambda kv: int(kv[0]))  # JSON keys sort as text
+      steps = [int(s) for s, _ in points]
+      ys = [v["sr"] for _, v in points]
+      err = [[y - v["ci"][0] for y, (_, v) in zip(ys, points)],
+             [v["ci"][1] - y for y, (_, v) in zip(ys, points)]]
+      color = SR_COLORS.get(policy, "k")
       ax.errorbar(steps, ys, yerr=err, color=color, marker="o", ms=4, capsize=3, label=_policy_name(policy))
     ax.set_title(f"batch {b}")
     ax.set_xlabel("training step")

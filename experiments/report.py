@@ -43,6 +43,8 @@ def main(argv):
   out = report.write_report(loaded, _OUT.value)
   logging.info("report from %d results: wrote %s; skipped %s", len(loaded), out["written"], out["skipped"])
   print(f"wrote {', '.join(out['written'])} to {_OUT.value}")
+  if _SUMMARY_CONVERGENCE.value and not _SUMMARY.value:
+    raise app.UsageError("--summary_convergence needs --summary (the file its claims go to)")
   if _SUMMARY.value:
     from envs.dataset import DatasetError, read_json, write_json  # pylint: disable=g-import-not-at-top
     from sjax import summary  # pylint: disable=g-import-not-at-top
@@ -61,7 +63,11 @@ def main(argv):
           merged_sr.setdefault(b, curves)
       except (OSError, DatasetError, AttributeError) as err:
         raise SystemExit(f"report: --summary_convergence={path}: {err}") from None
-    claims.update(summary.convergence_claims(merged_sr))
+    try:
+      claims.update(summary.convergence_claims(merged_sr))
+    except (KeyError, TypeError, ValueError) as err:
+      raise SystemExit(f"report: --summary_convergence: not an experiments.convergence sr.json "
+                       f"({type(err).__name__}: {err})") from None
     write_json(_SUMMARY.value, claims)
     print(summary.summary_table(claims))
 

@@ -36,8 +36,13 @@ The convergence claim (paper Sec. "Training efficiency": at batch 4 the streamin
 per batch size of an experiments.convergence sr.json (convergence_claims):
 
   convergence_b4, convergence_b16, ...   ours = the staircase's SR at H_exec = H minus vanilla(50)'s
-                                         at the last milestone both reached (equal steps), in points;
-                                         holds when it beats vanilla(50) and vanilla(10) there
+                                         at the last milestone all three policies reached (equal
+                                         steps), in points; holds when it beats vanilla(50) and
+                                         vanilla(10) there (significantly: the paper's gap is ~40
+                                         points), null when either vanilla horizon is missing
+
+The paper's 40.3 compares unequal steps (10k against 25k), ours equal ones: a stricter test of the
+same ordering.
 
 A claim is an ordering the paper reports, tested with a two-sided two-proportion z-test at 5% on
 the pooled episodes: "holds" is true when every ordering the key's claim makes is significant in
@@ -320,7 +325,8 @@ def convergence_claims(sr: Mapping[str, Mapping[str, Mapping[str, Mapping[str, A
     key = f"convergence_b{b}"
     claim = (f"at batch {b}, the streaming objective reaches a higher success rate than vanilla at equal "
              "training steps (ours: the staircase at H_exec=H minus vanilla(50), points, at the last "
-             "milestone; holds when it beats vanilla at 50 and at 10)")
+             "milestone; holds when it beats vanilla at 50 and at 10; the paper's number compares "
+             "10k streaming steps with 25k vanilla steps)")
     if not common:
       out[key] = {"ours": None, "paper": PAPER_CONVERGENCE.get(key), "unit": "points", "holds": None,
                   "claim": claim}

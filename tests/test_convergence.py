@@ -3,7 +3,11 @@
 import json
 import os
 
+import numpy as np
+import pytest
+
 from experiments import convergence as conv
+from sjax import results
 
 
 def _fake_run(root, name, objective, batch, flops, curve, torn=False):
@@ -104,9 +108,11 @@ def test_milestones_train_then_sweep_each_batch_once_at_its_step(tmp_path):
 def _fake_result(root, b, step, name, objective, successes, episodes, checkpoint_step=None):
   d = conv.sr_dir(root, b, step)
   os.makedirs(d, exist_ok=True)
-  with open(os.path.join(d, name + ".json"), "w") as f:
-    json.dump({"mean_sr": successes / episodes, "successes": successes, "episodes": episodes,
-               "config": {"objective": objective, "checkpoint_step": checkpoint_step or step}}, f)
+  n = episodes
+  r = results.summarize(["t"], ["spatial"], np.zeros(n, int), np.arange(n) < successes,
+                        np.full(n, 10), np.ones(n), np.ones(n), np.zeros(n, bool), None,
+                        config={"objective": objective, "checkpoint_step": checkpoint_step or step})
+  results.write(os.path.join(d, name + ".json"), r)
 
 
 def test_sr_report_reads_each_milestone_with_flops_and_plots(tmp_path):
@@ -128,3 +134,38 @@ def test_sr_report_reads_each_milestone_with_flops_and_plots(tmp_path):
     assert json.load(f) == json.loads(json.dumps(summary["sr"]))
   with open(os.path.join(root, "sr.png"), "rb") as f:
     assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+  with open(os.path.join(conv.sr_dir(root, 4, 8), "broken.json"), "w") as f:
+    f.write('{"mean_sr": 0.')  # an interrupted write is left out, not a crash
+  os.rename(os.path.join(conv.sr_dir(root, 4, 8), "broken.json"),
+            os.path.join(conv.sr_dir(root, 4, 8), "staircase_h20.json"))
+  assert "staircase_h20" not in conv.write_outputs(root)["sr"]["4"]
+
+
+def test_milestones_refuse_another_cosine_or_other_evaluation_settings(tmp_path):
+  root = str(tmp_path)
+  plan_at = lambda m, d=8: conv.plan(root, data="D", pretrained="P", preset="tiny", steps=m,
+                                     batch_sizes=[4], eval_every=4, decay_steps=d)
+  at = {}
+
+  def launch(name, module, args, r):
+    if module == "train":
+      at[args["workdir"]] = args["steps"]
+      os.makedirs(args["workdir"], exist_ok=True)
+      with open(os.path.join(args["workdir"], "config.json"), "w") as f:
+        json.dump({"train": {"steps": args["steps"], "decay_steps": args["decay_steps"]}}, f)
+
+  sweep = dict(episodes_per_task=3, vanilla_h_exec="10,50", seed=0)
+  conv.train_and_evaluate(root, [4], plan_at, [4], sweep, launch, latest=at.get)
+  with pytest.raises(SystemExit, match="8-step cosine .* asks for 16"):
+    conv.train_and_evaluate(root, [4, 8], lambda m: plan_at(m, 16), [4], sweep, launch, latest=at.get)
+  with pytest.raises(SystemExit, match="sr-b4-step4 was evaluated with other settings"):
+    conv.train_and_evaluate(root, [4], plan_at, [4], dict(sweep, episodes_per_task=5), launch,
+                            latest=at.get)
+
+
+def test_latest_checkpoint_reads_complete_step_folders_without_a_jax_backend(tmp_path):
+  w = tmp_path / "w"
+  assert conv.latest_checkpoint(str(w)) is None
+  for name in ("100", "200", "300.orbax-checkpoint-tmp-1", "best"):
+    os.makedirs(w / "checkpoints" / name)
+  assert conv.latest_checkpoint(str(w)) == 200
