@@ -23,7 +23,8 @@ experiments.sweep launch (staircase at H_exec = H, vanilla at --sr_vanilla_h_exe
 ROOT/sr/bB/stepM; the report adds
 
   ROOT/sr.json            per batch size and milestone: each policy's success rate, its Wilson
-                          interval, successes, episodes and cumulative training FLOPs; the
+                          interval, successes, episodes, cumulative training FLOPs, training
+                          seed and cosine horizon; the
                           report's --summary_convergence turns it into summary.json's
                           convergence_bB claims
   ROOT/sr.png             success rate against step, one panel per batch size
@@ -208,6 +209,7 @@ def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, A
   """sr.json's content: every milestone sweep's results under ROOT/sr, by batch size and step."""
   from sjax import results  # pylint: disable=g-import-not-at-top
   flops = {(int(r["batch_size"]), r["objective"]): r.get("flops_per_step") for r in runs.values()}
+  recipe = {(int(r["batch_size"]), r["objective"]): (r.get("horizon"), r.get("seed")) for r in runs.values()}
   out: dict[str, dict[str, dict[str, Any]]] = {}
   base = os.path.join(root, "sr")
   for bdir in sorted(os.listdir(base)) if os.path.isdir(base) else []:
@@ -238,6 +240,8 @@ def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, A
         out.setdefault(str(b), {}).setdefault(policy, {})[str(step)] = {
             "sr": 100.0 * r["mean_sr"], "ci": [100.0 * lo, 100.0 * hi], "episodes": r["episodes"],
             "successes": int(r["successes"]), "source": os.path.join(base, bdir, sdir, fname),
+            "horizon": recipe.get((b, cfg.get("objective")), (None, None))[0],
+            "train_seed": cfg.get("train_seed"),
             "training_flops": step * fps if fps else None}
   for b in out.values():
     for policy, by_step in b.items():
@@ -315,6 +319,7 @@ def summarize_run(workdir: str, marker: Mapping[str, Any] | None = None) -> dict
       "workdir": workdir, "objective": cfg.get("objective") or flops.get("objective"),
       "batch_size": train.get("batch_size") or flops.get("batch_size"),
       "steps_planned": train.get("steps"), "steps_done": rows[-1]["step"] if rows else 0,
+      "horizon": train.get("decay_steps") or train.get("steps"),  # the cosine's length
       "seed": train.get("seed"), "lr": train.get("lr"), "val_batches": cfg.get("val_batches"),
       "eval_steps": [r["step"] for r in val],
       "val_readout_mse": [r["val_readout_mse"] for r in val],

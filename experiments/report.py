@@ -24,7 +24,8 @@ _OUT = flags.DEFINE_string("out", None, "output directory for report.md and the 
 _SUMMARY = flags.DEFINE_string("summary", None, "also write the claims summary JSON here")
 _SUMMARY_CONVERGENCE = flags.DEFINE_list(
     "summary_convergence", [], "sr.json files of experiments.convergence --sr_steps: their batch sizes "
-    "answer summary.json's convergence_bB claims (the first file that has a batch size answers it)")
+    "answer summary.json's convergence_bB claims (the first file that has a batch size sets its "
+    "recipe; later ones of the same cosine horizon are more training seeds, pooled)")
 _SUMMARY_RESULTS = flags.DEFINE_list("summary_results", None,
                                      "result directories for --summary, preferred first (default: --results)")
 
@@ -56,16 +57,15 @@ def main(argv):
       except results.ResultError as err:
         raise SystemExit(f"report: --summary_results: {err}") from None
     claims = summary.build_summary(*studies)
-    merged_sr: dict = {}
+    srs = []
     for path in _SUMMARY_CONVERGENCE.value:
       try:
-        for b, curves in read_json(path).items():
-          merged_sr.setdefault(b, curves)
-      except (OSError, DatasetError, AttributeError) as err:
+        srs.append(read_json(path))
+      except (OSError, DatasetError) as err:
         raise SystemExit(f"report: --summary_convergence={path}: {err}") from None
     try:
-      claims.update(summary.convergence_claims(merged_sr))
-    except (KeyError, TypeError, ValueError) as err:
+      claims.update(summary.convergence_claims(*srs))
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
       raise SystemExit(f"report: --summary_convergence: not an experiments.convergence sr.json "
                        f"({type(err).__name__}: {err})") from None
     write_json(_SUMMARY.value, claims)

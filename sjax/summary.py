@@ -314,31 +314,44 @@ def _host_claims(studies) -> dict[str, Any]:
   return out
 
 
-def convergence_claims(sr: Mapping[str, Mapping[str, Mapping[str, Mapping[str, Any]]]]) -> dict[str, Any]:
-  """convergence_bB keys from an sr.json ({batch: {policy file name: {step: entry}}}): the three
-  policies at the last milestone all three reached."""
+def convergence_claims(*srs: Mapping[str, Mapping[str, Mapping[str, Mapping[str, Any]]]]) -> dict[str, Any]:
+  """convergence_bB keys from experiments.convergence sr.json contents ({batch: {policy file name:
+  {step: entry}}}), in order of preference.
+
+  Per batch size, the first sr.json that has it sets the recipe (its cosine horizon); every other
+  one with the same horizon and batch size is another training seed of that recipe, and their
+  episodes are pooled. The three policies are compared at the last milestone that all of them reached
+  in every pooled file.
+  """
   names = {"staircase50": "staircase", "vanilla50": "vanilla_h50", "vanilla10": "vanilla_h10"}
+  horizon = lambda curves: next((e.get("horizon") for c in curves.values() for e in c.values()), None)
   out = {}
-  for b in sorted(sr, key=int):
-    curves = {p: sr[b].get(f, {}) for p, f in names.items()}
-    common = set.intersection(*(set(c) for c in curves.values()))
+  for b in sorted({b for sr in srs for b in sr}, key=int):
+    having = [sr[b] for sr in srs if b in sr]
+    pooled = [c for c in having if horizon(c) == horizon(having[0])]
     key = f"convergence_b{b}"
     claim = (f"at batch {b}, the streaming objective reaches a higher success rate than vanilla at equal "
              "training steps (ours: the staircase at H_exec=H minus vanilla(50), points, at the last "
              "milestone; holds when it beats vanilla at 50 and at 10; the paper's number compares "
              "10k streaming steps with 25k vanilla steps)")
+    common = set.intersection(*(set(c.get(f, {})) for c in pooled for f in names.values()))
     if not common:
       out[key] = {"ours": None, "paper": PAPER_CONVERGENCE.get(key), "unit": "points", "holds": None,
                   "claim": claim}
       continue
     step = max(common, key=int)
     numbers = {}
-    for p, c in curves.items():
-      e = c[step]
-      numbers[p] = {"ours": round(e["sr"], 2), "successes": int(e["successes"]), "n": int(e["episodes"]),
-                    "ci": [round(x, 2) for x in e["ci"]], "source": [e.get("source")], "step": int(step)}
+    for p, f in names.items():
+      entries = [c[f][step] for c in pooled]
+      s, n = sum(int(e["successes"]) for e in entries), sum(int(e["episodes"]) for e in entries)
+      lo, hi = wilson_interval(s, n)
+      numbers[p] = {"ours": round(100.0 * s / n, 2), "successes": s, "n": n,
+                    "ci": [round(100 * lo, 2), round(100 * hi, 2)],
+                    "source": [e.get("source") for e in entries], "step": int(step),
+                    "train_seeds": [e.get("train_seed") for e in entries]}
     out[key] = {"ours": round(numbers["staircase50"]["ours"] - numbers["vanilla50"]["ours"], 2),
                 "paper": PAPER_CONVERGENCE.get(key), "unit": "points", "step": int(step),
+                "horizon": horizon(having[0]), "runs": len(pooled),
                 "holds": _verdict([("staircase50", "vanilla50"), ("staircase50", "vanilla10")], numbers,
                                   match=set()),
                 "claim": claim, **numbers}

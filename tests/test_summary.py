@@ -194,3 +194,21 @@ def test_convergence_claims_compare_the_three_policies_at_their_last_common_mile
   table = summary.summary_table(c)
   assert "| convergence_b4 | +70.0 points (staircase 80.0, vanilla(50) 10.0, vanilla(10) 76.0;" in table
   assert "| convergence_b16 |" in table and "not quoted" in table
+
+
+def test_convergence_pools_seeds_of_one_recipe_and_never_another_horizon():
+  e = lambda s, h, seed: {"sr": 2.0 * s, "successes": s, "episodes": 50, "ci": [0.0, 100.0],
+                          "source": f"s{seed}", "horizon": h, "train_seed": seed}
+  run = lambda h, seed, st, v10, v50, step="6000": {"4": {
+      "staircase": {step: e(st, h, seed)}, "vanilla_h10": {step: e(v10, h, seed)},
+      "vanilla_h50": {step: e(v50, h, seed)}}}
+  a, b = run(6000, 2026, 46, 40, 27), run(6000, 2027, 46, 41, 29)
+  other = run(2000, 2026, 0, 23, 0, step="2000")  # another cosine: not a seed of the recipe
+  c = summary.convergence_claims(a, other, b)["convergence_b4"]
+  assert c["runs"] == 2 and c["horizon"] == 6000 and c["step"] == 6000
+  assert c["staircase50"]["n"] == 100 and c["staircase50"]["successes"] == 92
+  assert c["vanilla10"]["ours"] == 81.0 and c["vanilla10"]["train_seeds"] == [2026, 2027]
+  assert c["holds"] is True  # 92 vs 81 over 100 episodes each: z = 2.3
+  alone = summary.convergence_claims(a)["convergence_b4"]
+  assert alone["runs"] == 1 and alone["holds"] == "partly"  # 92 vs 80 over 50: z = 1.7
+  assert summary.convergence_claims(other, a)["convergence_b4"]["step"] == 2000  # the first sets it

@@ -12,9 +12,11 @@ $PY -m experiments.convergence $common --steps=2000 --batch_sizes=4,16 --eval_ev
   --sr_steps=500,1000,2000 --root=runs/bsweep
 $PY -m experiments.convergence $common --steps=6000 --batch_sizes=4 --eval_every=200 \
   --sr_steps=2000,4000,6000 --root=runs/bsweep6k
+$PY -m experiments.convergence $common --seed=2027 --steps=6000 --batch_sizes=4 --eval_every=200 \
+  --sr_steps=4000,6000 --root=runs/bsweep6k-s2027  # a second training seed of the batch-4 recipe
 # The committed copies (metrics, configs, FLOPs, milestone results; no checkpoints), re-reported
 # where they lie so that sr.json's sources name committed files.
-for pair in bsweep:steps2000 bsweep6k:b4_steps6000; do
+for pair in bsweep:steps2000 bsweep6k:b4_steps6000 bsweep6k-s2027:b4_steps6000_seed2027; do
   src=runs/${pair%%:*} dst=results/batch_cpu/${pair##*:}
   mkdir -p $dst
   for w in $src/vanilla-b* $src/staircase-b*; do
@@ -44,4 +46,4 @@ $PY -m experiments.convergence --stages=report --root=$D
 # summary.json's convergence_b4 / _b16 (the other keys unchanged):
 $PY -m experiments.report --results=results/batch_cpu --out=results/batch_cpu/report \
   --summary=results/summary.json --summary_results=results/base_h200_static_s12,results/budget_cpu,results/base_h200_static,results/base_h200_matched,results/one_task_cpu,results/one_task_cpu_seeds \
-  --summary_convergence=results/batch_cpu/b4_steps6000/sr.json,results/batch_cpu/b16_steps4000/sr.json,results/batch_cpu/steps2000/sr.json
+  --summary_convergence=results/batch_cpu/b4_steps6000/sr.json,results/batch_cpu/b4_steps6000_seed2027/sr.json,results/batch_cpu/b16_steps4000/sr.json,results/batch_cpu/steps2000/sr.json
