@@ -180,7 +180,8 @@ def train_and_evaluate(root: str, milestones: Sequence[int], plan_at: Callable[[
         groups="vanilla,staircase", bench=False, **sweep_args)
 
   for m in sorted(set(int(m) for m in milestones)):
-    for _, a in plan_at(m):
+    planned = plan_at(m)
+    for _, a in planned:
       check_horizon(a["workdir"], a.get("decay_steps") or a["steps"])
     pending = [sweep(b, m) for b in batch_sizes]
     pending = [p for p in pending if not run_lib._marked(root, p[0], p[3])]  # pylint: disable=protected-access
@@ -193,7 +194,7 @@ def train_and_evaluate(root: str, milestones: Sequence[int], plan_at: Callable[[
     if not pending:
       continue
     # Never "train" a run back to an earlier milestone: it stands past it already.
-    train_all(root, [(n, a) for n, a in plan_at(m) if (latest(a["workdir"]) or 0) <= m], launch)
+    train_all(root, [(n, a) for n, a in planned if (latest(a["workdir"]) or 0) <= m], launch)
     for name, st, van, args in pending:
       at = {latest(st), latest(van)}
       if at != {m}:
