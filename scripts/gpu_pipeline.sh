@@ -65,6 +65,8 @@ STAIRCASE_H=${STAIRCASE_H:-10,20,30}
 # paper's arms both start from one non-streaming checkpoint: the staircase FT_STEPS steps, vanilla
 # 1.9x as many (the streaming step's FLOPs ratio at base), then the first suite's rows of both.
 FINETUNE=${FINETUNE:-0} FT_STEPS=${FT_STEPS:-1000}
+# FT_GROUPS: the fine-tuned pair's sweep groups (add gate for the gate at base: one more compile).
+FT_GROUPS=${FT_GROUPS:-vanilla,staircase}
 # ALG1=1: the trained vanilla checkpoint run with Algorithm 1 at STAIRCASE_H and H (no streaming
 # training; on the CPU recipe it streamed as well as the streaming-trained staircase).
 ALG1=${ALG1:-1}
@@ -124,7 +126,7 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
     --steps=$(( FT_STEPS * 19 / 10 ))
   [ -e "$root/logs/train_staircase_ft.ok" ] && [ -e "$root/logs/train_vanilla_ft.ok" ] \
     && run "static_${first_suite}_ft" 600 $PY -m experiments.sweep --workdir=$root/ft-staircase \
-      --vanilla_workdir=$root/ft-vanilla $ev --groups=vanilla,staircase --vanilla_h_exec=10,50 \
+      --vanilla_workdir=$root/ft-vanilla $ev --groups=$FT_GROUPS --vanilla_h_exec=10,50 \
       --staircase_h_exec=$STAIRCASE_H --suite=$first_suite --out=$root/static_ft/$first_suite --nobench
 fi
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
