@@ -31,6 +31,7 @@
 #           staircase, in one process on one card; split and fused rungs (the twelfth session's
 #           run, staircase first, reached only the staircase: ~220 s for init and the first
 #           compile, ~60 s for each further rung); RUNGS=fused runs one rung (~6 min)
+#   speed12 flower-1.0b then pi05-3.5b as speed11 (fused rung unless RUNGS; ~4 + ~6 min)
 #   short   for a lease of ~10 minutes: eval_base's run, then speed4's pi05-3.5b and flower-1.0b rows
 #   eval_base  closed-loop throughput of the base preset at batch 1024 and 4096 (issue 5)
 #   envs    expert success at 50 episodes/task, dynamic then static (issue 2), train-step time and
@@ -118,6 +119,13 @@ case $stage in
     run lawam_vs_paper_vanilla 600 python3 -m experiments.bench --preset=lawam-2.3b \
       --schedules=vanilla10,vanilla50,staircase --rungs="${RUNGS:-split,fused}" \
       --out="$out/bench_lawam_vs_paper_vanilla.json"
+    ;;
+  speed12)  # the other two hosts against the paper's 5-step vanilla, fused rung (issue 3)
+    for p in flower-1.0b:240 pi05-3.5b:360; do
+      run "${p%%-*}_vs_paper_vanilla" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
+        --schedules=vanilla10,vanilla50,staircase --rungs="${RUNGS:-fused}" \
+        --out="$out/bench_${p%%-*}_vs_paper_vanilla.json"
+    done
     ;;
   speed8)
     for p in pi05-3.5b flower-1.0b; do
