@@ -9,7 +9,8 @@ With --summary=FILE it also writes the reproduction study's verdicts (sjax/summa
 claim with our number, the paper's and whether it holds, and prints them as a table. The claims
 come from --summary_results (directories in order of preference, default --results): each claim
 group is answered by the first directory that measured all of its policies. The convergence
-claims come from --summary_convergence (experiments.convergence's sr.json files).
+claims come from --summary_convergence (experiments.convergence's sr.json files), the speed claims
+from --summary_speed (experiments.bench JSON files).
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ _SUMMARY_CONVERGENCE = flags.DEFINE_list(
     "summary_convergence", [], "sr.json files of experiments.convergence --sr_steps: their batch sizes "
     "answer summary.json's convergence_bB claims (the first file that has a batch size sets its "
     "recipe; later ones of the same cosine horizon are more training seeds, pooled)")
+_SUMMARY_SPEED = flags.DEFINE_list(
+    "summary_speed", [], "experiments.bench JSON files, preferred first: they answer summary.json's "
+    "speed_<host> claims (staircase vs vanilla(10) with the paper's Euler steps, timed in one file)")
 _SUMMARY_RESULTS = flags.DEFINE_list("summary_results", None,
                                      "result directories for --summary, preferred first (default: --results)")
 
@@ -44,8 +48,9 @@ def main(argv):
   out = report.write_report(loaded, _OUT.value)
   logging.info("report from %d results: wrote %s; skipped %s", len(loaded), out["written"], out["skipped"])
   print(f"wrote {', '.join(out['written'])} to {_OUT.value}")
-  if _SUMMARY_CONVERGENCE.value and not _SUMMARY.value:
-    raise app.UsageError("--summary_convergence needs --summary (the file its claims go to)")
+  for name, value in (("summary_convergence", _SUMMARY_CONVERGENCE.value), ("summary_speed", _SUMMARY_SPEED.value)):
+    if value and not _SUMMARY.value:
+      raise app.UsageError(f"--{name} needs --summary (the file its claims go to)")
   if _SUMMARY.value:
     from envs.dataset import DatasetError, read_json, write_json  # pylint: disable=g-import-not-at-top
     from sjax import summary  # pylint: disable=g-import-not-at-top
@@ -68,6 +73,16 @@ def main(argv):
     except (KeyError, TypeError, ValueError, AttributeError) as err:
       raise SystemExit(f"report: --summary_convergence: not an experiments.convergence sr.json "
                        f"({type(err).__name__}: {err})") from None
+    benches = []
+    for path in _SUMMARY_SPEED.value:
+      try:
+        benches.append((path, read_json(path)))
+      except (OSError, DatasetError) as err:
+        raise SystemExit(f"report: --summary_speed={path}: {err}") from None
+    try:
+      claims.update(summary.speed_claims(*benches))
+    except ValueError as err:
+      raise SystemExit(f"report: --summary_speed: {err}") from None
     write_json(_SUMMARY.value, claims)
     print(summary.summary_table(claims))
 

@@ -44,6 +44,16 @@ per batch size of an experiments.convergence sr.json (convergence_claims):
 The paper's 40.3 compares unequal steps (10k against 25k), ours equal ones: a stricter test of the
 same ordering.
 
+The speed half of the transfer claim (paper Table "hosts": the staircase's act/s over vanilla
+H_exec=10's, 2.74x-3.62x, and its TTFA cut, 37.9-40.7%) has one key per host, from
+experiments.bench JSON files (speed_claims):
+
+  speed_lawam, speed_pi05, speed_flower   ours = staircase act/s / vanilla(10) act/s (unit "x"), with
+                                          ttfa_cut (percent) beside it; both schedules from one file
+                                          (one process, one card) and one rung, vanilla at the paper's
+                                          K Euler steps; holds when the ratio and the cut both reach
+                                          the paper's, partly when both point its way, else false
+
 A claim is an ordering the paper reports, tested with a two-sided two-proportion z-test at 5% on
 the pooled episodes: "holds" is true when every ordering the key's claim makes is significant in
 the paper's direction, "partly" when some are (or all point the paper's way without significance),
@@ -68,6 +78,10 @@ PAPER = {
 PAPER_HOSTS = {"hosts_lawam": 15.25, "hosts_pi05": 30.15, "hosts_flower": 14.05}
 # Streaming minus vanilla, points, at the paper's two quoted batch sizes (Sec. "Training efficiency").
 PAPER_CONVERGENCE = {"convergence_b4": 40.3, "convergence_b64": 14.3}
+# (act/s ratio over vanilla(10), TTFA cut in %) from the paper's Table "hosts" (eager, one card).
+PAPER_SPEED = {"speed_lawam": (292.7 / 80.9, 100 * (1 - 73.3 / 123.6)),
+               "speed_pi05": (243.2 / 75.7, 100 * (1 - 80.6 / 132.2)),
+               "speed_flower": (234.3 / 85.5, 100 * (1 - 72.7 / 117.0))}
 _Z95 = 1.959964  # two-sided 5%
 
 
@@ -358,6 +372,57 @@ def convergence_claims(*srs: Mapping[str, Mapping[str, Mapping[str, Mapping[str,
   return out
 
 
+# Rungs in order of preference: fused compiles both schedules alike (one jit a step call); the
+# paper's numbers are eager, which our eager rung only imitates.
+SPEED_RUNGS = ("fused", "split", "cached", "eager")
+
+
+def _speed_pair(bench: Mapping[str, Any]) -> tuple[str, Mapping, Mapping] | None:
+  """(rung, vanilla10 cell, staircase cell) of one bench file, or None when it cannot answer (no
+  vanilla at H_exec 10 with the paper's K Euler steps, or no rung that timed both)."""
+  scheds = bench["schedules"]
+  v, st = scheds.get("vanilla10"), scheds.get("staircase")
+  if v is None or st is None or v.get("n_steps") != bench["K"] or v.get("h_exec") != 10:
+    return None
+  common = [r for r in SPEED_RUNGS if r in v.get("rungs", {}) and r in st.get("rungs", {})]
+  if not common:
+    return None
+  return common[0], v["rungs"][common[0]], st["rungs"][common[0]]
+
+
+def speed_claims(*benches: tuple[str, Mapping[str, Any]]) -> dict[str, Any]:
+  """speed_<host> keys from (file name, experiments.bench JSON) pairs, in order of preference: per
+  host the first file that timed vanilla(10) at the paper's Euler steps and the staircase on one
+  rung. Raises ValueError naming the file when one is not an experiments.bench output."""
+  found: dict[str, tuple[str, Mapping, tuple]] = {}
+  for name, bench in benches:
+    try:
+      host, pair = str(bench["host"]), _speed_pair(bench)
+    except (KeyError, TypeError, AttributeError) as err:
+      raise ValueError(f"{name}: not an experiments.bench output (missing {err})") from None
+    if pair is not None:
+      found.setdefault(f"speed_{host}", (name, bench, pair))
+  out = {}
+  for key, (paper_ratio, paper_cut) in PAPER_SPEED.items():
+    claim = (f"on the {key.split('_', 1)[1]} host, the staircase executes more actions per second "
+             "than vanilla at H_exec=10 (ours: the ratio) and cuts its TTFA, by the paper's factors")
+    entry = {"ours": None, "paper": round(paper_ratio, 2), "paper_ttfa_cut": round(paper_cut, 1),
+             "unit": "x", "holds": None, "claim": claim}
+    if key in found:
+      name, bench, (rung, v, st) = found[key]
+      ratio = st["actions_per_second"] / v["actions_per_second"]
+      cut = 100 * (1 - st["ttfa_ms"] / v["ttfa_ms"])
+      reaches = ratio >= paper_ratio and cut >= paper_cut
+      entry.update(ours=round(ratio, 2), ttfa_cut=round(cut, 1),
+                   holds=True if reaches else ("partly" if ratio > 1 and cut > 0 else False),
+                   rung=rung, device=bench.get("device"), preset=bench.get("preset"),
+                   vanilla_n_steps=bench["K"], source=name,
+                   **{p: {"actions_per_second": round(c["actions_per_second"], 1),
+                          "ttfa_ms": round(c["ttfa_ms"], 2)} for p, c in (("vanilla10", v), ("staircase", st))})
+    out[key] = entry
+  return out
+
+
 _HOLDS = {True: "holds", False: "does not hold", "partly": "partly", None: "not measured"}
 
 
@@ -371,6 +436,14 @@ def summary_table(summary: Mapping[str, Mapping[str, Any]]) -> str:
           f"{e['refresh']['n']} episodes each, {e['pairs']} checkpoint(s))")
       holds = _HOLDS[e["holds"]]
       rows.append(f"| {key} | {ours} | no ablation number (Sec. 3.3) | {holds} |")
+      continue
+    if e.get("unit") == "x":  # a speed ratio and the TTFA cut, with the timings behind them
+      ours = "not measured" if e["ours"] is None else (
+          f"{e['ours']:.2f}x act/s ({e['staircase']['actions_per_second']:.0f} vs "
+          f"{e['vanilla10']['actions_per_second']:.0f}), TTFA -{e['ttfa_cut']:.1f}% "
+          f"({e['staircase']['ttfa_ms']:.2f} vs {e['vanilla10']['ttfa_ms']:.2f} ms; {e['rung']}, {e['device']})")
+      paper = f"{e['paper']:.2f}x, TTFA -{e['paper_ttfa_cut']:.1f}%"
+      rows.append(f"| {key} | {ours} | {paper} | {_HOLDS[e['holds']]} |")
       continue
     if e.get("unit") == "points":  # a host's gain: the three numbers it is made of
       ours = "not measured" if e["ours"] is None else (

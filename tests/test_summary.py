@@ -1,6 +1,7 @@
 """The reproduction verdicts (sjax/summary.py) from synthetic result files: selection and the z-test."""
 
 import numpy as np
+import pytest
 
 from sjax import results, summary
 
@@ -212,3 +213,45 @@ def test_convergence_pools_seeds_of_one_recipe_and_never_another_horizon():
   alone = summary.convergence_claims(a)["convergence_b4"]
   assert alone["runs"] == 1 and alone["holds"] == "partly"  # 92 vs 80 over 50: z = 1.7
   assert summary.convergence_claims(other, a)["convergence_b4"]["step"] == 2000  # the first sets it
+
+
+def _bench(host, cells, *, K=5, n_steps=5):
+  """An experiments.bench output: cells = {schedule: {rung: (act/s, TTFA ms)}}."""
+  scheds = {}
+  for name, rungs in cells.items():
+    cell = {"h_exec": 10 if name == "vanilla10" else 50,
+            "rungs": {r: {"actions_per_second": a, "ttfa_ms": t, "latency_ms_p50": 1.0}
+                      for r, (a, t) in rungs.items()}}
+    if name.startswith("vanilla"):
+      cell["n_steps"] = n_steps
+    scheds[name] = cell
+  return {"host": host, "preset": f"{host}-x", "K": K, "device": "card", "schedules": scheds}
+
+
+def test_speed_claims_take_one_file_and_one_rung_and_test_both_paper_factors():
+  lawam = _bench("lawam", {"vanilla10": {"fused": (692.3, 14.44), "split": (800.0, 12.0)},
+                           "staircase": {"fused": (2624.0, 9.79), "split": (3000.0, 6.0)}})
+  flower = _bench("flower", {"vanilla10": {"split": (958.0, 10.44)}, "staircase": {"split": (3581.0, 6.41)}})
+  ten_steps = _bench("pi05", {"vanilla10": {"fused": (300.0, 30.0)}, "staircase": {"fused": (2000.0, 10.0)}},
+                     n_steps=10)  # vanilla not at the paper's K steps: no answer
+  c = summary.speed_claims(("l.json", lawam), ("f.json", flower), ("p.json", ten_steps))
+  la = c["speed_lawam"]
+  assert la["rung"] == "fused" and la["source"] == "l.json"  # fused preferred over split
+  assert la["ours"] == round(2624.0 / 692.3, 2) and la["ttfa_cut"] == round(100 * (1 - 9.79 / 14.44), 1)
+  assert la["paper"] == 3.62 and la["paper_ttfa_cut"] == 40.7
+  assert la["holds"] == "partly"  # 3.79x beats the paper's 3.62x, the TTFA cut (32%) does not
+  assert c["speed_flower"]["holds"] is True and c["speed_flower"]["rung"] == "split"  # 3.74x, -38.6%
+  assert c["speed_pi05"]["ours"] is None and c["speed_pi05"]["holds"] is None
+  slower = _bench("pi05", {"vanilla10": {"fused": (500.0, 10.0)}, "staircase": {"fused": (400.0, 9.0)}})
+  assert summary.speed_claims(("s.json", slower))["speed_pi05"]["holds"] is False
+  # The first file that answers a host wins.
+  assert summary.speed_claims(("a", flower), ("b", _bench("flower", {
+      "vanilla10": {"fused": (1.0, 1.0)}, "staircase": {"fused": (2.0, 0.5)}})))["speed_flower"]["source"] == "a"
+  table = summary.summary_table(c)
+  assert "| speed_lawam | 3.79x act/s (2624 vs 692), TTFA -32.2% (9.79 vs 14.44 ms; fused, card) | 3.62x, TTFA -40.7% | partly |" in table
+  assert "| speed_pi05 | not measured |" in table
+
+
+def test_speed_claims_name_a_file_that_is_no_bench_output():
+  with pytest.raises(ValueError, match=r"sr\.json: not an experiments\.bench output"):
+    summary.speed_claims(("sr.json", {"4": {"staircase": {}}}))
