@@ -209,8 +209,7 @@ def train_and_evaluate(root: str, milestones: Sequence[int], plan_at: Callable[[
 def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
   """sr.json's content: every milestone sweep's results under ROOT/sr, by batch size and step."""
   from sjax import results  # pylint: disable=g-import-not-at-top
-  flops = {(int(r["batch_size"]), r["objective"]): r.get("flops_per_step") for r in runs.values()}
-  recipe = {(int(r["batch_size"]), r["objective"]): (r.get("horizon"), r.get("seed")) for r in runs.values()}
+  run_of = {(int(r["batch_size"]), r["objective"]): r for r in runs.values()}
   out: dict[str, dict[str, dict[str, Any]]] = {}
   base = os.path.join(root, "sr")
   for bdir in sorted(os.listdir(base)) if os.path.isdir(base) else []:
@@ -236,12 +235,13 @@ def assemble_sr(root: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[str, A
           logging.warning("%s: checkpoint_step %s, not %d; left out", fname, cfg.get("checkpoint_step"), step)
           continue
         policy = fname[:-5]
-        fps = flops.get((b, cfg.get("objective")))
+        run = run_of.get((b, cfg.get("objective")), {})
+        fps = run.get("flops_per_step")
         lo, hi = results.wilson_interval(int(r["successes"]), int(r["episodes"]))
         out.setdefault(str(b), {}).setdefault(policy, {})[str(step)] = {
             "sr": 100.0 * r["mean_sr"], "ci": [100.0 * lo, 100.0 * hi], "episodes": r["episodes"],
             "successes": int(r["successes"]), "source": os.path.join(base, bdir, sdir, fname),
-            "horizon": recipe.get((b, cfg.get("objective")), (None, None))[0],
+            "horizon": run.get("horizon"),
             "train_seed": cfg.get("train_seed"),
             "training_flops": step * fps if fps else None}
   for b in out.values():
