@@ -81,6 +81,9 @@ LAST_GROUPS=${LAST_GROUPS:-}
 DYNAMIC=${DYNAMIC:-1}; scenes=--dynamic; [ "$DYNAMIC" = 0 ] && scenes=--nodynamic
 # HOST=pi05|flower trains that host at PRESET's sizes (ModelConfig override), as the hosts study.
 HOST=${HOST:-}; host_override=${HOST:+--override=host=$HOST}
+# OVERRIDES="K=5 G=5 H=25": more ModelConfig fields for the pretraining and both trainings (the
+# K x G grid at base; the pretraining depends on K).
+for o in ${OVERRIDES:-}; do host_override="$host_override --override=$o"; done
 ev="--episodes_per_task=$EVAL_EPISODES --max_steps=$MAX_STEPS --which=$WHICH"
 gen_max=; [ "$MAX_STEPS" != 0 ] && gen_max=--max_steps=$MAX_STEPS
 data_limit=240; [ "$SUITE" = all ] && data_limit=600
