@@ -18,3 +18,7 @@ $PY -m experiments.sweep --workdir=$R/K5G3 --vanilla_workdir=$R/vanilla-K5G3 --g
 cp results/kg_cpu/staircase_K5G3.json $O/staircase.json
 $PY -m experiments.report --results=$O --out=$O/report
 echo finished
+# Then vanilla with one Euler step on the same checkpoint (the readout that beat five steps at base).
+$PY -m experiments.sweep --workdir=$R/vanilla-K5G3 --vanilla_workdir=$R/vanilla-K5G3 --groups=vanilla \
+  --vanilla_h_exec=3,15 --n_steps=1 --episodes_per_task=50 --which=latest --nobench --out=$O/one_step
+echo finished one_step
