@@ -34,6 +34,18 @@ _SUMMARY_RESULTS = flags.DEFINE_list("summary_results", None,
                                      "result directories for --summary, preferred first (default: --results)")
 
 
+def _read_files(flag: str, paths: list[str]) -> list[tuple[str, object]]:
+  """(path, JSON) of each file a --summary_* flag names; a missing or torn one names the flag."""
+  from envs.dataset import DatasetError, read_json  # pylint: disable=g-import-not-at-top
+  out = []
+  for path in paths:
+    try:
+      out.append((path, read_json(path)))
+    except (OSError, DatasetError) as err:
+      raise SystemExit(f"report: --{flag}={path}: {err}") from None
+  return out
+
+
 def main(argv):
   del argv
   if not _RESULTS.value or not _OUT.value:
@@ -52,7 +64,7 @@ def main(argv):
     if value and not _SUMMARY.value:
       raise app.UsageError(f"--{name} needs --summary (the file its claims go to)")
   if _SUMMARY.value:
-    from envs.dataset import DatasetError, read_json, write_json  # pylint: disable=g-import-not-at-top
+    from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
     from sjax import summary  # pylint: disable=g-import-not-at-top
     studies = []
     for d in _SUMMARY_RESULTS.value or _RESULTS.value:
@@ -62,23 +74,13 @@ def main(argv):
       except results.ResultError as err:
         raise SystemExit(f"report: --summary_results: {err}") from None
     claims = summary.build_summary(*studies)
-    srs = []
-    for path in _SUMMARY_CONVERGENCE.value:
-      try:
-        srs.append(read_json(path))
-      except (OSError, DatasetError) as err:
-        raise SystemExit(f"report: --summary_convergence={path}: {err}") from None
+    srs = [sr for _, sr in _read_files("summary_convergence", _SUMMARY_CONVERGENCE.value)]
     try:
       claims.update(summary.convergence_claims(*srs))
     except (KeyError, TypeError, ValueError, AttributeError) as err:
       raise SystemExit(f"report: --summary_convergence: not an experiments.convergence sr.json "
                        f"({type(err).__name__}: {err})") from None
-    benches = []
-    for path in _SUMMARY_SPEED.value:
-      try:
-        benches.append((path, read_json(path)))
-      except (OSError, DatasetError) as err:
-        raise SystemExit(f"report: --summary_speed={path}: {err}") from None
+    benches = _read_files("summary_speed", _SUMMARY_SPEED.value)
     try:
       claims.update(summary.speed_claims(*benches))
     except ValueError as err:

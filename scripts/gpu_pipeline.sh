@@ -80,17 +80,17 @@ LAST_GROUPS=${LAST_GROUPS:-}
 # DYNAMIC=1: demonstrations on the turntable (the dynamic rows); DYNAMIC=0: still scenes, as LIBERO.
 DYNAMIC=${DYNAMIC:-1}; scenes=--dynamic; [ "$DYNAMIC" = 0 ] && scenes=--nodynamic
 # HOST=pi05|flower trains that host at PRESET's sizes (ModelConfig override), as the hosts study.
-HOST=${HOST:-}; host_override=${HOST:+--override=host=$HOST}
+HOST=${HOST:-}; model_overrides=${HOST:+--override=host=$HOST}
 # OVERRIDES="K=5 G=5 H=25": more ModelConfig fields for the pretraining and both trainings (the
 # K x G grid at base; the pretraining depends on K).
-for o in ${OVERRIDES:-}; do host_override="$host_override --override=$o"; done
+for o in ${OVERRIDES:-}; do model_overrides="$model_overrides --override=$o"; done
 ev="--episodes_per_task=$EVAL_EPISODES --max_steps=$MAX_STEPS --which=$WHICH"
 gen_max=; [ "$MAX_STEPS" != 0 ] && gen_max=--max_steps=$MAX_STEPS
 data_limit=240; [ "$SUITE" = all ] && data_limit=600
-tr="--preset=$PRESET $host_override --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
+tr="--preset=$PRESET $model_overrides --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
 run data $data_limit $PY -m experiments.gen_data --suite=$SUITE $scenes --episodes_per_task=$DATA_EPISODES \
     --image_size=$image --out=$data ${TASKS:+--tasks=$TASKS} $gen_max \
-  && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET $host_override --data=$data --workdir=$pre \
+  && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET $model_overrides --data=$data --workdir=$pre \
     --steps=$PRETRAIN_STEPS --batch_size=32 --save_every=1000 \
   && run train_vanilla 330 $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
 # Vanilla's rows of the first suite as soon as vanilla is trained, so that a lease that ends while

@@ -84,6 +84,9 @@ def _sort_key(r: Mapping[str, Any]):
           str(c.get("workdir")), c.get("checkpoint_step") or 0)  # one run's steps in order
 
 
+_TAILS = [lambda w, n=n: "/".join(str(w).rstrip("/").split("/")[-n:]) for n in (1, 2)]  # a path's last n parts
+
+
 def _run_names(rs, key=None) -> dict[int, str]:
   """{id(result): its row name}: the label, plus the run where one (host, label) comes from more
   than one trained checkpoint: ", seed N" where that seed is the run's alone, else the workdir's name
@@ -104,8 +107,7 @@ def _run_names(rs, key=None) -> dict[int, str]:
       seed = c.get("train_seed")
       paths = sorted({str(w) for w, _ in trainings})
       # The shortest path tail (name, then parent/name) that tells the workdirs apart.
-      tails = [lambda w, n=n: "/".join(str(w).rstrip("/").split("/")[-n:]) for n in (1, 2)]
-      tail = next((t for t in tails if len({t(w) for w in paths}) == len(paths)), str)
+      tail = next((t for t in _TAILS if len({t(w) for w in paths}) == len(paths)), str)
       if seed is not None and list(group.values()).count(seed) == len(mine):
         name = f"{name}, seed {seed}"
       else:
