@@ -323,7 +323,8 @@ def _host_claims(studies) -> dict[str, Any]:
                                   match={("staircase50", "vanilla10")}),
                 "claim": f"on the {host} host, the staircase at H_exec=50 beats vanilla at 50 (ours: the "
                          "gain in points) and matches or beats vanilla at 10",
-                **{p: None if n is None else {k: n[k] for k in ("ours", "successes", "n", "ci", "source", "checkpoints")}
+                **{p: None if n is None else {k: n[k] for k in ("ours", "successes", "n", "ci", "source",
+                                                              "checkpoints", "n_steps") if k in n}
                    for p, n in numbers.items()}}
   return out
 

@@ -7,12 +7,14 @@ from sjax import results, summary
 
 
 def _result(schedule, successes, *, n=100, h_exec=50, dynamic=False, perturbation=None, latency=None,
-            suite="spatial", host=None):
+            suite="spatial", host=None, n_steps=None):
   success = np.arange(n) < successes
   config = {"schedule": schedule, "h_exec": h_exec, "K": 5, "G": 10, "H": 50, "dynamic": dynamic,
             "perturbation": perturbation, "suite": suite}
   if host:
     config["host"] = host
+  if n_steps:
+    config["n_steps"] = n_steps  # absent: 10, as in results from before n_steps was recorded
   r = results.summarize(["a"], [suite], np.zeros(n, int), success, np.full(n, 100), np.ones(n),
                         np.ones(n), np.zeros(n, bool), None, config=config,
                         perturbation=(perturbation, successes / n) if perturbation else None)
@@ -105,7 +107,8 @@ def test_host_claims_come_from_each_hosts_own_results_and_never_answer_the_lawam
            "st": _result("staircase", 38),
            # pi05: better in every policy; it must not leak into the libero_* keys.
            "pi05/v10": _result("vanilla", 82, h_exec=10, host="pi05"),
-           "pi05/v50": _result("vanilla", 58, host="pi05"),
+           "pi05/v50": _result("vanilla", 58, host="pi05", n_steps=5),
+           "pi05/v50_10steps": _result("vanilla", 20, host="pi05"),  # loses to the paper's K steps
            "pi05/st": _result("staircase", 82, host="pi05"),
            "pi05/st_dyn": _result("staircase", 0, host="pi05", dynamic=True),  # not a static result
            "flower/v50": _result("vanilla", 40, host="flower"),
@@ -117,6 +120,8 @@ def test_host_claims_come_from_each_hosts_own_results_and_never_answer_the_lawam
   assert pi["ours"] == 24.0 and pi["unit"] == "points" and pi["paper"] == 30.15
   assert pi["staircase50"]["source"] == ["pi05/st"] and pi["vanilla10"]["ours"] == 82.0
   assert pi["holds"] is True  # 82 vs 58 significant, 82 vs 82 matches
+  assert pi["vanilla50"]["source"] == ["pi05/v50"] and pi["vanilla50"]["n_steps"] == [5]
+  assert "n_steps" not in pi["staircase50"]
   assert s["hosts_lawam"]["ours"] == -2.0 and s["hosts_lawam"]["holds"] is False  # 38 < 40, 38 < 60
   assert s["hosts_flower"]["ours"] is None and s["hosts_flower"]["holds"] is None
   table = summary.summary_table(s)
