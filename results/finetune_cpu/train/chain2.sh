@@ -22,3 +22,6 @@ for s in 2026 2027; do
   [ -e $O/gate_seed$s/gated_commit5.json ] || $PY -m experiments.sweep --workdir=$w --groups=gate $sw --out=$O/gate_seed$s > $R/ft-gate-$s.log 2>&1
 done
 echo finished gate
+# then the seven perturbation families (level 2) on seed 2026's fine-tuned pair
+$PY -m experiments.sweep --workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla --groups=vanilla,perturbations --vanilla_h_exec=10,50 --level=2 $sw --out=$O/perturbations > $R/ft-pert.log 2>&1
+echo finished perturbations
