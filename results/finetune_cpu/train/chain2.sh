@@ -25,3 +25,5 @@ echo finished gate
 # then the seven perturbation families (level 2) on seed 2026's fine-tuned pair
 $PY -m experiments.sweep --workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla --groups=vanilla,perturbations --vanilla_h_exec=10,50 --level=2 $sw --out=$O/perturbations > $R/ft-pert.log 2>&1
 echo finished perturbations
+$PY -m experiments.sweep --workdir=$R/ft-staircase-2027 --vanilla_workdir=$R/ft-vanilla-2027 --groups=vanilla,perturbations --vanilla_h_exec=10,50 --level=2 $sw --out=$O/perturbations_seed2027 > $R/ft-pert-2027.log 2>&1
+echo finished perturbations 2027
