@@ -27,3 +27,9 @@ $PY -m experiments.sweep --workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanil
 echo finished perturbations
 $PY -m experiments.sweep --workdir=$R/ft-staircase-2027 --vanilla_workdir=$R/ft-vanilla-2027 --groups=vanilla,perturbations --vanilla_h_exec=10,50 --level=2 $sw --out=$O/perturbations_seed2027 > $R/ft-pert-2027.log 2>&1
 echo finished perturbations 2027
+# the refresh held, on both seeds' fine-tuned staircases
+for s in 2026 2027; do
+  w=$R/ft-staircase; [ $s = 2027 ] && w=$R/ft-staircase-2027
+  $PY -m experiments.sweep --workdir=$w --groups=refresh $sw --out=$O/norefresh_seed$s > $R/ft-norefresh-$s.log 2>&1
+done
+echo finished norefresh
