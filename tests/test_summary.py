@@ -108,7 +108,8 @@ def test_host_claims_come_from_each_hosts_own_results_and_never_answer_the_lawam
            # pi05: better in every policy; it must not leak into the libero_* keys.
            "pi05/v10": _result("vanilla", 82, h_exec=10, host="pi05"),
            "pi05/v50": _result("vanilla", 58, host="pi05", n_steps=5),
-           "pi05/v50_10steps": _result("vanilla", 20, host="pi05"),  # loses to the paper's K steps
+           # 10 Euler steps, seen first (names sort): it must still lose to the paper's K steps.
+           "pi05/10steps/v50": _result("vanilla", 20, host="pi05"),
            "pi05/st": _result("staircase", 82, host="pi05"),
            "pi05/st_dyn": _result("staircase", 0, host="pi05", dynamic=True),  # not a static result
            "flower/v50": _result("vanilla", 40, host="flower"),
