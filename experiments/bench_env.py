@@ -4,8 +4,9 @@
   python -m experiments.bench_env --expert_eval --episodes_per_task=50 --out=expert.json [--dynamic]
 
 Speed: control steps/s of a jitted, vmapped env.step (physics only) and of step + observe (pixels),
-timed after a warm-up call. Expert eval: one jitted rollout per suite (scan over steps, vmap over all
-episodes of all tasks), a per-task success table printed and written as JSON.
+timed after a warm-up call. Expert eval: the scripted expert on every suite's test-split episodes of
+experiments.eval (`evaluate_expert`: one rollout per suite), a per-task success table printed and
+written as JSON. (Before the sixteenth session it drew its own keys from --seed.)
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from absl import app, flags, logging
 from sjax import runtime
 
 import envs  # noqa: E402
-from envs import dataset, expert as expert_lib, tasks as tasks_lib  # noqa: E402
+from envs import dataset, tasks as tasks_lib  # noqa: E402
 
 _SUITES = flags.DEFINE_list("suites", list(tasks_lib.SUITES), "Suites to measure.")
 _BATCH = flags.DEFINE_list("batch_sizes", ["1", "16", "64"], "Batch sizes for the speed table.")
@@ -68,25 +69,17 @@ def speed(suite: str) -> list[dict]:
 
 
 def expert_eval(suite: str) -> dict[str, float]:
-  """Per-task expert success over episodes_per_task seeded episodes, all in one batched rollout."""
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  import numpy as np  # pylint: disable=g-import-not-at-top
-
-  env = envs.make(suite, dynamic=_DYNAMIC.value, image_size=_IMAGE_SIZE.value)
-  ex = expert_lib.make(env)
-  n, num_tasks = _EPISODES.value, len(env.tasks)
-  task_ids = jnp.repeat(jnp.arange(num_tasks, dtype=jnp.int32), n)
-  keys = jax.random.split(jax.random.PRNGKey(_SEED.value), n * num_tasks)
+  """Per-task expert success on the test-split episodes of experiments.eval (one batched rollout)."""
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
   t0 = time.time()
-  final, _ = jax.jit(jax.vmap(lambda k, t: expert_lib.rollout(env, ex, k, t)))(keys, task_ids)
-  success = np.asarray(final.success).reshape(num_tasks, n)
-  unstable = np.asarray(final.unstable).reshape(num_tasks, n)
-  logging.info("%s: %d episodes in %.1f s (incl. compile)", suite, n * num_tasks, time.time() - t0)
+  result = eval_lib.evaluate_expert(suite=suite, episodes_per_task=_EPISODES.value,
+                                    dynamic=_DYNAMIC.value, seed=_SEED.value)
+  logging.info("%s: %d episodes in %.1f s (incl. compile)", suite, result["episodes"], time.time() - t0)
   table = {}
-  for i, task in enumerate(env.tasks):
-    table[f"{suite}/{task.name}"] = float(success[i].mean())
-    print(f"{suite:8s} {task.name:40s} success {success[i].mean():.3f}  unstable {int(unstable[i].sum())}/{n}")
+  for task, sr in result["per_task"].items():
+    table[f"{suite}/{task}"] = float(sr)
+    print(f"{suite:8s} {task:40s} success {sr:.3f}")
+  print(f"{suite:8s} unstable episodes {result['counters']['unstable']}")
   return table
 
 

@@ -42,7 +42,9 @@ GATE_PERCENTILES = ("none", "p50", "p70", "p80", "p90", "p95")
 def define_flags() -> None:
   """Defines the launcher's flags (only when run as a program, so importing defines none)."""
   flags.DEFINE_string("workdir", None, "training workdir (experiments.train) to evaluate; "
-                      "init:PRESET evaluates an untrained PRESET (to measure throughput)")
+                      "init:PRESET evaluates an untrained PRESET (to measure throughput); "
+                      "expert evaluates the scripted expert (privileged state: the ceiling of "
+                      "every policy on the same episodes; needs --suite)")
   flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"],
                     "inference schedule")
   flags.DEFINE_integer("h_exec", None, "vanilla: actions executed per chunk (default H); "
@@ -434,6 +436,45 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
   return reports
 
 
+EXPERT = "expert"  # --workdir value of the scripted expert
+
+
+def evaluate_expert(*, suite: str | None, tasks=None, episodes_per_task: int = 50,
+                    perturbation: str | None = None, level: int = 2, dynamic: bool = False,
+                    seed: int = 0, split: str = "test", batch_size: int = 0,
+                    max_steps: int = 0) -> dict[str, Any]:
+  """The scripted expert on the episodes a policy evaluation with the same flags runs.
+
+  The rollout draws (reset, policy) keys and the perturbation the same way for every policy, so the
+  expert meets the same starts, layouts and robot inits as the checkpoints it is compared with: its
+  SR is their ceiling. It acts on the env State, so the visual families (camera, light, background,
+  noise) and language cannot change its outcome; robot_init, layout and displace can.
+  """
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  import envs.perturb  # pylint: disable=g-import-not-at-top
+  from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
+  if suite is None:
+    raise EvalError(f"--workdir={EXPERT} needs --suite")
+  if perturbation is not None:
+    envs.perturb.check_family(perturbation)
+  env = get_env(suite, dynamic, 8)  # the expert never renders: the image size only sizes the env
+  ids = task_indices(env, tasks)
+  policy = policy_lib.expert_policy(env)
+  out = run_episodes(env, policy, {}, episodes_per_task=episodes_per_task, seed=seed, split=split,
+                     perturbation=perturbation, level=level, batch_size=batch_size,
+                     max_steps=max_steps, tasks=ids)
+  config = dict(policy.settings, workdir=EXPERT, suite=suite, dynamic=dynamic,
+                perturbation=perturbation, level=level if perturbation else None, seed=seed,
+                split=split, episodes_per_task=episodes_per_task,
+                max_steps=max_steps or env.max_steps, label=EXPERT)
+  return results.summarize(
+      [t.name for t in env.tasks], [suite] * len(env.tasks), out["task_id"], out["success"],
+      out["steps"], out["backbone_calls"], out["expert_calls"], out["unstable"], None, config=config,
+      throughput=rollout_lib.throughput(out), perturbation=(perturbation, level) if perturbation else None)
+
+
 def _finite(x: float):
   """JSON has no infinities: store them as strings."""
   return x if math.isfinite(x) else ("inf" if x > 0 else "-inf")
@@ -447,16 +488,22 @@ def main(argv):
     raise app.UsageError("--workdir and --out are required")
   t0 = time.perf_counter()
   try:
-    result = evaluate(workdir=FLAGS.workdir, schedule=FLAGS.schedule, h_exec=FLAGS.h_exec,
-                      n_steps=FLAGS.n_steps, threshold=FLAGS.threshold,
-                      gate_percentile=FLAGS.gate_percentile, min_commit=FLAGS.min_commit,
-                      episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
-                      perturbation=FLAGS.perturbation, level=FLAGS.level, dynamic=FLAGS.dynamic,
-                      seed=FLAGS.seed, split=FLAGS.split, batch_size=FLAGS.batch_size,
-                      max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
-                      preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label,
-                      tasks=FLAGS.tasks, refresh=FLAGS.refresh,
-                      refresh_backbone=FLAGS.refresh_backbone, noise_scale=FLAGS.noise_scale)
+    if FLAGS.workdir == EXPERT:
+      result = evaluate_expert(suite=FLAGS.suite, tasks=FLAGS.tasks, episodes_per_task=FLAGS.episodes_per_task,
+                               perturbation=FLAGS.perturbation, level=FLAGS.level,
+                               dynamic=FLAGS.dynamic, seed=FLAGS.seed, split=FLAGS.split,
+                               batch_size=FLAGS.batch_size, max_steps=FLAGS.max_steps)
+    else:
+      result = evaluate(workdir=FLAGS.workdir, schedule=FLAGS.schedule, h_exec=FLAGS.h_exec,
+                        n_steps=FLAGS.n_steps, threshold=FLAGS.threshold,
+                        gate_percentile=FLAGS.gate_percentile, min_commit=FLAGS.min_commit,
+                        episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
+                        perturbation=FLAGS.perturbation, level=FLAGS.level, dynamic=FLAGS.dynamic,
+                        seed=FLAGS.seed, split=FLAGS.split, batch_size=FLAGS.batch_size,
+                        max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
+                        preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label,
+                        tasks=FLAGS.tasks, refresh=FLAGS.refresh,
+                        refresh_backbone=FLAGS.refresh_backbone, noise_scale=FLAGS.noise_scale)
   except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
     raise SystemExit(f"eval: {err}") from None
   from sjax import results  # pylint: disable=g-import-not-at-top

@@ -154,3 +154,25 @@ def test_sweep_resumes_by_skipping_complete_results_and_groups_settings_into_one
          ("vanilla_h20", dict(workdir="V", schedule="vanilla", h_exec=20))]
   status = sweep_lib.run_sweep(bad, str(tmp_path))
   assert status["vanilla_h20"] == "done" and status["vanilla_h60"].startswith("error: --h_exec=60")
+
+
+def test_the_expert_is_scored_on_the_episodes_every_policy_is_scored_on(monkeypatch):
+  """--workdir=expert: the scripted expert on the test split's episode keys (its SR is the ceiling)."""
+  from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
+  from test_rollout import _expert_act, _expert_init, _expert_reference, _fake_env
+  env = _fake_env()
+  eval_lib._ENVS[("fake", False, 8)] = env
+  monkeypatch.setattr(policy_lib, "expert_policy", lambda e: policy_lib.scripted_policy(_expert_init, _expert_act))
+  r = eval_lib.evaluate_expert(suite="fake", episodes_per_task=12, seed=3)
+  results.validate(r)
+  task_ids = np.repeat(np.arange(2), 12)
+  ref_success, ref_t = map(np.asarray, _expert_reference(env, task_ids, eval_lib.episode_keys(3, "test", 24)))
+  assert 0 < ref_success.mean() < 1  # a non-trivial rate, so other episodes would show
+  assert r["per_task"] == {"right": ref_success[:12].mean(), "up_left": ref_success[12:].mean()}
+  assert r["counters"]["steps"] == pytest.approx(ref_t.mean())
+  assert r["counters"]["backbone_calls"] == 0
+  assert r["config"]["schedule"] == "expert" and r["config"]["split"] == "test"
+  with pytest.raises(eval_lib.EvalError, match="--suite"):
+    eval_lib.evaluate_expert(suite=None)
+  with pytest.raises(ValueError, match="did you mean 'layout'"):
+    eval_lib.evaluate_expert(suite="fake", perturbation="layot")
