@@ -1,7 +1,7 @@
 """Many evaluations in one launch, one result JSON each; resumes by skipping results that exist.
 
   python -m experiments.sweep --workdir=W_STAIRCASE --vanilla_workdir=W_VANILLA --out=DIR \
-      [--groups=vanilla,staircase,refresh,kg,gate,perturbations,dynamic,hosts] \
+      [--groups=vanilla,staircase,refresh,kg,gate,perturbations,dynamic,hosts,expert] \
       [--workdirs=K3G10=Wa,K5G5=Wb,...] [--host_workdirs=pi05=Wc,flower=Wd] [--episodes_per_task=50]
       [--latencies=none,measured,150,300 --turntable_speeds=11.25,22.5,45]
 
@@ -25,6 +25,9 @@ Groups (file names under DIR in brackets):
                  (one checkpoint runs both schedules, so these answer no hosts_* claim of
                  sjax/summary.py, which needs each objective's own checkpoint: run the vanilla and
                  staircase groups on a host's two trainings for that)
+  expert         the scripted expert (privileged state) on the same episodes: the ceiling row; with
+                 perturbations also under the seven families, with dynamic on the turntable
+                                                       [expert, pert_{family}_expert, dynamic_expert]
   latency        dynamic tasks under inference latency (experiments.eval_latency): vanilla(10),
                  vanilla(20), vanilla(50), async vanilla, RTC and staircase at every --latencies x
                  --turntable_speeds point, then the SR-vs-latency and SR-vs-speed plots
@@ -43,10 +46,12 @@ import time
 
 from absl import app, flags, logging
 
+from experiments.eval import EXPERT  # the --workdir of the scripted expert
+
 FLAGS = flags.FLAGS
 
 GROUPS = ("vanilla", "staircase", "refresh", "kg", "gate", "perturbations", "dynamic", "hosts",
-          "latency")
+          "expert", "latency")
 VANILLA_H_EXEC = (1, 5, 10, 20, 30, 50)
 GATE_PERCENTILES = ("p50", "p70", "p80", "p90", "p95")
 COMMITS = (3, 4, 5)
@@ -138,6 +143,8 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
   three = (("staircase", dict(workdir=workdir, schedule="staircase")),
            ("vanilla10", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(10, h_max))),
            ("vanilla50", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(50, h_max))))
+  if "expert" in groups:  # the ceiling row beside the three, on the tasks the staircase was trained on
+    three += (("expert", dict(workdir=EXPERT, tasks_of=workdir)),)
   jobs = []
   if "vanilla" in groups:
     jobs += [(f"vanilla_h{h}", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=h))
@@ -155,6 +162,8 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
              for p in gate_percentiles]
     jobs += [(f"gated_commit{c}", dict(workdir=workdir, schedule="gated", threshold=-math.inf,
                                        min_commit=c)) for c in map(int, commits)]
+  if "expert" in groups:
+    jobs.append(three[-1])
   if "perturbations" in groups:
     jobs += [(f"pert_{fam}_{name}", dict(kw, perturbation=fam, level=level))
              for fam in FAMILIES for name, kw in three]
@@ -162,7 +171,7 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
     jobs += [(f"dynamic_{name}", dict(kw, dynamic=True)) for name, kw in three]
   if "hosts" in groups:
     for host, w in host_workdirs:
-      jobs += [(f"host_{host}_{name}", dict(kw, workdir=w)) for name, kw in three]
+      jobs += [(f"host_{host}_{name}", dict(kw, workdir=w)) for name, kw in three[:3]]
   if "latency" in groups:
     policies = [(f"vanilla{h}", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=h))
                 for h in (10, 20, 50) if h <= h_max]
@@ -216,9 +225,15 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   for name, kw in pending:
     groups.setdefault(("latency", name) if "latency" in kw else _program(kw), []).append((name, kw))
   def evaluate(members):
-    if "latency" in members[0][1]:  # the latency loop takes no perturbation/bench settings
-      kw = members[0][1]
+    kw = members[0][1]
+    if "latency" in kw:  # the latency loop takes no perturbation/bench settings
       return [eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))]
+    if kw.get("workdir") == EXPERT:  # one program per job: no knobs to share
+      suite, tasks = eval_lib.suite_and_tasks(kw["tasks_of"], common.get("suite"), None)
+      return [eval_lib.evaluate_expert(
+          suite=suite, tasks=tasks, perturbation=kw.get("perturbation"), level=kw.get("level", 2),
+          dynamic=kw.get("dynamic", False), **{k: common[k] for k in (
+              "episodes_per_task", "seed", "batch_size", "max_steps") if k in common})]
     shared = {k: v for k, v in dict(common, **members[0][1]).items()
               if k not in eval_lib.VARIANT_KEYS and k != "latency_rounding"}
     variants = [{k: v for k, v in kw.items() if k in eval_lib.VARIANT_KEYS} for _, kw in members]

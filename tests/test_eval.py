@@ -97,7 +97,9 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   assert sweep_lib._program(jobs["staircase_h10"]) == sweep_lib._program(jobs["staircase"])
   assert jobs["gated_commit3"]["threshold"] == -math.inf and jobs["gated_commit3"]["min_commit"] == 3
   assert {f"gated_p{p}" for p in (50, 70, 80, 90, 95)} <= set(jobs)
-  assert sum(j.startswith("pert_") for j in jobs) == 7 * 3
+  assert sum(j.startswith("pert_") for j in jobs) == 7 * 4  # staircase, vanilla 10 and 50, the expert
+  assert jobs["expert"] == dict(workdir="expert", tasks_of="S")  # on the staircase's training tasks
+  assert jobs["pert_layout_expert"]["perturbation"] == "layout" and "host_pi05_expert" not in jobs
   assert jobs["staircase_K3G10"]["workdir"] == "A" and jobs["host_pi05_staircase"]["workdir"] == "P"
   assert jobs["dynamic_vanilla10"]["dynamic"] is True
   # The ablation is its own program (refresh is not a knob) on the staircase checkpoint.
@@ -156,7 +158,7 @@ def test_sweep_resumes_by_skipping_complete_results_and_groups_settings_into_one
   assert status["vanilla_h20"] == "done" and status["vanilla_h60"].startswith("error: --h_exec=60")
 
 
-def test_the_expert_is_scored_on_the_episodes_every_policy_is_scored_on(monkeypatch):
+def test_the_expert_is_scored_on_the_episodes_every_policy_is_scored_on(monkeypatch, tmp_path):
   """--workdir=expert: the scripted expert on the test split's episode keys (its SR is the ceiling)."""
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   from test_rollout import _expert_act, _expert_init, _expert_reference, _fake_env
@@ -172,6 +174,15 @@ def test_the_expert_is_scored_on_the_episodes_every_policy_is_scored_on(monkeypa
   assert r["counters"]["steps"] == pytest.approx(ref_t.mean())
   assert r["counters"]["backbone_calls"] == 0
   assert r["config"]["schedule"] == "expert" and r["config"]["split"] == "test"
+  # The sweep's expert group writes the same result, and a perturbed one, and then skips both.
+  jobs = [j for j in sweep_lib.plan_jobs(workdir="init:tiny", vanilla_workdir="V",
+                                         groups=["expert", "perturbations"])
+          if j[0] in ("expert", "pert_layout_expert")]
+  assert sweep_lib.run_sweep(jobs, str(tmp_path), suite="fake", episodes_per_task=12, seed=3) == {
+      "expert": "done", "pert_layout_expert": "done"}
+  assert results.load(str(tmp_path / "expert.json"))["per_task"] == r["per_task"]
+  assert results.load(str(tmp_path / "pert_layout_expert.json"))["per_perturbation"]["layout"]["level"] == 2
+  assert set(sweep_lib.run_sweep(jobs, str(tmp_path), suite="fake", episodes_per_task=12).values()) == {"skipped"}
   with pytest.raises(eval_lib.EvalError, match="--suite"):
     eval_lib.evaluate_expert(suite=None)
   with pytest.raises(ValueError, match="did you mean 'layout'"):
