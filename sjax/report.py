@@ -190,10 +190,20 @@ def perturbation_table(results: Results) -> str | None:
   """LIBERO-Plus-like: one row per policy, one column per perturbation family, and the average."""
   perturbed = [r for r in results.values() if r["per_perturbation"]]
   names = _run_names(perturbed)
-  cells: dict[str, dict[str, float]] = {}
+  levels = collections.defaultdict(set)
   for r in perturbed:
+    levels[names[id(r)]].update(e["level"] for e in r["per_perturbation"].values())
+  # One row per policy and level (named with the level where a policy has several); a cell pools the
+  # tasks of every suite it was evaluated on, as mean_sr does within one file.
+  tasks: dict[str, dict[str, dict[str, float]]] = {}
+  for r in perturbed:
+    name = names[id(r)]
     for family, entry in r["per_perturbation"].items():
-      cells.setdefault(names[id(r)], {})[family] = entry["sr"]
+      row = name if len(levels[name]) == 1 else f"{name}, level {entry['level']:g}"
+      suite = r["config"].get("suite")
+      tasks.setdefault(row, {}).setdefault(family, {}).update(
+          {(suite, t): sr for t, sr in r["per_task"].items()})
+  cells = {row: {f: float(np.mean(list(v.values()))) for f, v in fam.items()} for row, fam in tasks.items()}
   if not cells:
     return None
   families = [f for f in FAMILY_ORDER if any(f in v for v in cells.values())]

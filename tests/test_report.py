@@ -235,6 +235,21 @@ def test_perturbation_and_dynamic_tables_keep_each_run_and_average_only_libero_p
   assert "seed 2026 |" in dyn and "seed 2027 |" in dyn
 
 
+def test_perturbation_table_gives_each_level_a_row_and_pools_the_suites_of_one_cell():
+  def pert(sr, level, suite, seed):
+    r = _result("staircase", sr, h_exec=50, perturbation="layout", suite=suite, seed=seed)
+    r["per_perturbation"]["layout"]["level"] = float(level)
+    return r
+  low, high, other = pert(0.9, 1, "spatial", 1), pert(0.1, 3, "spatial", 2), pert(0.5, 3, "goal", 3)
+  table = report.perturbation_table({"low": low, "high": high, "other": other})
+  cell = lambda row: next(ln for ln in table.splitlines() if f"{row} |" in ln).split("|")[2].strip()
+  assert cell("level 1") == f"{100 * low['mean_sr']:.1f}"  # neither level overwrites the other
+  # level 3: the macro mean over the four tasks of its two suites
+  pooled = np.mean(list(high["per_task"].values()) + list(other["per_task"].values()))
+  assert cell("level 3") == f"{100 * pooled:.1f}"
+  assert "level" not in report.perturbation_table({"high": high, "other": other})  # one level: plain name
+
+
 def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_paper_default():
   c = {"schedule": "vanilla", "h_exec": 10, "n_steps": 5, "K": 5}
   assert report.label({"config": c}) == "Vanilla, H_exec=10"  # the paper's K steps
