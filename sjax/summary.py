@@ -163,10 +163,16 @@ def _latency_preferred(cands):
   return measured or [c for c in cands if latency_spec(c[1]) == "none"] or cands
 
 
+PROTOCOL_LEVEL = 2  # the perturbation level of our LIBERO-Plus protocol (experiments.eval's default)
+
+
 def _one_per_cell(cands: list[tuple[str, Mapping]]) -> list[tuple[str, Mapping]]:
-  """One result per suite or family (vanilla with the paper's Euler steps first, then the one with
-  the most episodes), in cell order."""
-  rank = lambda r: (paper_steps(r["config"]), r["episodes"])  # the paper's K Euler steps first
+  """One result per suite or family (a perturbation at the protocol's level first, then vanilla with
+  the paper's Euler steps, then the one with the most episodes), in cell order."""
+  def rank(r):
+    c = r["config"]
+    at_level = not c.get("perturbation") or c.get("level") == PROTOCOL_LEVEL
+    return (at_level, paper_steps(c), r["episodes"])  # the paper's K Euler steps first
   by_cell: dict[str, tuple[str, Mapping]] = {}
   for c in cands:
     cell = _cell(c[1])

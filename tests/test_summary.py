@@ -149,6 +149,15 @@ def test_refresh_claim_pairs_each_checkpoint_with_its_held_twin_and_never_counts
   assert "| refresh_staircase50 | +" in summary.summary_table(summary.build_summary(files))
 
 
+def test_plus_claims_take_the_protocols_level_where_a_family_was_run_at_several():
+  files = {"v10": _result("vanilla", 90, h_exec=10, perturbation="camera"),
+           "v50": _result("vanilla", 60, perturbation="camera")}
+  for name, level, k, n in (("st_l2", 2, 30, 100), ("st_l3", 3, 10, 400)):  # level 3 has more episodes
+    files[name] = _result("staircase", k, n=n, perturbation="camera")
+    files[name]["config"]["level"] = level
+  assert summary.build_summary(files)["plus_staircase50"]["source"] == ["st_l2"]
+
+
 def test_our_own_perturbation_family_answers_none_of_the_libero_plus_claims():
   files = {f"{p}.json": _result(s, k, h_exec=h, perturbation="displace")
            for p, s, k, h in (("v10", "vanilla", 90, 10), ("v50", "vanilla", 60, 50), ("st", "staircase", 88, 50))}
