@@ -450,7 +450,6 @@ def evaluate_expert(*, suite: str | None, tasks=None, episodes_per_task: int = 5
   SR is their ceiling. It acts on the env State, so the visual families (camera, light, background,
   noise) and language cannot change its outcome; robot_init, layout and displace can.
   """
-  import numpy as np  # pylint: disable=g-import-not-at-top
   import envs.perturb  # pylint: disable=g-import-not-at-top
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   from sjax import results  # pylint: disable=g-import-not-at-top
