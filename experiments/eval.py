@@ -248,6 +248,16 @@ def run_episodes(env, policy, params, *, episodes_per_task: int, seed: int, spli
   return merged
 
 
+def summarize_episodes(env, suite: str, out, *, config, throughput, speed=None,
+                       perturbation: str | None = None, level: int = 2) -> dict[str, Any]:
+  """The result dict (sjax/results.py) of run_episodes' per-episode arrays `out` on env's tasks."""
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  return results.summarize(
+      [t.name for t in env.tasks], [suite] * len(env.tasks), out["task_id"], out["success"], out["steps"],
+      out["backbone_calls"], out["expert_calls"], out["unstable"], out["delta"], config=config,
+      speed=speed, throughput=throughput, perturbation=(perturbation, level) if perturbation else None)
+
+
 def _cat_keys(keys, pad, repeat: int = 1):
   """keys repeated `repeat` times, then its first `pad` keys appended."""
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -361,7 +371,6 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
     "variants_in_rollout" says how many shared it).
   """
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
-  from sjax import results  # pylint: disable=g-import-not-at-top
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
   from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
@@ -428,11 +437,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
                   max_steps=max_steps or env.max_steps, gate=v["gate"], label=v["label"],
                   threshold=None if v["schedule"] != "gated" else _finite(v["threshold"]),
                   variants_in_rollout=len(variants))
-    reports.append(results.summarize(
-        [t.name for t in env.tasks], [suite] * len(env.tasks), part["task_id"], part["success"],
-        part["steps"], part["backbone_calls"], part["expert_calls"], part["unstable"], part["delta"],
-        config=config, speed=spd, throughput=throughput,
-        perturbation=(perturbation, level) if perturbation else None))
+    reports.append(summarize_episodes(env, suite, part, config=config, throughput=throughput, speed=spd,
+                                      perturbation=perturbation, level=level))
   return reports
 
 
@@ -452,7 +458,6 @@ def evaluate_expert(*, suite: str | None, tasks=None, episodes_per_task: int = 5
   """
   import envs.perturb  # pylint: disable=g-import-not-at-top
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
-  from sjax import results  # pylint: disable=g-import-not-at-top
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
   if suite is None:
     raise EvalError(f"--workdir={EXPERT} needs --suite")
@@ -468,10 +473,8 @@ def evaluate_expert(*, suite: str | None, tasks=None, episodes_per_task: int = 5
                 perturbation=perturbation, level=level if perturbation else None, seed=seed,
                 split=split, episodes_per_task=episodes_per_task,
                 max_steps=max_steps or env.max_steps, label=EXPERT)
-  return results.summarize(
-      [t.name for t in env.tasks], [suite] * len(env.tasks), out["task_id"], out["success"],
-      out["steps"], out["backbone_calls"], out["expert_calls"], out["unstable"], None, config=config,
-      throughput=rollout_lib.throughput(out), perturbation=(perturbation, level) if perturbation else None)
+  return summarize_episodes(env, suite, out, config=config, throughput=rollout_lib.throughput(out),
+                            perturbation=perturbation, level=level)
 
 
 def _finite(x: float):

@@ -29,7 +29,8 @@ from absl import app, flags, logging
 from sjax import runtime  # XLA flags before jax is imported
 
 # Both launchers score the same held-out episodes (experiments.eval defines flags only as a program).
-from experiments.eval import SPLIT_TAGS, episode_keys, suite_and_tasks, task_indices  # noqa: E402
+from experiments.eval import (EXPERT, SPLIT_TAGS, episode_keys, suite_and_tasks,  # noqa: E402
+                              summarize_episodes, task_indices)
 SCHEDULES = ("vanilla", "staircase", "gated", "async_vanilla", "rtc")
 MAX_TURNTABLE_DEG_S = 57.29  # the turntable's velocity actuator is limited to 1 rad/s (envs/scene.py)
 
@@ -143,7 +144,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
   from sjax import latency as latency_lib, report, results, rollout  # pylint: disable=g-import-not-at-top
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   kind, ms = latency_lib.parse_latency(latency)
-  expert = workdir == "expert"
+  expert = workdir == EXPERT
   if expert and (suite is None or kind == "measured"):
     raise ValueError("--workdir=expert (the scripted expert, no model) needs --suite and --latency=<ms>")
   restored = None if expert else restore(workdir, which)
@@ -183,7 +184,6 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
     params = restored.params
   logging.info("%s on %s: %s, delays %s steps (%s)", lp.policy.name, suite, latency, tuple(delays),
                lp.execution)
-  n_tasks = len(env.tasks)
   task_ids = np.repeat(np.asarray(task_indices(env, tasks), np.int32), episodes_per_task)
   keys = episode_keys(seed, split, task_ids.shape[0])
   tokens = lp.policy.tokenize([t.instruction for t in env.tasks])[task_ids]
@@ -208,10 +208,8 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
   config["label"] = label or f"{report.latency_line_name(row)}@{results.latency_spec(row)}"
   if isinstance(config.get("threshold"), float) and not math.isfinite(config["threshold"]):
     config["threshold"] = "inf" if config["threshold"] > 0 else "-inf"  # JSON has no infinities
-  result = results.summarize([t.name for t in env.tasks], [suite] * n_tasks, out["task_id"],
-                             out["success"], out["steps"], out["backbone_calls"], out["expert_calls"],
-                             out["unstable"], out["delta"], config=config, speed=speed,
-                             throughput=rollout.throughput(out))
+  result = summarize_episodes(env, suite, out, config=config, throughput=rollout.throughput(out),
+                              speed=speed)
   result["latency"] = lat
   return result
 

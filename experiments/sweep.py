@@ -143,8 +143,8 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
   three = (("staircase", dict(workdir=workdir, schedule="staircase")),
            ("vanilla10", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(10, h_max))),
            ("vanilla50", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=min(50, h_max))))
-  if "expert" in groups:  # the ceiling row beside the three, on the tasks the staircase was trained on
-    three += (("expert", dict(workdir=EXPERT, tasks_of=workdir)),)
+  # The ceiling row beside the three, on the tasks the staircase was trained on.
+  expert = (("expert", dict(workdir=EXPERT, tasks_of=workdir)),) if "expert" in groups else ()
   jobs = []
   if "vanilla" in groups:
     jobs += [(f"vanilla_h{h}", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=h))
@@ -162,16 +162,15 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
              for p in gate_percentiles]
     jobs += [(f"gated_commit{c}", dict(workdir=workdir, schedule="gated", threshold=-math.inf,
                                        min_commit=c)) for c in map(int, commits)]
-  if "expert" in groups:
-    jobs.append(three[-1])
+  jobs += expert
   if "perturbations" in groups:
     jobs += [(f"pert_{fam}_{name}", dict(kw, perturbation=fam, level=level))
-             for fam in FAMILIES for name, kw in three]
+             for fam in FAMILIES for name, kw in three + expert]
   if "dynamic" in groups:
-    jobs += [(f"dynamic_{name}", dict(kw, dynamic=True)) for name, kw in three]
+    jobs += [(f"dynamic_{name}", dict(kw, dynamic=True)) for name, kw in three + expert]
   if "hosts" in groups:
     for host, w in host_workdirs:
-      jobs += [(f"host_{host}_{name}", dict(kw, workdir=w)) for name, kw in three[:3]]
+      jobs += [(f"host_{host}_{name}", dict(kw, workdir=w)) for name, kw in three]
   if "latency" in groups:
     policies = [(f"vanilla{h}", dict(workdir=vanilla_workdir, schedule="vanilla", h_exec=h))
                 for h in (10, 20, 50) if h <= h_max]
@@ -230,10 +229,9 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
       return [eval_latency.evaluate(**dict({k: common[k] for k in latency_keys if k in common}, **kw))]
     if kw.get("workdir") == EXPERT:  # one program per job: no knobs to share
       suite, tasks = eval_lib.suite_and_tasks(kw["tasks_of"], common.get("suite"), None)
-      return [eval_lib.evaluate_expert(
-          suite=suite, tasks=tasks, perturbation=kw.get("perturbation"), level=kw.get("level", 2),
-          dynamic=kw.get("dynamic", False), **{k: common[k] for k in (
-              "episodes_per_task", "seed", "batch_size", "max_steps") if k in common})]
+      scene = {k: kw[k] for k in ("perturbation", "level", "dynamic") if k in kw}
+      return [eval_lib.evaluate_expert(suite=suite, tasks=tasks, **scene, **{
+          k: common[k] for k in ("episodes_per_task", "seed", "batch_size", "max_steps") if k in common})]
     shared = {k: v for k, v in dict(common, **members[0][1]).items()
               if k not in eval_lib.VARIANT_KEYS and k != "latency_rounding"}
     variants = [{k: v for k, v in kw.items() if k in eval_lib.VARIANT_KEYS} for _, kw in members]
