@@ -35,10 +35,7 @@ export PYTHONUNBUFFERED=1 SJAX_CACHE=${SJAX_CACHE:-/tmp/jaxcache}
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo cpu
   $PY -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
   git rev-parse HEAD 2>/dev/null; date -u; } > "$root/logs/device.txt" 2>&1
-pack() {  # the small outputs only, never checkpoints
-  (cd "$root" && find . -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.txt' -o -name '*.png' \
-     | grep -v '/checkpoints/' | tar -czf pipeline.tgz.tmp -T - && mv pipeline.tgz.tmp pipeline.tgz)
-}
+pack() { bash "${BASH_SOURCE%/*}/pack_small.sh" "$root" "$root/pipeline.tgz"; }  # the small outputs only, never checkpoints
 run() {  # run NAME TIMEOUT CMD...: logs to ROOT/logs/NAME.log, marks ROOT/logs/NAME.ok on success
   local name=$1 t=$2; shift 2
   [ -e "$root/logs/$name.ok" ] && { echo "== $name: done before"; return 0; }

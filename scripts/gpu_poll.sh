@@ -4,10 +4,7 @@
 lim=${1:-560}; t0=$(date +%s)
 while :; do
   cp /tmp/g/pipe.log "$OUT/" 2>/dev/null
-  if [ -d /tmp/p/root ]; then
-    (cd /tmp/p/root && find . \( -name '*.json' -o -name '*.jsonl' -o -name '*.log' -o -name '*.txt' -o -name '*.png' \) \
-       -not -path '*/checkpoints/*' | tar -czf /tmp/g/live.tgz.tmp -T - 2>/dev/null && mv /tmp/g/live.tgz.tmp "$OUT/live.tgz")
-  fi
+  [ -d /tmp/p/root ] && bash "${BASH_SOURCE%/*}/pack_small.sh" /tmp/p/root /tmp/g/live.tgz && cp /tmp/g/live.tgz "$OUT/"
   for f in /tmp/g/run/*.tgz; do [ -e "$f" ] && cp "$f" "$OUT/"; done
   [ -e /tmp/g/done ] && break
   [ $(( $(date +%s) - t0 )) -ge "$lim" ] && break
