@@ -13,9 +13,13 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
   per_perturbation    {family: {level, sr, ci}}  empty without --perturbation
   actions_per_second, ttfa_ms, latency_ms_p50   the bench's speed protocol (batch 1, p50), or null
   counters            per-episode means: steps, backbone_calls, expert_calls, actions_per_backbone_call,
-                      and the number of unstable (NaN physics) episodes
+                      and the number of unstable (NaN physics) episodes; by_outcome {success, failure}:
+                      the mean steps and backbone_calls of each (null without such episodes), which
+                      says where a gate's extra replans went
+  delta               percentiles of the future-prediction error delta_j seen in the rollout, and
+                      by_outcome {success, failure}: the p50 of each one's delta_j (is delta a
+                      failure signal the gate can use?)
   throughput          closed-loop evaluation speed: env_steps_per_second, episodes_per_second, wall_s
-  delta               percentiles of the future-prediction error delta_j seen in the rollout
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...)
 
@@ -124,13 +128,20 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
       "actions_per_backbone_call": float(np.sum(steps) / max(1.0, np.sum(bb))),
       "unstable": int(np.sum(unstable)),
   }
+  outcomes = {"success": success, "failure": ~success}
+  counters["by_outcome"] = {
+      o: ({"steps": float(np.mean(np.asarray(steps)[m])), "backbone_calls": float(np.mean(bb[m]))}
+          if m.any() else None) for o, m in outcomes.items()}
   delta_stats: dict[str, Any] = {}
   if delta is not None:
-    finite = np.asarray(delta, np.float64)
-    finite = finite[np.isfinite(finite)]
+    trace = np.asarray(delta, np.float64)
+    finite = trace[np.isfinite(trace)]
     if finite.size:
       delta_stats = {f"p{q}": float(np.percentile(finite, q)) for q in DELTA_PERCENTILES}
       delta_stats["count"] = int(finite.size)
+      by = {o: trace[m][np.isfinite(trace[m])] for o, m in outcomes.items()}
+      delta_stats["by_outcome"] = {o: {"p50": float(np.median(d)), "count": int(d.size)} if d.size
+                                   else None for o, d in by.items()}
   per_perturbation = {}
   if perturbation is not None:
     family, level = perturbation

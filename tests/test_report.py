@@ -55,6 +55,24 @@ def test_summary_has_every_contract_field_and_consistent_rates(tmp_path):
   assert results.is_complete(path)
 
 
+def test_summary_splits_replans_and_deltas_by_outcome():
+  # Two successes that planned twice with small deltas, three failures that planned 3-5 times
+  # with large ones (what a gate that fires only in failing episodes leaves behind).
+  success = np.array([True, True, False, False, False])
+  bb = np.array([2, 2, 3, 4, 5])
+  delta = np.array([[0.1, 0.2, np.nan], [0.1, np.nan, np.nan], [0.9, 1.0, 1.1], [0.8, np.nan, 2.0],
+                    [1.2, 1.3, np.nan]])
+  r = results.summarize(["a"], ["s"], np.zeros(5, int), success, np.array([50, 60, 150, 150, 150]),
+                        bb, np.full(5, 10), np.zeros(5, bool), delta, config={})
+  assert r["counters"]["by_outcome"] == {"success": {"steps": 55.0, "backbone_calls": 2.0},
+                                         "failure": {"steps": 150.0, "backbone_calls": 4.0}}
+  assert r["delta"]["by_outcome"]["success"] == {"p50": pytest.approx(0.1), "count": 3}
+  assert r["delta"]["by_outcome"]["failure"] == {"p50": pytest.approx(1.1), "count": 7}
+  none_failed = results.summarize(["a"], ["s"], np.zeros(2, int), np.ones(2, bool), np.ones(2),
+                                  np.ones(2), np.ones(2), np.zeros(2, bool), None, config={})
+  assert none_failed["counters"]["by_outcome"]["failure"] is None and none_failed["delta"] == {}
+
+
 def test_incomplete_result_files_are_rejected_naming_the_field(tmp_path):
   r = _result("vanilla", 0.5)
   del r["ttfa_ms"]

@@ -9,23 +9,26 @@
 # step's 1.9x FLOPs at equal compute), batch 16. Then the same 50 test episodes for every policy:
 # vanilla at H_exec 10 and 50 (5 Euler steps), the staircase at 50, 20 and 10, the held refresh,
 # and the expert's ceiling.
+# SEED=2027 bash chain.sh: a second training seed on the same data, pretrain and test episodes
+# (runs/placement/seed2027, results/placement_cpu/seed2027; the expert's row does not depend on it).
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
-R=runs/placement
-O=results/placement_cpu
+SEED=${SEED:-2026}
+D=runs/placement R=$D O=results/placement_cpu groups=vanilla,staircase,refresh,expert
+[ "$SEED" = 2026 ] || { R=$D/seed$SEED O=$O/seed$SEED groups=vanilla,staircase,refresh; }
 mkdir -p $R
-[ -e $R/data/meta.json ] || $PY -m experiments.gen_data --suite=spatial --tasks=left_cube_to_bowl \
-  --episodes_per_task=32 --out=$R/data > $R/gen_data.log 2>&1
-[ -e $R/pretrain.done ] || { $PY -m experiments.pretrain --preset=small --steps=300 --data=$R/data \
-  --workdir=$R/pretrain > $R/pretrain.log 2>&1 && touch $R/pretrain.done; }
-common="--preset=small --data=$R/data --batch_size=16 --eval_every=100 --save_every=100 --seed=2026"
+[ -e $D/data/meta.json ] || $PY -m experiments.gen_data --suite=spatial --tasks=left_cube_to_bowl \
+  --episodes_per_task=32 --out=$D/data > $D/gen_data.log 2>&1
+[ -e $D/pretrain.done ] || { $PY -m experiments.pretrain --preset=small --steps=300 --data=$D/data \
+  --workdir=$D/pretrain > $D/pretrain.log 2>&1 && touch $D/pretrain.done; }
+common="--preset=small --data=$D/data --batch_size=16 --eval_every=100 --save_every=100 --seed=$SEED"
 train() { grep -q "final:" $R/$1.log 2>/dev/null || $PY -m experiments.train $common "${@:2}" --workdir=$R/$1 > $R/$1.log 2>&1; }
-train train-vanilla --pretrained=$R/pretrain --schedule=vanilla --steps=3000
+train train-vanilla --pretrained=$D/pretrain --schedule=vanilla --steps=3000
 train ft-staircase --init_from=$R/train-vanilla --schedule=staircase --steps=1000
 train ft-vanilla --init_from=$R/train-vanilla --schedule=vanilla --steps=1900
 $PY -m experiments.sweep --workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla \
-  --groups=vanilla,staircase,refresh,expert --vanilla_h_exec=10,50 --staircase_h_exec=10,20 \
+  --groups=$groups --vanilla_h_exec=10,50 --staircase_h_exec=10,20 \
   --episodes_per_task=50 --which=best --nobench --out=$O > $R/sweep.log 2>&1
 $PY -m experiments.report --results=$O --out=$O/report > $R/report.log 2>&1
 echo finished
