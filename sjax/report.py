@@ -80,7 +80,7 @@ def _clean(r: Mapping[str, Any]) -> bool:
 def _sort_key(r: Mapping[str, Any]):
   c = r["config"]
   order = {"vanilla": 0, "staircase": 1, "gated": 2}
-  return (c.get("host", ""), order.get(c.get("schedule"), 3), c.get("h_exec") or 0, label(r),
+  return (c.get("host") or "", order.get(c.get("schedule"), 3), c.get("h_exec") or 0, label(r),
           str(c.get("workdir")), c.get("checkpoint_step") or 0)  # one run's steps in order
 
 
@@ -179,8 +179,9 @@ def main_table(results: Results) -> str | None:
 
 
 def hosts_table(results: Results) -> str | None:
-  """Transfer across hosts: the main table restricted to results from two or more hosts."""
-  hosts = {r["config"].get("host") for r in results.values() if _clean(r)}
+  """Transfer across hosts: the main table, when results come from two or more hosts (the scripted
+  expert has none: beside one host it is no transfer)."""
+  hosts = {r["config"].get("host") for r in results.values() if _clean(r)} - {None}
   if len(hosts) < 2:
     return None
   return main_table(results)

@@ -73,6 +73,15 @@ def test_summary_splits_replans_and_deltas_by_outcome():
   assert none_failed["counters"]["by_outcome"]["failure"] is None and none_failed["delta"] == {}
 
 
+def test_hosts_table_needs_two_hosts_and_the_expert_is_none():
+  expert = _result("expert", 1.0)
+  del expert["config"]["host"]  # as experiments.eval writes the expert's result
+  one = {"v": _result("vanilla", 0.5), "e": expert}
+  assert report.hosts_table(one) is None
+  two = dict(one, f=_result("vanilla", 0.4, host="flower"))
+  assert "flower" in report.hosts_table(two)
+
+
 def test_incomplete_result_files_are_rejected_naming_the_field(tmp_path):
   r = _result("vanilla", 0.5)
   del r["ttfa_ms"]
