@@ -411,31 +411,47 @@ def plot_sr_vs_h_exec(results: Results, path: str) -> bool:
   return True
 
 
-def plot_gate(results: Results, path: str) -> bool:
-  """The gate curve: SR against act/s for fixed commit-X and percentile gates pX.
+def gate_points(results: Results) -> tuple[list[tuple[str, float, float, int]], bool]:
+  """The gate curve's points [(gate, x, SR %, runs)] and whether x is the bench's act/s.
 
-  Without the bench's act/s (a sweep run with --nobench) the x axis is the closed loop's own
-  actions per backbone call, the cost the gate trades against success.
+  One point per gate setting (commit-X, or pX with its minimum commit, named "pX, commit>=m"
+  unless m is the default 4): the runs that share it (training seeds of one recipe) pool their
+  episodes for SR and average x, so several seeds give one curve, not a zigzag through every
+  run's points. Without the bench's act/s (a sweep run with --nobench) x is the closed
+  loop's own actions per backbone call, the cost the gate trades against success.
   """
   gated = [r for r in results.values() if r["config"].get("schedule") == "gated" and _clean(r)]
-  speed = all(r["actions_per_second"] is not None for r in gated)
-  xlabel = "executed actions per second" if speed else "executed actions per backbone call"
-  pts = [(r["config"].get("gate", ""),
-          r["actions_per_second"] if speed else r["counters"].get("actions_per_backbone_call"),
-          100 * r["mean_sr"]) for r in gated]
-  pts = [p for p in pts if p[1] is not None]
+  speed = bool(gated) and all(r["actions_per_second"] is not None for r in gated)
+  by_gate = collections.defaultdict(list)
+  for r in gated:
+    x = r["actions_per_second"] if speed else r["counters"].get("actions_per_backbone_call")
+    gate, m = str(r["config"].get("gate", "")), r["config"].get("min_commit", 4)
+    if gate.startswith("p") and m != 4:
+      gate = f"{gate}, commit>={m}"
+    if x is not None:
+      by_gate[gate].append((x, r["successes"], r["episodes"]))
+  pts = [(g, float(np.mean([x for x, _, _ in v])), 100.0 * sum(k for _, k, _ in v) / max(1, sum(n for _, _, n in v)),
+          len(v)) for g, v in by_gate.items()]
+  return pts, speed
+
+
+def plot_gate(results: Results, path: str) -> bool:
+  """The gate curve: SR against act/s (or actions per backbone call) for fixed commit-X and
+  percentile gates pX, one point per gate (gate_points)."""
+  pts, speed = gate_points(results)
   if len(pts) < 2:
     return False
   plt = _plt()
   fig, ax = plt.subplots(figsize=(4.5, 3.2))
   for kind, marker in (("commit", "s-"), ("p", "o-")):
-    sel = sorted((x, y, g) for g, x, y in pts if str(g).startswith(kind))
+    sel = sorted((x, y, g) for g, x, y, _ in pts if g.startswith(kind))
     if sel:
       ax.plot([s[0] for s in sel], [s[1] for s in sel], marker, label="commit-X" if kind == "commit" else "pX")
       for x, y, g in sel:
         ax.annotate(g, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
-  ax.set_xlabel(xlabel)
-  ax.set_ylabel("success rate (%)")
+  runs = max(n for *_, n in pts)
+  ax.set_xlabel("executed actions per second" if speed else "executed actions per backbone call")
+  ax.set_ylabel("success rate (%)" + (f", {runs} runs pooled" if runs > 1 else ""))
   ax.legend(fontsize=8)
   ax.grid(alpha=0.3)
   _save(fig, path)

@@ -178,6 +178,23 @@ def test_gate_curve_without_bench_speeds_uses_actions_per_backbone_call(tmp_path
   assert os.path.getsize(tmp_path / "gate.png") > 0
 
 
+def test_gate_curve_pools_the_runs_of_each_gate():
+  # Two training seeds of the same gates: one point per gate, episodes pooled, x averaged.
+  files = {f"s{seed}/{g}": _result("gated", sr, gate=g, seed=seed)
+           for seed, sr in ((0, 0.9), (1, 0.1)) for g in ("p50", "commit-4")}
+  for i, r in enumerate(files.values()):
+    r["actions_per_second"] = None
+    r["counters"]["actions_per_backbone_call"] = float(10 + i)
+  pts, speed = report.gate_points(files)
+  assert not speed and sorted(g for g, *_ in pts) == ["commit-4", "p50"]
+  p50 = next(p for p in pts if p[0] == "p50")
+  ks = [r["successes"] for k, r in files.items() if k.endswith("p50")]
+  assert p50[1] == pytest.approx(11.0) and p50[3] == 2  # runs 0 and 2 of the four: x 10 and 12
+  assert p50[2] == pytest.approx(100 * sum(ks) / 40)
+  files["s0/p50"]["config"]["min_commit"] = 1  # another gate: it keeps its own point
+  assert sorted(g for g, *_ in report.gate_points(files)[0]) == ["commit-4", "p50", "p50, commit>=1"]
+
+
 def test_a_suite_evaluated_twice_counts_once_in_its_row_and_evaluation_seeds_pool():
   files = {"a/st.json": _result("staircase", 1.0, h_exec=50), "b/st.json": _result("staircase", 1.0, h_exec=50)}
   row = [line for line in report.main_table(files).splitlines() if "Staircase" in line]
