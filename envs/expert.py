@@ -161,28 +161,43 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
   return Expert(init=init, act=act)
 
 
+EXEC_NOISE_FOLD = 0xDA27  # fold_in tag of the executed-action noise keys (the other keys stay as they were)
+
+
 def rollout(env: core.Env, expert: Expert, key: jax.Array, task_id, num_steps: int | None = None,
-            *, observe: bool = False, perturb=None):
+            *, observe: bool = False, perturb=None, exec_noise: float = 0.0):
   """One unbatched expert episode as a lax.scan; vmap over (key, task_id) for a batch.
 
+  exec_noise > 0 (a host float, DART-style data): the env executes the expert's action plus
+  N(0, exec_noise^2) on its motion dims (the gripper command stays clean), while `actions` records
+  the expert's own action. The expert reads the state every step, so the labels of the states the
+  noise pushes it into are its corrections: demonstrations that show recoveries.
+
   Returns (final State, per-step dict: proprio (T, 7), actions (T, 7), states (T, nq) before each
-  action, done (T,) after each action, and with observe=True images uint8 (T, C, R, R, 3)).
+  action, done (T,) after each action, with observe=True images uint8 (T, C, R, R, 3), and with
+  exec_noise > 0 executed (T, 7), the actions the env ran).
   """
   num_steps = env.max_steps if num_steps is None else num_steps
+  if not exec_noise >= 0.0:
+    raise ValueError(f"exec_noise must be >= 0, got {exec_noise}")
   k_env, k_exp = jax.random.split(key)
+  k_noise = jax.random.fold_in(key, EXEC_NOISE_FOLD)
   state = env.reset(k_env, task_id, perturb)
   es = expert.init(k_exp, state)
 
-  def body(carry, _):
+  def body(carry, t):
     st, e = carry
     e, a = expert.act(e, st)
     out = {"proprio": st.proprio, "actions": a, "states": st.data.qpos}
     if observe:
       obs = env.observe(st)
       out["images"], out["proprio"] = obs["images"], obs["proprio"]
+    if exec_noise > 0.0:
+      eps = jax.random.normal(jax.random.fold_in(k_noise, t), a.shape).at[-1].set(0.0)
+      a = out["executed"] = jnp.clip(a + exec_noise * eps, -1.0, 1.0)
     st = env.step(st, a)
     out["done"] = st.done
     return (st, e), out
 
-  (state, _), traj = jax.lax.scan(body, (state, es), None, length=num_steps)
+  (state, _), traj = jax.lax.scan(body, (state, es), jnp.arange(num_steps))
   return state, traj

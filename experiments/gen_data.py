@@ -3,6 +3,7 @@
   python -m experiments.gen_data --suite=spatial --episodes_per_task=50 --out=runs/data/spatial
   python -m experiments.gen_data --suite=all --episodes_per_task=8 --out=DIR --preview=DIR/preview.png
   python -m experiments.gen_data --suite=spatial --perturbation=displace --level=2 --out=DIR
+  python -m experiments.gen_data --suite=spatial --exec_noise=0.3 --out=DIR   (DART-style recoveries)
 
 One jitted rollout per suite (lax.scan over steps, vmap over the episodes of one task); one shard per
 task, written atomically; a rerun resumes from the first missing shard. All episodes are kept with
@@ -36,6 +37,9 @@ _PERTURBATION = flags.DEFINE_string("perturbation", None, "Perturb every demonst
                                     "of envs.perturb (e.g. displace: the object jumps once mid-episode "
                                     "and the expert re-targets it).")
 _LEVEL = flags.DEFINE_integer("level", 2, "Perturbation level, 1..3.", lower_bound=1, upper_bound=3)
+_EXEC_NOISE = flags.DEFINE_float("exec_noise", 0.0, "Std of Gaussian noise added to the executed motion "
+                                 "(action units); the labels stay the expert's own actions, so the "
+                                 "data shows its corrections (DART).", lower_bound=0.0)
 
 
 def plan(suite: str, only: list[str] | None) -> list[tuple[str, int, str]]:
@@ -61,17 +65,18 @@ def main(argv):
   generate(suite=_SUITE.value, episodes_per_task=_EPISODES.value, out=_OUT.value, seed=_SEED.value,
            dynamic=_DYNAMIC.value, image_size=_IMAGE_SIZE.value, preview=_PREVIEW.value,
            tasks=_TASKS.value, max_steps=_MAX_STEPS.value, perturbation=_PERTURBATION.value,
-           level=_LEVEL.value)
+           level=_LEVEL.value, exec_noise=_EXEC_NOISE.value)
 
 
 def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dynamic: bool = False,
              image_size: int = 32, preview: str | None = None, tasks: list[str] | None = None,
              max_steps: int | None = None, perturbation: str | None = None, level: int = 2,
-             _cache: dict | None = None) -> dataset.DatasetMeta:
+             exec_noise: float = 0.0, _cache: dict | None = None) -> dataset.DatasetMeta:
   """Writes (or completes) the dataset at `out`; returns its meta. Arguments mirror the flags.
 
   perturbation: every episode gets its own sample of this envs.perturb family at `level` (key
   fold_in(episode key, sjax.rollout.PERTURB_FOLD), as evaluation draws them); None: unperturbed.
+  exec_noise: envs.expert.rollout's executed-action noise (meta.extra records it).
   """
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -100,14 +105,14 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
         first_frames.append(z["images"][0, 0])
       logging.info("shard %d (%s) exists: skipped", index, name)
       continue
-    cache_key = (s, dynamic, image_size, env.max_steps, perturbation, level)
+    cache_key = (s, dynamic, image_size, env.max_steps, perturbation, level, exec_noise)
     if cache_key not in rollouts:
       ex = expert_lib.make(env)
 
       def one(k, t, env=env, ex=ex):
         p = None if perturbation is None else envs.perturb.sample(
             perturbation, jax.random.fold_in(k, PERTURB_FOLD), level)
-        return expert_lib.rollout(env, ex, k, t, observe=True, perturb=p)
+        return expert_lib.rollout(env, ex, k, t, observe=True, perturb=p, exec_noise=exec_noise)
       rollouts[cache_key] = jax.jit(jax.vmap(one))
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), index), n)
     final, traj = rollouts[cache_key](keys, jnp.full((n,), task_index, jnp.int32))
@@ -139,7 +144,8 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
       proprio_dim=any_env.proprio_dim, control_hz=any_env.control_hz, image_size=image_size,
       cameras=any_env.cameras, max_steps=t_max, shards=len(items), dynamic=dynamic, seed=seed,
       extra={"per_task_success": {name: float(sr.mean()) for (_, _, name), sr in zip(items, successes)},
-             "perturbation": perturbation, "level": level if perturbation else None})
+             "perturbation": perturbation, "level": level if perturbation else None,
+             "exec_noise": float(exec_noise)})
   dataset.write_meta(out, meta)
   logging.info("wrote %d episodes to %s, expert success %.3f", meta.episodes, out, rate)
   if preview:

@@ -416,6 +416,25 @@ def test_expert_is_untouched_by_distractors(expert_results):
   np.testing.assert_array_equal(with_d["qpos"], base["qpos"])
 
 
+def test_executed_action_noise_keeps_clean_labels_and_the_expert_corrects_it():
+  # DART-style data: the env runs the noisy action, `actions` keeps the expert's own, and the
+  # expert (which reads the state every step) still lifts the cube from where the noise took it.
+  env = envs.make("spatial", max_steps=60)
+  ex = expert.make(env)
+  task = [t.name for t in env.tasks].index("lift_left_cube")
+  run = jax.jit(jax.vmap(lambda k, t: expert.rollout(env, ex, k, t, exec_noise=0.3)))
+  keys, ids = jax.random.split(jax.random.PRNGKey(0), 2), jnp.full((2,), task, jnp.int32)
+  final, traj = run(keys, ids)
+  a, e = np.asarray(traj["actions"]), np.asarray(traj["executed"])
+  assert np.asarray(final.success).all()
+  np.testing.assert_array_equal(e[..., -1], a[..., -1])  # the gripper command stays clean
+  free = np.abs(e[..., :6]) < 1.0  # not clipped
+  assert 0.25 < float((e - a)[..., :6][free].std()) < 0.35
+  np.testing.assert_array_equal(np.asarray(run(keys, ids)[1]["executed"]), e)  # seeded
+  with pytest.raises(ValueError, match="exec_noise"):
+    expert.rollout(env, ex, keys[0], task, exec_noise=-0.1)
+
+
 def test_expert_suites_cover_every_suite():
   assert set(EXPERT_SUITES) | {"goal"} == set(tasks.SUITES)  # goal: tests/test_gen_data.py
 

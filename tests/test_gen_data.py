@@ -20,6 +20,7 @@ def test_gen_data_writes_a_dataset_that_load_accepts(generated):
   assert data.num_episodes == 2 * len(GOAL_TASKS) == meta.episodes
   assert data.images.shape[1:] == (80, 2, 16, 16, 3) and data.images.dtype == np.uint8
   assert [t["name"] for t in data.meta.tasks] == GOAL_TASKS
+  assert data.meta.extra["exec_noise"] == 0.0  # plain demonstrations (--exec_noise: DART-style)
   np.testing.assert_array_equal(data.task_id, np.repeat(np.arange(len(GOAL_TASKS)), 2))
   assert os.path.getsize(os.path.join(out, "preview.png")) > 1000
   # padding repeats the last valid frame
