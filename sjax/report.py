@@ -28,6 +28,14 @@ SUITE_ORDER = ("spatial", "object", "goal", "long")
 Results = Mapping[str, Mapping[str, Any]]
 
 
+def gate_name(config: Mapping[str, Any]) -> str:
+  """A gated result's gate: 'commit-3', 'p80', or 'p80, commit>=1' when a percentile gate's
+  minimum commit is not the default 4 (the paper's commit-4 of 5)."""
+  gate = config.get("gate") or "thr=%.3g" % float(config.get("threshold", 0.0))
+  m = config.get("min_commit", 4)
+  return f"{gate}, commit>={m}" if not gate.startswith("commit") and m != 4 else gate
+
+
 def label(result: Mapping[str, Any]) -> str:
   """A row label like the paper's: 'Vanilla, H_exec=10', 'Staircase, H_exec=50', 'Gated p80'.
 
@@ -51,7 +59,7 @@ def label(result: Mapping[str, Any]) -> str:
     return f"Vanilla, H_exec={c.get('h_exec')}" + (  # K steps (the paper's) go without saying
         "" if paper_steps(c) else f", {steps} step{'s' if steps != 1 else ''}") + where
   if schedule == "gated":
-    return f"Gated {c.get('gate') or 'thr=%.3g' % float(c.get('threshold', 0.0))}" + where
+    return f"Gated {gate_name(c)}" + where
   stale = ("" if c.get("refresh", True) else ", no refresh") + (
       ", backbone refreshed" if c.get("refresh_backbone") else "")
   return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')}){stale}{where}"
@@ -414,10 +422,9 @@ def plot_sr_vs_h_exec(results: Results, path: str) -> bool:
 def gate_points(results: Results) -> tuple[list[tuple[str, float, float, int]], bool]:
   """The gate curve's points [(gate, x, SR %, runs)] and whether x is the bench's act/s.
 
-  One point per gate setting (commit-X, or pX with its minimum commit, named "pX, commit>=m"
-  unless m is the default 4): the runs that share it (training seeds of one recipe) pool their
-  episodes for SR and average x, so several seeds give one curve, not a zigzag through every
-  run's points. Without the bench's act/s (a sweep run with --nobench) x is the closed
+  One point per gate setting (gate_name): the runs that share it (training seeds of one recipe)
+  pool their episodes for SR and average x, so several seeds give one curve, not a zigzag through
+  every run's points. Without the bench's act/s (a sweep run with --nobench) x is the closed
   loop's own actions per backbone call, the cost the gate trades against success.
   """
   gated = [r for r in results.values() if r["config"].get("schedule") == "gated" and _clean(r)]
@@ -425,11 +432,8 @@ def gate_points(results: Results) -> tuple[list[tuple[str, float, float, int]], 
   by_gate = collections.defaultdict(list)
   for r in gated:
     x = r["actions_per_second"] if speed else r["counters"].get("actions_per_backbone_call")
-    gate, m = str(r["config"].get("gate", "")), r["config"].get("min_commit", 4)
-    if gate.startswith("p") and m != 4:
-      gate = f"{gate}, commit>={m}"
     if x is not None:
-      by_gate[gate].append((x, r["successes"], r["episodes"]))
+      by_gate[gate_name(r["config"])].append((x, r["successes"], r["episodes"]))
   pts = [(g, float(np.mean([x for x, _, _ in v])), 100.0 * sum(k for _, k, _ in v) / max(1, sum(n for _, _, n in v)),
           len(v)) for g, v in by_gate.items()]
   return pts, speed

@@ -193,6 +193,7 @@ def test_gate_curve_pools_the_runs_of_each_gate():
   assert p50[2] == pytest.approx(100 * sum(ks) / 40)
   files["s0/p50"]["config"]["min_commit"] = 1  # another gate: it keeps its own point
   assert sorted(g for g, *_ in report.gate_points(files)[0]) == ["commit-4", "p50", "p50, commit>=1"]
+  assert report.label(files["s0/p50"]) == "Gated p50, commit>=1"  # the table names it the same way
 
 
 def test_a_suite_evaluated_twice_counts_once_in_its_row_and_evaluation_seeds_pool():
