@@ -199,6 +199,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
                 workdir=workdir if workdir.startswith("init:") or expert else os.path.abspath(workdir),
                 checkpoint_step=None if expert else restored.step,
                 train_run_id=None if expert else getattr(restored, "run_id", None),
+                train_exec_noise=None if expert else getattr(restored, "data_exec_noise", None),
                 objective="scripted" if expert else restored.objective, suite=suite,
                 dynamic=dynamic, perturbation=None, level=None, seed=seed, split=split,
                 episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,

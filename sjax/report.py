@@ -49,6 +49,8 @@ def label(result: Mapping[str, Any]) -> str:
   trained = other_objective(c)
   if trained:  # a schedule run on the other objective's checkpoint
     where = f", {trained}-trained" + where
+  if c.get("train_exec_noise"):  # trained on DART-style data (gen_data --exec_noise): never pooled with plain
+    where = f", DART {float(c['train_exec_noise']):g} data" + where
   if c.get("noise_scale", 1.0) != 1.0:  # the sampling-temperature diagnostic
     where = f", noise x{float(c['noise_scale']):g}" + where
   if c.get("label"):

@@ -60,6 +60,22 @@ def test_both_objectives_reduce_their_validation_loss_on_a_tiny_dataset(dataset,
   assert vals[-1] < 0.9 * vals[0], vals
 
 
+def test_the_checkpoint_records_whether_its_data_was_dart_style(dataset, staircase_run, tmp_path):
+  # Results label a DART-trained checkpoint's rows apart (report.label), so the noise must reach
+  # Restored from the data's meta through W/config.json.
+  import shutil  # pylint: disable=g-import-not-at-top
+  assert ckpt.restore_for_eval(str(staircase_run[0]), "latest").data_exec_noise == 0.0
+  dart = str(tmp_path / "dart")
+  shutil.copytree(dataset, dart)
+  with open(os.path.join(dart, "meta.json")) as f:
+    meta = json.load(f)
+  meta.setdefault("extra", {})["exec_noise"] = 0.3
+  with open(os.path.join(dart, "meta.json"), "w") as f:
+    json.dump(meta, f)
+  run(dart, tmp_path / "w", "vanilla", steps=2, eval_every=2, save_every=2)
+  assert ckpt.restore_for_eval(str(tmp_path / "w"), "latest").data_exec_noise == 0.3
+
+
 def test_frozen_encoder_and_latent_teacher_never_move(staircase_run):
   workdir, _ = staircase_run
   init = fake_factory(ckpt.model_config_from(ckpt.read_config(str(workdir)))).init

@@ -118,6 +118,7 @@ class Restored(NamedTuple):
   step: int
   train_seed: int | None = None  # the training run's --seed (None: an untrained init:PRESET)
   run_id: str | None = None  # W/config.json's run_id (None: an untrained init or an older workdir)
+  data_exec_noise: float | None = None  # the training data's DART noise (None: unrecorded or an init)
 
 
 def read_config(workdir: str) -> dict[str, Any]:
@@ -171,4 +172,5 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   params = jax.tree.map(np.asarray, out.ema)
   return Restored(config=cfg, params=params, norm=norm.as_arrays(),
                   objective=cfg_json["objective"], step=int(step),
-                  train_seed=cfg_json.get("train", {}).get("seed"), run_id=cfg_json.get("run_id"))
+                  train_seed=cfg_json.get("train", {}).get("seed"), run_id=cfg_json.get("run_id"),
+                  data_exec_noise=cfg_json.get("data_exec_noise"))

@@ -60,22 +60,27 @@ class RunConfig:
         raise ValueError(f"--{name}={getattr(self, name)} must be >= 1")
 
 
-def config_json(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, Any]:
+def config_json(run: RunConfig, train: state_lib.TrainConfig,
+                meta: dataset_lib.DatasetMeta | None = None) -> dict[str, Any]:
+  """W/config.json. data_exec_noise is the data's DART-style executed-action noise (0: the
+  expert's own states), recorded so that results name what their checkpoint was trained on."""
   return {"model": {"preset": run.preset, "overrides": dict(run.overrides)},
           "objective": run.objective, "train": dataclasses.asdict(train),
           "data": os.path.abspath(run.data), "pretrained": run.pretrained,
           "init_from": run.init_from and os.path.abspath(run.init_from),
           "eval_every": run.eval_every, "save_every": run.save_every, "log_every": run.log_every,
-          "val_batches": run.val_batches}
+          "val_batches": run.val_batches,
+          "data_exec_noise": float((meta.extra if meta else {}).get("exec_noise", 0.0))}
 
 
-def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig) -> dict[str, Any]:
+def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig,
+                    meta: dataset_lib.DatasetMeta | None = None) -> dict[str, Any]:
   """Writes W/config.json, or checks that an existing one describes the same model and objective.
 
   A new workdir gets a random run_id that every resume keeps (older workdirs keep none): results name their training by
   (workdir, run_id), so two trainings in one path (one pipeline ROOT on two machines) stay apart.
   """
-  new = config_json(run, train)
+  new = config_json(run, train, meta)
   path = ckpt.config_path(run.workdir)
   old = ckpt.read_config(run.workdir) if os.path.exists(path) else {}
   for key in IDENTITY if old else ():
@@ -154,7 +159,7 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   cfg = config_lib.get_preset(run.preset, **run.overrides)
   meta = dataset_lib.load_meta(run.data)
   check_dataset_fits(cfg, meta, run.data)
-  prepare_workdir(run, train)
+  prepare_workdir(run, train, meta)
   npath = data_lib.norm_path(run.workdir)
   if run.init_from and not os.path.exists(npath):  # the weights expect their own action scaling
     src = data_lib.norm_path(run.init_from)

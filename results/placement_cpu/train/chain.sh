@@ -30,5 +30,5 @@ train ft-vanilla --init_from=$R/train-vanilla --schedule=vanilla --steps=1900
 $PY -m experiments.sweep --workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla \
   --groups=$groups --vanilla_h_exec=10,50 --staircase_h_exec=10,20 \
   --episodes_per_task=50 --which=best --nobench --out=$O > $R/sweep.log 2>&1
-$PY -m experiments.report --results=$O --out=$O/report > $R/report.log 2>&1
+[ "${REPORT:-1}" = 0 ] || $PY -m experiments.report --results=$O --out=$O/report > $R/report.log 2>&1
 echo finished

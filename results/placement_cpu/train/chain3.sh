@@ -23,5 +23,5 @@ sw="--episodes_per_task=50 --which=best --nobench"
 $PY -m experiments.sweep --workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla \
   --groups=vanilla,staircase --vanilla_h_exec=10,50 --staircase_h_exec=10 $sw --out=$O > $R/sweep.log 2>&1
 $PY -m experiments.sweep --workdir=$R/ft-staircase --groups=gate $sw --out=$O/gate > $R/gate.log 2>&1
-$PY -m experiments.report --results=$O --out=$O/report > $R/report.log 2>&1
+[ "${REPORT:-1}" = 0 ] || $PY -m experiments.report --results=$O --out=$O/report > $R/report.log 2>&1
 echo finished
