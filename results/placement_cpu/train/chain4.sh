@@ -6,22 +6,30 @@
 # distribution?
 # DATA=plain: seed 2026 of chain.sh; DATA=dart NOISE=S: chain3.sh. A fresh checkout has no runs/,
 # so those scripts rebuild the checkpoints first (same data keys, same seeds; results that exist
-# are skipped). A rerun of vanilla(10) into runs/ then checks that the rebuilt checkpoint scores
-# what the committed result says.
+# are skipped). For plain data the committed rows are rerun on the rebuilt checkpoints (into
+# placement_cpu/rebuild, the one-step rows beside them), so that the one-step rows compare with
+# rows of the same weights (CPU training is not bit-reproducible
+# across processes: vanilla(10) 27 successes rebuilt against 30 committed).
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
 T=results/placement_cpu/train
 if [ "${DATA:-plain}" = plain ]; then
-  R=runs/placement O=results/placement_cpu
+  R=runs/placement O=results/placement_cpu B=results/placement_cpu/rebuild
   REPORT=0 bash $T/chain.sh  # the seed report of placement_cpu stays as committed
 else
   NOISE=${NOISE:-0.3} R=runs/placement/dart${NOISE:-0.3} O=results/placement_cpu/dart${NOISE:-0.3}
+  B=$O
   NOISE=$NOISE bash $T/chain3.sh
 fi
-sw="--workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla --groups=vanilla --episodes_per_task=50 --which=best --nobench"
-$PY -m experiments.sweep $sw --vanilla_h_exec=10 --out=$R/repro > $R/repro.log 2>&1
-$PY -c "import json, sys; a, b = ((r['successes'], r['counters']['steps']) for r in map(json.load, map(open, sys.argv[1:]))); \
-print('rebuilt checkpoint reproduces vanilla(10) (successes, mean steps):', a == b, a, b)" $R/repro/vanilla_h10.json $O/vanilla_h10.json
-$PY -m experiments.sweep $sw --vanilla_h_exec=10,50 --n_steps=1 --out=$O/one_step > $R/one_step.log 2>&1
+sw="--workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla --episodes_per_task=50 --which=best --nobench"
+if [ "${DATA:-plain}" = plain ]; then  # the committed rows came from checkpoints this run rebuilt
+  $PY -m experiments.sweep $sw --groups=vanilla,staircase --vanilla_h_exec=10,50 --staircase_h_exec=10 \
+    --out=$B > $R/repro.log 2>&1
+  for n in vanilla_h10 vanilla_h50 staircase staircase_h10; do
+    $PY -c "import json, sys; a, b = ((r['successes'], r['counters']['steps']) for r in map(json.load, map(open, sys.argv[2:]))); \
+print(sys.argv[1], 'rebuilt (successes, mean steps):', a, 'committed:', b)" $n $B/$n.json $O/$n.json
+  done
+fi
+$PY -m experiments.sweep $sw --groups=vanilla --vanilla_h_exec=10,50 --n_steps=1 --out=$B/one_step > $R/one_step.log 2>&1
 echo finished
