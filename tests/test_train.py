@@ -6,6 +6,7 @@ second); one test runs the real tiny host end to end.
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -63,7 +64,6 @@ def test_both_objectives_reduce_their_validation_loss_on_a_tiny_dataset(dataset,
 def test_the_checkpoint_records_whether_its_data_was_dart_style(dataset, staircase_run, tmp_path):
   # Results label a DART-trained checkpoint's rows apart (report.label), so the noise must reach
   # Restored from the data's meta through W/config.json.
-  import shutil  # pylint: disable=g-import-not-at-top
   assert ckpt.restore_for_eval(str(staircase_run[0]), "latest").data_exec_noise == 0.0
   dart = str(tmp_path / "dart")
   shutil.copytree(dataset, dart)
