@@ -61,7 +61,7 @@ class RunConfig:
 
 
 def config_json(run: RunConfig, train: state_lib.TrainConfig,
-                meta: dataset_lib.DatasetMeta | None = None) -> dict[str, Any]:
+                meta: dataset_lib.DatasetMeta) -> dict[str, Any]:
   """W/config.json. data_exec_noise is the data's DART-style executed-action noise (0: the
   expert's own states), recorded so that results name what their checkpoint was trained on."""
   return {"model": {"preset": run.preset, "overrides": dict(run.overrides)},
@@ -70,11 +70,11 @@ def config_json(run: RunConfig, train: state_lib.TrainConfig,
           "init_from": run.init_from and os.path.abspath(run.init_from),
           "eval_every": run.eval_every, "save_every": run.save_every, "log_every": run.log_every,
           "val_batches": run.val_batches,
-          "data_exec_noise": float((meta.extra if meta else {}).get("exec_noise", 0.0))}
+          "data_exec_noise": float(meta.extra.get("exec_noise", 0.0))}
 
 
 def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig,
-                    meta: dataset_lib.DatasetMeta | None = None) -> dict[str, Any]:
+                    meta: dataset_lib.DatasetMeta) -> dict[str, Any]:
   """Writes W/config.json, or checks that an existing one describes the same model and objective.
 
   A new workdir gets a random run_id that every resume keeps (older workdirs keep none): results name their training by

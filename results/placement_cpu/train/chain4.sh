@@ -8,22 +8,21 @@
 # so those scripts rebuild the checkpoints first (same data keys, same seeds; results that exist
 # are skipped). For plain data the committed rows are rerun on the rebuilt checkpoints (into
 # placement_cpu/rebuild, the one-step rows beside them), so that the one-step rows compare with
-# rows of the same weights (CPU training is not bit-reproducible
-# across processes: vanilla(10) 27 successes rebuilt against 30 committed).
+# rows of the same weights (CPU training is not bit-reproducible across processes: vanilla(10)
+# 27 successes rebuilt against 30 committed).
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
-T=results/placement_cpu/train
-if [ "${DATA:-plain}" = plain ]; then
+T=results/placement_cpu/train DATA=${DATA:-plain}
+if [ "$DATA" = plain ]; then
   R=runs/placement O=results/placement_cpu B=results/placement_cpu/rebuild
   REPORT=0 bash $T/chain.sh  # the seed report of placement_cpu stays as committed
 else
-  NOISE=${NOISE:-0.3} R=runs/placement/dart${NOISE:-0.3} O=results/placement_cpu/dart${NOISE:-0.3}
-  B=$O
+  NOISE=${NOISE:-0.3}; R=runs/placement/dart$NOISE O=results/placement_cpu/dart$NOISE B=$O
   NOISE=$NOISE bash $T/chain3.sh
 fi
 sw="--workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla --episodes_per_task=50 --which=best --nobench"
-if [ "${DATA:-plain}" = plain ]; then  # the committed rows came from checkpoints this run rebuilt
+if [ "$DATA" = plain ]; then  # the committed rows came from checkpoints this run rebuilt
   $PY -m experiments.sweep $sw --groups=vanilla,staircase --vanilla_h_exec=10,50 --staircase_h_exec=10 \
     --out=$B > $R/repro.log 2>&1
   for n in vanilla_h10 vanilla_h50 staircase staircase_h10; do
