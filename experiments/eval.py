@@ -373,6 +373,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
   from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
+  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
   restored = get_restored(workdir, which)
   cfg = restored.config
@@ -429,10 +430,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
     settings = policy_lib.schedule_settings(cfg, v["schedule"], n_steps, v["h_exec"], v["threshold"],
                                             v["min_commit"], refresh, refresh_backbone, noise_scale)
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
-                  checkpoint_step=restored.step, objective=restored.objective,
-                  train_seed=getattr(restored, "train_seed", None),
-                  train_run_id=getattr(restored, "run_id", None),
-                  train_exec_noise=getattr(restored, "data_exec_noise", None), suite=suite,
+                  **checkpoint.provenance(restored), suite=suite,
                   dynamic=dynamic, perturbation=perturbation, level=level if perturbation else None,
                   seed=seed, split=split, episodes_per_task=episodes_per_task,
                   max_steps=max_steps or env.max_steps, gate=v["gate"], label=v["label"],

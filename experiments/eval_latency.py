@@ -143,6 +143,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
   import envs  # pylint: disable=g-import-not-at-top
   from sjax import latency as latency_lib, report, results, rollout  # pylint: disable=g-import-not-at-top
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
+  from sjax.train import checkpoint  # pylint: disable=g-import-not-at-top
   kind, ms = latency_lib.parse_latency(latency)
   expert = workdir == EXPERT
   if expert and (suite is None or kind == "measured"):
@@ -197,10 +198,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
          "mean_held_steps": float(np.mean(out["held_steps"])), "turntable_speed_deg_s": speed_deg}
   config = dict(lp.policy.settings,
                 workdir=workdir if workdir.startswith("init:") or expert else os.path.abspath(workdir),
-                checkpoint_step=None if expert else restored.step,
-                train_run_id=None if expert else getattr(restored, "run_id", None),
-                train_exec_noise=None if expert else getattr(restored, "data_exec_noise", None),
-                objective="scripted" if expert else restored.objective, suite=suite,
+                **checkpoint.provenance(restored), suite=suite,
                 dynamic=dynamic, perturbation=None, level=None, seed=seed, split=split,
                 episodes_per_task=episodes_per_task, max_steps=max_steps or env.max_steps,
                 latency=latency, turntable_speed=speed_deg)

@@ -12,6 +12,7 @@ from experiments import eval as eval_lib
 from experiments import sweep as sweep_lib
 
 from sjax import results
+from sjax.train import checkpoint
 from test_policy import tiny, pixel_env  # noqa: F401  (shared fixtures)
 
 
@@ -29,8 +30,9 @@ def test_unknown_perturbation_and_wrong_preset_fail_with_one_line(tiny, pixel_en
 
 def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_path):  # noqa: F811
   cfg, params, norm = tiny
-  eval_lib._RESTORED[("init:tiny", "best")] = types.SimpleNamespace(
-      config=cfg, params=params, norm=norm, objective="init", step=0, run_id="r0")
+  eval_lib._RESTORED[("init:tiny", "best")] = checkpoint.Restored(
+      config=cfg, params=params, norm=norm, objective="init", step=0, train_seed=7, run_id="r0",
+      data_exec_noise=0.1)
   eval_lib._ENVS[("fake", False, cfg.image_size)] = pixel_env
   r = eval_lib.evaluate(workdir="init:tiny", schedule="staircase", episodes_per_task=2, suite="fake",
                         bench=True, bench_calls=3, max_steps=30)
@@ -43,7 +45,9 @@ def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_pat
   assert loaded["actions_per_second"] > 0 and loaded["ttfa_ms"] > 0
   assert loaded["throughput"]["env_steps_per_second"] > 0
   assert loaded["config"]["split"] == "test" and loaded["config"]["K"] == cfg.K
-  assert loaded["config"]["train_run_id"] == "r0"  # which training, where two share a path
+  # Which training: its seed, its run (where two share a path), its data's DART noise.
+  assert {k: loaded["config"][k] for k in ("train_seed", "train_run_id", "train_exec_noise")} == {
+      "train_seed": 7, "train_run_id": "r0", "train_exec_noise": 0.1}
   # 30 steps at G = 10: 3 calls, one plan; the staircase backbone runs once per episode.
   assert loaded["counters"]["backbone_calls"] == pytest.approx(1.0)
   assert loaded["counters"]["actions_per_backbone_call"] == pytest.approx(30.0)
@@ -52,7 +56,7 @@ def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_pat
 def test_settings_in_one_rollout_equal_their_own_evaluations(tiny, pixel_env):  # noqa: F811
   """evaluate_variants runs several settings in one program; each result equals its own evaluate."""
   cfg, params, norm = tiny
-  eval_lib._RESTORED[("init:tiny", "best")] = types.SimpleNamespace(
+  eval_lib._RESTORED[("init:tiny", "best")] = checkpoint.Restored(
       config=cfg, params=params, norm=norm, objective="init", step=0)
   eval_lib._ENVS[("fake", False, cfg.image_size)] = pixel_env
   common = dict(workdir="init:tiny", episodes_per_task=2, suite="fake", max_steps=30, bench=False)

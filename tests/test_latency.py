@@ -281,3 +281,6 @@ def test_eval_latency_end_to_end_on_the_turntable_names_horizon_and_delays():
   assert lat["execution"] == "hold" and lat["mean_delay_steps"] > 0 and lat["rounding"] == "round"
   assert lat["mean_held_steps"] == lat["mean_delay_steps"]  # the synchronous robot holds through each
   assert r["episodes"] == 2 and r["speed"]["ttfa_ms"] > 0
+  # The provenance fields of eval.py's results, here of an untrained init (no seed, no data).
+  assert {k: c[k] for k in ("objective", "checkpoint_step", "train_seed", "train_exec_noise")} == {
+      "objective": "init", "checkpoint_step": 0, "train_seed": None, "train_exec_noise": None}

@@ -121,6 +121,16 @@ class Restored(NamedTuple):
   data_exec_noise: float | None = None  # the training data's DART noise (None: unrecorded or an init)
 
 
+def provenance(restored: Restored | None) -> dict[str, Any]:
+  """The result-config fields that say which training a policy came from (sjax/results.py);
+  restored None: the scripted expert (no checkpoint)."""
+  if restored is None:
+    return dict(checkpoint_step=None, objective="scripted", train_seed=None, train_run_id=None,
+                train_exec_noise=None)
+  return dict(checkpoint_step=restored.step, objective=restored.objective, train_seed=restored.train_seed,
+              train_run_id=restored.run_id, train_exec_noise=restored.data_exec_noise)
+
+
 def read_config(workdir: str) -> dict[str, Any]:
   path = config_path(workdir)
   if not os.path.isdir(workdir):

@@ -4,7 +4,8 @@
 # H_exec 10 (74.7 against vanilla(10)'s 52.7) the one-step readout of its first sub-chunk, and
 # does vanilla's fall on DART data (60 -> 18) come from five steps sampling a wider chunk
 # distribution?
-# DATA=plain: seed 2026 of chain.sh; DATA=dart NOISE=S: chain3.sh. A fresh checkout has no runs/,
+# DATA=plain: chain.sh (SEED=2027 or 2028 for its other training seeds, nineteenth session);
+# DATA=dart NOISE=S: chain3.sh (seed 2026 only). A fresh checkout has no runs/,
 # so those scripts rebuild the checkpoints first (same data keys, same seeds; results that exist
 # are skipped). For plain data the committed rows are rerun on the rebuilt checkpoints (into
 # placement_cpu/rebuild, the one-step rows beside them), so that the one-step rows compare with
@@ -13,11 +14,14 @@
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
-T=results/placement_cpu/train DATA=${DATA:-plain}
+T=results/placement_cpu/train DATA=${DATA:-plain} SEED=${SEED:-2026}
 if [ "$DATA" = plain ]; then
-  R=runs/placement O=results/placement_cpu B=results/placement_cpu/rebuild
-  REPORT=0 bash $T/chain.sh  # the seed report of placement_cpu stays as committed
+  R=runs/placement O=results/placement_cpu
+  [ "$SEED" = 2026 ] || { R=$R/seed$SEED O=$O/seed$SEED; }
+  B=$O/rebuild
+  SEED=$SEED REPORT=0 bash $T/chain.sh  # the seed reports stay as committed
 else
+  [ "$SEED" = 2026 ] || { echo "chain4.sh: DATA=dart takes SEED=2026 only (chain3.sh)" >&2; exit 2; }
   NOISE=${NOISE:-0.3}; R=runs/placement/dart$NOISE O=results/placement_cpu/dart$NOISE B=$O
   NOISE=$NOISE bash $T/chain3.sh
 fi
