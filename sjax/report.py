@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import os
 import re
+import textwrap
 from typing import Any, Mapping
 
 import numpy as np
@@ -536,14 +537,15 @@ def plot_sr_by_seed(results: Results, path: str) -> bool:
   if not groups:
     return False
   plt = _plt()
-  fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(groups), 3.4))
+  fig, ax = plt.subplots(figsize=(1.2 + 1.1 * len(groups), 3.6))
   for i, ((host, _, _, name), runs) in enumerate(groups.items()):
     srs = [100.0 * r["mean_sr"] for r in runs]
-    ax.scatter([i] * len(srs), srs, color=f"C{i % 10}", zorder=3)
+    # Side by side, so that two runs with the same SR stay two dots.
+    ax.scatter(i + 0.08 * (np.arange(len(srs)) - (len(srs) - 1) / 2), srs, color=f"C{i % 10}", zorder=3)
     ax.hlines(np.mean(srs), i - 0.3, i + 0.3, color=f"C{i % 10}")
   ax.set_xticks(range(len(groups)))
-  ax.set_xticklabels([f"{k[0]}\n{k[3].replace(' (K=', chr(10) + '(K=')}" for k in groups],
-                     fontsize=6)
+  # Long policy names wrap in their column instead of running into the next one.
+  ax.set_xticklabels([f"{k[0]}\n" + textwrap.fill(k[3], 16) for k in groups], fontsize=6)
   ax.set_ylabel("success rate (%)")
   ax.set_title("one dot per training seed", fontsize=8)
   ax.grid(alpha=0.3, axis="y")
