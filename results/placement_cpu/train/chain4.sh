@@ -5,7 +5,7 @@
 # does vanilla's fall on DART data (60 -> 18) come from five steps sampling a wider chunk
 # distribution?
 # DATA=plain: chain.sh (SEED=2027 or 2028 for its other training seeds, nineteenth session);
-# DATA=dart NOISE=S: chain3.sh (seed 2026 only). A fresh checkout has no runs/,
+# DATA=dart NOISE=S: chain3.sh (SEED=2027 or 2028 too, twentieth session). A fresh checkout has no runs/,
 # so those scripts rebuild the checkpoints first (same data keys, same seeds; results that exist
 # are skipped). For plain data the committed rows are rerun on the rebuilt checkpoints (into
 # placement_cpu/rebuild, the one-step rows beside them), so that the one-step rows compare with
@@ -21,9 +21,10 @@ if [ "$DATA" = plain ]; then
   B=$O/rebuild
   SEED=$SEED REPORT=0 bash $T/chain.sh  # the seed reports stay as committed
 else
-  [ "$SEED" = 2026 ] || { echo "chain4.sh: DATA=dart takes SEED=2026 only (chain3.sh)" >&2; exit 2; }
-  NOISE=${NOISE:-0.3}; R=runs/placement/dart$NOISE O=results/placement_cpu/dart$NOISE B=$O
-  NOISE=$NOISE bash $T/chain3.sh
+  NOISE=${NOISE:-0.3}; R=runs/placement/dart$NOISE O=results/placement_cpu/dart$NOISE
+  [ "$SEED" = 2026 ] || { R=$R/seed$SEED O=$O/seed$SEED; }
+  B=$O
+  SEED=$SEED NOISE=$NOISE bash $T/chain3.sh
 fi
 sw="--workdir=$R/ft-staircase --vanilla_workdir=$R/ft-vanilla --episodes_per_task=50 --which=best --nobench"
 if [ "$DATA" = plain ]; then  # the committed rows came from checkpoints this run rebuilt
