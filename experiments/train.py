@@ -43,6 +43,9 @@ flags.DEFINE_integer("eval_every", 100, "Steps between validation passes (EMA we
 flags.DEFINE_integer("save_every", 100, "Steps between plain checkpoint saves.")
 flags.DEFINE_integer("log_every", 10, "Steps between progress lines / metrics rows.")
 flags.DEFINE_integer("val_batches", 2, "Validation batches per pass.")
+flags.DEFINE_integer("boundary_jitter", _D.boundary_jitter, "Training only: boundary frame j >= 1 "
+                     "comes from step j G + U{-d..d} (d < G) while the targets stay put, so the expert "
+                     "cannot read the demonstration's progress off o_j (sjax.train.data).")
 flags.DEFINE_multi_string("override", [], "ModelConfig override FIELD=VALUE (repeatable), e.g. H=75.")
 
 flags.mark_flags_as_required(["data", "workdir"])
@@ -70,7 +73,8 @@ def main(argv):
   train = state_lib.TrainConfig(steps=FLAGS.steps, batch_size=FLAGS.batch_size, lr=FLAGS.lr,
                                 lr_min=min(FLAGS.lr_min, FLAGS.lr), warmup_steps=FLAGS.warmup_steps,
                                 decay_steps=FLAGS.decay_steps, weight_decay=FLAGS.weight_decay,
-                                ema_decay=FLAGS.ema_decay, seed=FLAGS.seed)
+                                ema_decay=FLAGS.ema_decay, seed=FLAGS.seed,
+                                boundary_jitter=FLAGS.boundary_jitter)
   rows = loop.run_training(run, train)
   if rows:
     logging.info("final: %s", rows[-1])

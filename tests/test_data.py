@@ -94,6 +94,31 @@ def test_batch_i_is_a_pure_function_of_seed_and_i(data):
   assert not np.array_equal(data.train.indices(0)[1], data.train.indices(1)[1])
 
 
+def test_boundary_jitter_moves_only_later_frames_within_d_and_leaves_targets_and_val_alone(tmp_path):
+  d = str(tmp_path / "ds")
+  testing.write_synthetic_dataset(d, episodes=12, steps=24, image_size=8, failed=2)
+  kw = dict(H=H, K=K, batch_size=64, seed=3, tokenize=testing.simple_tokenize)
+  plain, jit = data_lib.load_data(d, **kw), data_lib.load_data(d, boundary_jitter=1, **kw)
+  ds, G = jit.dataset, H // K
+  ep, start = jit.train.indices(4)
+  np.testing.assert_array_equal(start, plain.train.indices(4)[1])  # same windows as without
+  a, b = plain.train.batch(4), jit.train.batch(4)
+  for k in ("actions", "mask", "tokens"):
+    np.testing.assert_array_equal(a[k], b[k])
+  np.testing.assert_array_equal(a["images"][:, 0], b["images"][:, 0])
+  shift = jit.train.jitter(4)
+  assert shift[:, 0].tolist() == [0] * 64 and set(np.unique(shift[:, 1:])) == {-1, 0, 1}
+  for n in range(len(ep)):
+    for j in range(1, K + 1):
+      t = min(start[n] + j * G + shift[n, j], ds.length[ep[n]] - 1)
+      np.testing.assert_array_equal(b["images"][n, j], ds.images[ep[n], t])
+  np.testing.assert_array_equal(jit.train.jitter(4), jit.train.jitter(4))  # a function of (seed, i)
+  for k, v in plain.val.batch(0).items():  # validation windows never jitter
+    np.testing.assert_array_equal(v, jit.val.batch(0)[k])
+  with pytest.raises(ValueError, match="boundary_jitter=2 must be in"):
+    data_lib.load_data(d, boundary_jitter=G, **kw)
+
+
 def test_norm_round_trips_through_json(tmp_path, data):
   path = str(tmp_path / "norm.json")
   data_lib.save_norm(path, data.norm)

@@ -17,6 +17,12 @@ the rest is the training split, from which the action normalisation statistics c
 
 Batch i is a pure function of (seed, i), so a resumed run sees exactly the batches an uninterrupted
 run would have seen.
+
+boundary_jitter = d > 0 (training only) takes boundary frame j >= 1 from step s + j G + delta_j,
+delta_j uniform in {-d, ..., d}, while the targets stay A[s : s+H]. Closed-loop, the policy at
+boundary j is ahead of or behind the demonstration; a frame that always shows exactly the
+demonstration's progress at j G lets the expert read the remaining plan off o_j (copycat), which
+the jitter denies it. Boundary 0 never moves: it is the observation the chunk is planned from.
 """
 
 from __future__ import annotations
@@ -130,7 +136,8 @@ class WindowSampler:
   """
 
   def __init__(self, data: dataset_lib.Dataset, episodes: np.ndarray, *, H: int, K: int,
-               norm: Norm, task_tokens: np.ndarray, batch_size: int, seed: int):
+               norm: Norm, task_tokens: np.ndarray, batch_size: int, seed: int,
+               boundary_jitter: int = 0):
     if len(episodes) == 0:
       raise ValueError("WindowSampler needs at least one episode")
     if task_tokens.ndim != 2 or task_tokens.shape[0] != len(data.meta.tasks):
@@ -141,6 +148,10 @@ class WindowSampler:
     self.batch_size, self.seed = batch_size, seed
     self.task_tokens = task_tokens.astype(np.int32)
     self.offsets = boundary_offsets(H, K)
+    if not 0 <= boundary_jitter < H // K:
+      raise ValueError(f"boundary_jitter={boundary_jitter} must be in [0, G={H // K}) so that "
+                       f"boundary frames stay in order")
+    self.boundary_jitter = int(boundary_jitter)
     # Normalise once; padding steps become 0 so masked positions stay finite and harmless.
     acts = norm.normalize(data.actions)
     valid = np.arange(acts.shape[1])[None, :] < data.length[:, None]
@@ -158,11 +169,26 @@ class WindowSampler:
     start = flat - (self.cum[slot] - self.data.length[self.episodes[slot]])
     return self.episodes[slot], start
 
-  def gather(self, ep: np.ndarray, start: np.ndarray) -> dict[str, np.ndarray]:
-    """The windows at (ep (B,), start (B,)); one fancy index per array, no loop per sample."""
+  def jitter(self, i: int) -> np.ndarray | None:
+    """Batch i's boundary-frame shifts int64 (B, K+1), column 0 zero; None without jitter."""
+    d = self.boundary_jitter
+    if d == 0:
+      return None
+    rng = np.random.default_rng([self.seed, i, 1])  # its own stream: indices(i) stay as without
+    delta = rng.integers(-d, d + 1, size=(self.batch_size, self.K + 1))
+    delta[:, 0] = 0
+    return delta
+
+  def gather(self, ep: np.ndarray, start: np.ndarray,
+             jitter: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The windows at (ep (B,), start (B,)), boundary frames shifted by jitter (B, K+1) if given;
+    one fancy index per array, no loop per sample."""
     d = self.data
     last = d.length[ep].astype(np.int64)[:, None] - 1
-    obs_t = np.minimum(start[:, None] + self.offsets[None, :], last)  # (B, K+1)
+    obs_t = start[:, None] + self.offsets[None, :]  # (B, K+1)
+    if jitter is not None:
+      obs_t = obs_t + jitter
+    obs_t = np.minimum(obs_t, last)
     act_t = start[:, None] + np.arange(self.H)[None, :]  # (B, H)
     act_t = np.minimum(act_t, last)  # past the end: hold the last action (module docstring)
     return {
@@ -174,7 +200,7 @@ class WindowSampler:
     }
 
   def batch(self, i: int) -> dict[str, np.ndarray]:
-    return self.gather(*self.indices(i))
+    return self.gather(*self.indices(i), jitter=self.jitter(i))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +216,7 @@ class Data:
 
 def load_data(directory: str, *, H: int, K: int, batch_size: int, seed: int,
               tokenize: Callable[[list[str]], np.ndarray], norm: Norm | None = None,
-              val_batch_size: int | None = None) -> Data:
+              val_batch_size: int | None = None, boundary_jitter: int = 0) -> Data:
   """Loads DIR, splits it, computes (or reuses) the normalisation, and builds both samplers.
 
   Args:
@@ -201,6 +227,8 @@ def load_data(directory: str, *, H: int, K: int, batch_size: int, seed: int,
     tokenize: list of instructions -> int32 (num_tasks, L), e.g. the model's Tokenizer.encode.
     norm: statistics to reuse (a resumed run reads W/norm.json); computed from the train split if None.
     val_batch_size: windows per validation batch (default batch_size).
+    boundary_jitter: the training split's boundary-frame jitter (module docstring); validation
+      windows never jitter, so val metrics stay comparable across runs.
   """
   ds = dataset_lib.load(directory)
   if ds.actions.shape[1] < 1:
@@ -217,7 +245,8 @@ def load_data(directory: str, *, H: int, K: int, batch_size: int, seed: int,
   common = dict(H=H, K=K, norm=norm, task_tokens=tokens)
   return Data(
       dataset=ds, train_episodes=train_ep, val_episodes=val_ep, norm=norm,
-      train=WindowSampler(ds, train_ep, batch_size=batch_size, seed=seed, **common),
+      train=WindowSampler(ds, train_ep, batch_size=batch_size, seed=seed,
+                          boundary_jitter=boundary_jitter, **common),
       val=WindowSampler(ds, val_ep, batch_size=val_batch_size or batch_size, seed=seed + 1, **common))
 
 

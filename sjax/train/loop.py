@@ -169,7 +169,8 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   norm = data_lib.load_norm(npath) if os.path.exists(npath) else None
   tokenizer = models.Tokenizer(cfg.vocab_size, cfg.max_tokens)
   data = data_lib.load_data(run.data, H=cfg.H, K=cfg.K, batch_size=train.batch_size, seed=train.seed,
-                            tokenize=tokenizer.encode, norm=norm)
+                            tokenize=tokenizer.encode, norm=norm,
+                            boundary_jitter=train.boundary_jitter)
   if norm is None:
     data_lib.save_norm(npath, data.norm)
 

@@ -43,12 +43,15 @@ class TrainConfig:
   ema_decay: float = 0.999
   seed: int = 2026
   frozen: tuple[str, ...] = ("encoder", "latent")  # E and q
+  boundary_jitter: int = 0  # training frames' shift (sjax.train.data); 0: the exact grid
 
   def __post_init__(self):
     if self.steps < 1 or self.batch_size < 1:
       raise ValueError(f"steps ({self.steps}) and batch_size ({self.batch_size}) must be >= 1")
     if not 0.0 <= self.ema_decay < 1.0:
       raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+    if self.boundary_jitter < 0:
+      raise ValueError(f"boundary_jitter must be >= 0, got {self.boundary_jitter}")
     if self.lr <= 0 or self.lr_min < 0 or self.lr_min > self.lr:
       raise ValueError(f"need 0 <= lr_min <= lr and lr > 0, got lr={self.lr}, lr_min={self.lr_min}")
 
