@@ -40,7 +40,8 @@ def run(dataset, workdir, objective="staircase", steps=30, factory=fake_factory,
                            eval_every=kw.pop("eval_every", 10), save_every=kw.pop("save_every", 10),
                            log_every=kw.pop("log_every", 5))
   train = state_lib.TrainConfig(steps=steps, batch_size=4, lr=kw.pop("lr", 3e-2), warmup_steps=2,
-                                decay_steps=kw.pop("decay_steps", None), seed=1)
+                                decay_steps=kw.pop("decay_steps", None), seed=1,
+                                boundary_jitter=kw.pop("boundary_jitter", 0))
   return loop.run_training(run_cfg, train, host_factory=factory)
 
 
@@ -62,9 +63,11 @@ def test_both_objectives_reduce_their_validation_loss_on_a_tiny_dataset(dataset,
 
 
 def test_the_checkpoint_records_whether_its_data_was_dart_style(dataset, staircase_run, tmp_path):
-  # Results label a DART-trained checkpoint's rows apart (report.label), so the noise must reach
-  # Restored from the data's meta through W/config.json.
-  assert ckpt.restore_for_eval(str(staircase_run[0]), "latest").data_exec_noise == 0.0
+  # Results label a DART-trained (or frame-jittered) checkpoint's rows apart (report.label), so
+  # the noise must reach Restored from the data's meta, and the jitter from the TrainConfig,
+  # through W/config.json.
+  plain = ckpt.restore_for_eval(str(staircase_run[0]), "latest")
+  assert (plain.data_exec_noise, plain.boundary_jitter) == (0.0, 0)
   dart = str(tmp_path / "dart")
   shutil.copytree(dataset, dart)
   with open(os.path.join(dart, "meta.json")) as f:
@@ -72,8 +75,9 @@ def test_the_checkpoint_records_whether_its_data_was_dart_style(dataset, stairca
   meta.setdefault("extra", {})["exec_noise"] = 0.3
   with open(os.path.join(dart, "meta.json"), "w") as f:
     json.dump(meta, f)
-  run(dart, tmp_path / "w", "vanilla", steps=2, eval_every=2, save_every=2)
-  assert ckpt.restore_for_eval(str(tmp_path / "w"), "latest").data_exec_noise == 0.3
+  run(dart, tmp_path / "w", "vanilla", steps=2, eval_every=2, save_every=2, boundary_jitter=1)
+  restored = ckpt.restore_for_eval(str(tmp_path / "w"), "latest")
+  assert (restored.data_exec_noise, restored.boundary_jitter) == (0.3, 1)
 
 
 def test_frozen_encoder_and_latent_teacher_never_move(staircase_run):

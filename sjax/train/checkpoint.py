@@ -119,6 +119,7 @@ class Restored(NamedTuple):
   train_seed: int | None = None  # the training run's --seed (None: an untrained init:PRESET)
   run_id: str | None = None  # W/config.json's run_id (None: an untrained init or an older workdir)
   data_exec_noise: float | None = None  # the training data's DART noise (None: unrecorded or an init)
+  boundary_jitter: int | None = None  # training's --boundary_jitter (None: unrecorded or an init)
 
 
 def provenance(restored: Restored | None) -> dict[str, Any]:
@@ -126,9 +127,10 @@ def provenance(restored: Restored | None) -> dict[str, Any]:
   restored None: the scripted expert (no checkpoint)."""
   if restored is None:
     return dict(checkpoint_step=None, objective="scripted", train_seed=None, train_run_id=None,
-                train_exec_noise=None)
+                train_exec_noise=None, train_boundary_jitter=None)
   return dict(checkpoint_step=restored.step, objective=restored.objective, train_seed=restored.train_seed,
-              train_run_id=restored.run_id, train_exec_noise=restored.data_exec_noise)
+              train_run_id=restored.run_id, train_exec_noise=restored.data_exec_noise,
+              train_boundary_jitter=restored.boundary_jitter)
 
 
 def read_config(workdir: str) -> dict[str, Any]:
@@ -183,4 +185,5 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   return Restored(config=cfg, params=params, norm=norm.as_arrays(),
                   objective=cfg_json["objective"], step=int(step),
                   train_seed=cfg_json.get("train", {}).get("seed"), run_id=cfg_json.get("run_id"),
-                  data_exec_noise=cfg_json.get("data_exec_noise"))
+                  data_exec_noise=cfg_json.get("data_exec_noise"),
+                  boundary_jitter=cfg_json.get("train", {}).get("boundary_jitter"))

@@ -11,7 +11,7 @@ set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
 NOISE=${NOISE:-0.3} SEED=${SEED:-2026} J=${JITTER:-5}
-D=runs/placement/dart$NOISE O=results/placement_cpu/dart$NOISE R=$D
+D=runs/placement/dart$NOISE O=results/placement_cpu/jitter$J/dart$NOISE R=$D
 [ "$SEED" = 2026 ] || { R=$D/seed$SEED O=$O/seed$SEED; }
 grep -q "final:" $R/train-vanilla.log 2>/dev/null || SEED=$SEED NOISE=$NOISE bash results/placement_cpu/train/chain3.sh
 W=$R/ft-staircase-jitter$J
@@ -19,5 +19,5 @@ grep -q "final:" $W.log 2>/dev/null || $PY -m experiments.train --preset=small -
   --batch_size=16 --eval_every=100 --save_every=100 --seed=$SEED --init_from=$R/train-vanilla \
   --schedule=staircase --steps=1000 --boundary_jitter=$J --workdir=$W > $W.log 2>&1
 $PY -m experiments.sweep --workdir=$W --groups=staircase,refresh --staircase_h_exec=10 \
-  --episodes_per_task=50 --which=best --nobench --out=$O/jitter$J > $W.sweep.log 2>&1
+  --episodes_per_task=50 --which=best --nobench --out=$O > $W.sweep.log 2>&1
 echo finished
