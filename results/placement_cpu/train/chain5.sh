@@ -5,7 +5,8 @@
 # expert reads the demonstration's progress off o_j, and closed-loop it follows the policy's own
 # drift. Test: fine-tune the staircase from the same vanilla checkpoint with boundary frames
 # j >= 1 jittered by U{-JITTER..JITTER} steps (experiments.train --boundary_jitter; targets and
-# validation unchanged), then the same test episodes with and without the refresh.
+# validation unchanged), then the same test episodes with and without the refresh, into
+# results/placement_cpu/jitterJ/dartN[/seedS] (results that exist are skipped).
 # Needs chain3.sh's checkpoints for (NOISE, SEED) (it rebuilds them if missing).
 set -e
 cd "$(dirname "$0")/../../.."
