@@ -75,6 +75,9 @@ def test_the_checkpoint_records_whether_its_data_was_dart_style(dataset, stairca
   meta.setdefault("extra", {})["exec_noise"] = 0.3
   with open(os.path.join(dart, "meta.json"), "w") as f:
     json.dump(meta, f)
+  with pytest.raises(ValueError, match="boundary_jitter=10 must be in"):  # G = 10: refused early
+    run(dart, tmp_path / "bad", "vanilla", steps=2, boundary_jitter=10)
+  assert not os.path.exists(tmp_path / "bad")  # before any workdir file is written
   run(dart, tmp_path / "w", "vanilla", steps=2, eval_every=2, save_every=2, boundary_jitter=1)
   restored = ckpt.restore_for_eval(str(tmp_path / "w"), "latest")
   assert (restored.data_exec_noise, restored.boundary_jitter) == (0.3, 1)

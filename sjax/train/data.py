@@ -124,6 +124,14 @@ def boundary_offsets(H: int, K: int) -> np.ndarray:
   return np.arange(K + 1, dtype=np.int64) * (H // K)
 
 
+def check_boundary_jitter(d: int, *, H: int, K: int) -> None:
+  """Raises unless 0 <= d < G: a larger shift could reorder boundary frames (or reach before the
+  window's start)."""
+  if not 0 <= d < H // K:
+    raise ValueError(f"boundary_jitter={d} must be in [0, G={H // K}) so that boundary frames stay "
+                     f"in order")
+
+
 class WindowSampler:
   """Draws windows of (H actions, K+1 boundary observations) from a subset of episodes.
 
@@ -148,9 +156,7 @@ class WindowSampler:
     self.batch_size, self.seed = batch_size, seed
     self.task_tokens = task_tokens.astype(np.int32)
     self.offsets = boundary_offsets(H, K)
-    if not 0 <= boundary_jitter < H // K:
-      raise ValueError(f"boundary_jitter={boundary_jitter} must be in [0, G={H // K}) so that "
-                       f"boundary frames stay in order")
+    check_boundary_jitter(boundary_jitter, H=H, K=K)
     self.boundary_jitter = int(boundary_jitter)
     # Normalise once; padding steps become 0 so masked positions stay finite and harmless.
     acts = norm.normalize(data.actions)

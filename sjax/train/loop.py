@@ -159,6 +159,7 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   cfg = config_lib.get_preset(run.preset, **run.overrides)
   meta = dataset_lib.load_meta(run.data)
   check_dataset_fits(cfg, meta, run.data)
+  data_lib.check_boundary_jitter(train.boundary_jitter, H=cfg.H, K=cfg.K)  # before W is written
   prepare_workdir(run, train, meta)
   npath = data_lib.norm_path(run.workdir)
   if run.init_from and not os.path.exists(npath):  # the weights expect their own action scaling
