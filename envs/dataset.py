@@ -150,6 +150,30 @@ def validate_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
     raise DatasetError(f"{where}: 'length' outside [1, {t}]")
 
 
+def pack_episodes(traj: dict[str, np.ndarray], success, task_index: int, t_max: int,
+                  nq_max: int) -> dict[str, np.ndarray]:
+  """One shard's arrays from a batch of recorded episodes (the expert's or envs' rollouts).
+
+  traj: numpy per-step arrays images (E, T, C, R, R, 3), proprio, actions, states (E, T, .) and done
+  bool (E, T) (after each action). Each episode's length is its first done step + 1 (T if none);
+  steps past it repeat the last valid frame, up to t_max steps, and states are zero-padded to nq_max
+  columns (suites of one dataset differ in qpos width).
+  """
+  done = np.asarray(traj["done"])
+  n = done.shape[0]
+  length = np.where(done.any(1), done.argmax(1) + 1, done.shape[1]).astype(np.int32)
+  arrays = {k: np.asarray(traj[k]) for k in ("images", "proprio", "actions", "states")}
+  arrays["states"] = arrays["states"].astype(np.float32)
+  steps = np.minimum(np.arange(t_max)[None], length[:, None] - 1)  # repeat the last valid frame
+  for k in arrays:
+    arrays[k] = np.take_along_axis(arrays[k], steps.reshape(steps.shape + (1,) * (arrays[k].ndim - 2)), 1)
+  if arrays["states"].shape[-1] < nq_max:
+    arrays["states"] = np.pad(arrays["states"], ((0, 0), (0, 0), (0, nq_max - arrays["states"].shape[-1])))
+  arrays.update(length=length, task_id=np.full((n,), task_index, np.int32),
+                success=np.asarray(success, bool).reshape(n))
+  return arrays
+
+
 def write_shard(directory: str, index: int, arrays: dict[str, np.ndarray]) -> str:
   """Validates and writes one shard atomically; returns its path."""
   arrays = {k: np.asarray(v) for k, v in arrays.items()}

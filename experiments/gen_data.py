@@ -117,17 +117,7 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), index), n)
     final, traj = rollouts[cache_key](keys, jnp.full((n,), task_index, jnp.int32))
     traj = jax.tree.map(np.asarray, traj)
-    done = traj["done"]
-    length = np.where(done.any(1), done.argmax(1) + 1, done.shape[1]).astype(np.int32)
-    arrays = {k: traj[k] for k in ("images", "proprio", "actions", "states")}
-    arrays["states"] = arrays["states"].astype(np.float32)
-    t = arrays["actions"].shape[1]
-    steps = np.minimum(np.arange(t_max)[None], length[:, None] - 1)  # repeat the last valid frame
-    for k in arrays:
-      arrays[k] = np.take_along_axis(arrays[k], steps.reshape(steps.shape + (1,) * (arrays[k].ndim - 2)), 1)
-    if t < t_max or arrays["states"].shape[-1] < nq_max:
-      arrays["states"] = np.pad(arrays["states"], ((0, 0), (0, 0), (0, nq_max - arrays["states"].shape[-1])))
-    arrays.update(length=length, task_id=np.full((n,), index, np.int32), success=np.asarray(final.success))
+    arrays = dataset.pack_episodes(traj, final.success, index, t_max, nq_max)
     dataset.write_shard(out, index, arrays)
     successes.append(arrays["success"])
     first_frames.append(arrays["images"][0, 0])

@@ -1,0 +1,184 @@
+"""DAgger-style data: a trained policy's own episodes, every state labelled by the scripted expert.
+
+  python -m experiments.dagger --workdir=W --data=D --beta=0.5 --episodes_per_task=32 --out=D2
+
+The policy (W's checkpoint under --schedule) drives the env; at each step the env executes the
+expert's label with probability --beta and the policy's action otherwise (sjax/dagger.py). The
+output is a dataset (envs/dataset.py) that training reads as any other: with --aggregate (the
+default, as DAgger trains on the union) D's shards first, then one shard of collected episodes
+per task of D. Training keeps successful episodes only, so a collected episode counts where the
+mixture succeeded; meta.json's expert_success_rate is the fraction of successful episodes in the
+whole set and extra["dagger"] records how it was made. Shards are written atomically and an
+existing one is kept, so a rerun resumes.
+
+Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
+indices) and from evaluation's test and validation splits (experiments/eval.py).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+
+from absl import app, flags, logging
+
+from sjax import runtime
+
+FLAGS = flags.FLAGS
+DAGGER_TAG = 0xDA66_E4ED
+
+
+def define_flags() -> None:
+  """The launcher's flags (only when run as a program, so importing defines none)."""
+  flags.DEFINE_string("workdir", None, "training workdir whose policy drives the env", required=True)
+  flags.DEFINE_string("data", None, "the dataset the policy was trained on (its tasks, and the "
+                      "shards that --aggregate copies)", required=True)
+  flags.DEFINE_string("out", None, "output dataset directory", required=True)
+  flags.DEFINE_enum("schedule", "staircase", ["vanilla", "staircase", "gated"], "inference schedule")
+  flags.DEFINE_integer("h_exec", None, "executed actions per chunk (default H)")
+  flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+  flags.DEFINE_float("beta", 0.5, "probability that a step executes the expert's label",
+                     lower_bound=0.0, upper_bound=1.0)
+  flags.DEFINE_integer("episodes_per_task", 32, "collected episodes per task", lower_bound=1)
+  flags.DEFINE_integer("seed", 0, "seed of the collected episodes' keys")
+  flags.DEFINE_bool("aggregate", True, "copy --data's shards into --out first (DAgger's union)")
+  flags.DEFINE_bool("refresh", True, "staircase: the per-boundary refresh (Algorithm 1)")
+
+
+
+class DaggerError(ValueError):
+  """Bad input for a collection, named in one line."""
+
+
+def episode_keys(seed: int, n: int):
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  base = jax.random.fold_in(jax.random.key(seed), DAGGER_TAG)
+  return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
+
+
+def _copy(src: str, dst: str) -> None:
+  """dst <- src atomically (a hard link where the filesystem allows, else a copy)."""
+  tmp = os.path.join(os.path.dirname(dst), ".tmp-" + os.path.basename(dst))
+  if os.path.exists(tmp):
+    os.remove(tmp)
+  try:
+    os.link(src, tmp)
+  except OSError:
+    shutil.copyfile(src, tmp)
+  os.replace(tmp, dst)
+
+
+def _stats_path(out: str, index: int) -> str:
+  return os.path.join(out, f"dagger-{index:05d}.json")
+
+
+def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_task: int, beta: float,
+                    seed: int = 0, aggregate: bool = True, provenance: dict | None = None):
+  """Writes (or completes) the collected dataset at `out`; returns its DatasetMeta.
+
+  env must be the suite of `data` (its tasks by name, its step limit); policy/params a sjax Policy.
+  """
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from envs import dataset  # pylint: disable=g-import-not-at-top
+  from sjax import dagger  # pylint: disable=g-import-not-at-top
+
+  if not 0.0 <= beta <= 1.0:
+    raise DaggerError(f"--beta={beta} must be in [0, 1]")
+  src = dataset.load_meta(data)
+  if src.suite == "all":
+    raise DaggerError(f"--data={data} mixes suites (suite 'all'): collect one suite at a time")
+  if env.max_steps != src.max_steps:
+    raise DaggerError(f"--data={data} has {src.max_steps}-step episodes, the env runs {env.max_steps}")
+  if env.image_size != src.image_size or tuple(env.cameras) != tuple(src.cameras):
+    raise DaggerError(f"--data={data} has {src.cameras} at {src.image_size}px, the env renders "
+                      f"{tuple(env.cameras)} at {env.image_size}px")
+  names = [t.name for t in env.tasks]
+  missing = [t["name"] for t in src.tasks if t["name"] not in names]
+  if missing:
+    raise DaggerError(f"--data={data}: tasks {missing} are not in suite {src.suite!r}")
+  if os.path.abspath(out) == os.path.abspath(data):
+    raise DaggerError("--out must differ from --data")
+  os.makedirs(out, exist_ok=True)
+
+  first = src.shards if aggregate else 0
+  if aggregate:
+    for i in range(src.shards):
+      if not os.path.exists(dataset.shard_path(out, i)):
+        _copy(dataset.shard_path(data, i), dataset.shard_path(out, i))
+  tokens_all = policy.tokenize([t.instruction for t in env.tasks])
+  n = episodes_per_task
+  keys = episode_keys(seed, n * len(src.tasks))
+  start = time.time()
+  for j, t in enumerate(src.tasks):
+    index = first + j
+    path = dataset.shard_path(out, index)
+    task = names.index(t["name"])
+    if os.path.exists(path):
+      logging.info("shard %d (%s) exists: skipped", index, t["name"])
+      continue
+    ids = np.full((n,), task, np.int32)
+    success, traj = dagger.collect(env, policy, params, ids, keys[j * n:(j + 1) * n],
+                                   tokens=tokens_all[ids], beta=beta)
+    arrays = dataset.pack_episodes(traj, success, j, src.max_steps, int(env.model.nq))
+    length = arrays["length"]
+    frac = float(sum(traj["label_executed"][e, :length[e]].sum() for e in range(n)) / length.sum())
+    # the shard's own record first: a shard that exists always has its stats beside it
+    dataset.write_json(_stats_path(out, index), {"task": t["name"], "success_rate": float(success.mean()),
+                                                 "label_executed_fraction": frac})
+    dataset.write_shard(out, index, arrays)
+    elapsed = time.time() - start
+    logging.info("shard %d (%s): mixture success %.2f, labels executed %.2f, %.1f s, ETA %.0f s",
+                 index, t["name"], success.mean(), frac, elapsed,
+                 elapsed / (j + 1) * (len(src.tasks) - j - 1))
+  shards = first + len(src.tasks)
+  success = np.concatenate([np.load(dataset.shard_path(out, i))["success"] for i in range(shards)])
+  collected = np.concatenate([np.load(dataset.shard_path(out, first + j))["success"]
+                              for j in range(len(src.tasks))])
+  fractions = [dataset.read_json(_stats_path(out, first + j))["label_executed_fraction"]
+               for j in range(len(src.tasks))]
+  extra = dict(src.extra)
+  extra["dagger"] = dict(provenance or {}, source=os.path.abspath(data), beta=float(beta), seed=seed,
+                         episodes_per_task=n, aggregate=bool(aggregate), first_shard=first,
+                         collected_success_rate=float(collected.mean()),
+                         label_executed_fraction=float(np.mean(fractions)))
+  meta = dataset.DatasetMeta(
+      suite=src.suite, tasks=src.tasks, episodes=int(success.shape[0]),
+      expert_success_rate=float(success.mean()), action_dim=src.action_dim,
+      proprio_dim=src.proprio_dim, control_hz=src.control_hz, image_size=src.image_size,
+      cameras=src.cameras, max_steps=src.max_steps, shards=shards, dynamic=src.dynamic, seed=src.seed,
+      extra=extra)
+  dataset.write_meta(out, meta)
+  dataset.load(out)  # every shard readable and consistent with meta.json
+  logging.info("wrote %d episodes (%d collected, mixture success %.2f) to %s", meta.episodes,
+               collected.shape[0], collected.mean(), out)
+  return meta
+
+
+def main(argv):
+  del argv
+  runtime.enable_compilation_cache()
+  from envs import dataset  # pylint: disable=g-import-not-at-top
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  try:
+    src = dataset.load_meta(FLAGS.data)
+    restored = eval_lib.get_restored(FLAGS.workdir, FLAGS.which)
+    env = eval_lib.get_env(src.suite, src.dynamic, src.image_size)
+    eval_lib.check_inputs(restored.config, env, None, None)
+    kw = {} if FLAGS.refresh else {"refresh": False}
+    policy = eval_lib.get_policy(FLAGS.workdir, FLAGS.which, FLAGS.schedule, h_exec=FLAGS.h_exec, **kw)
+    meta = collect_dataset(env=env, policy=policy, params=restored.params, data=FLAGS.data,
+                           out=FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, beta=FLAGS.beta,
+                           seed=FLAGS.seed, aggregate=FLAGS.aggregate,
+                           provenance={"workdir": os.path.abspath(FLAGS.workdir), "which": FLAGS.which,
+                                       "step": int(restored.step), "settings": policy.settings})
+  except ValueError as err:  # DaggerError, DatasetError, CheckpointError, PolicyError: one line
+    raise SystemExit(f"dagger: {err}") from None
+  print(f"episodes={meta.episodes} collected_success={meta.extra['dagger']['collected_success_rate']:.3f} "
+        f"out={FLAGS.out}")
+
+
+if __name__ == "__main__":
+  define_flags()
+  app.run(main)

@@ -1,0 +1,114 @@
+"""DAgger-style collection: a policy drives the env while the scripted expert labels every state.
+
+At each env step the expert (envs.expert, run alongside, reading the true state) gives its action
+for the state the episode is in; the env executes that label with probability beta and the
+policy's action otherwise (Ross et al.'s mixture, drawn per step and episode). What is recorded is
+what training reads: the observation before each step, the expert's label as the action, the
+simulator state, and done, so envs.dataset.pack_episodes turns it into a shard. The labels are
+the expert's corrections from states the policy reaches, where demonstrations only show states
+the expert reaches.
+
+Keys: (reset, expert) = split(episode key) as in envs.expert.rollout, so at beta = 1 an episode is
+the expert's own demonstration of that key whatever the policy does (tested); the policy's key and
+the mixture's are folds of the episode key.
+
+One compiled program per (env, policy): lax.scan over policy calls (ceil(max_steps / emit)), an
+inner lax.scan over the emitted actions; beta is traced, so every beta shares it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sjax.policy import Policy
+
+POLICY_FOLD = 0x90_11C7  # fold_in tags of an episode key: the policy's key and the mixture's
+MIX_FOLD = 0xB37A
+
+
+def _build(env, policy: Policy, expert):
+  calls = math.ceil(env.max_steps / policy.emit)
+
+  def observe(state):
+    return state if policy.needs_state else jax.vmap(env.observe)(state)
+
+  def run(params, task_ids, keys, tokens, beta):
+    split = jax.vmap(lambda k: jax.random.split(k, 2))(keys)
+    reset_keys, expert_keys = split[:, 0], split[:, 1]
+    policy_keys = jax.vmap(lambda k: jax.random.fold_in(k, POLICY_FOLD))(keys)
+    mix_keys = jax.vmap(lambda k: jax.random.fold_in(k, MIX_FOLD))(keys)
+    state = jax.vmap(env.reset)(reset_keys, task_ids)
+    es = jax.vmap(expert.init)(expert_keys, state)
+    carry = policy.init(params, observe(state), tokens, policy_keys)
+
+    def env_step(loop, action):
+      state, es = loop
+      obs = jax.vmap(env.observe)(state)
+      es, label = jax.vmap(expert.act)(es, state)
+      use_label = jax.vmap(lambda k, t: jax.random.bernoulli(jax.random.fold_in(k, t), beta))(
+          mix_keys, state.t)
+      executed = jnp.where(use_label[:, None], label, action)
+      out = {"images": obs["images"], "proprio": obs["proprio"], "actions": label,
+             "states": state.data.qpos, "executed": executed,
+             "label_executed": use_label & ~state.done}
+      state = jax.vmap(env.step)(state, executed)  # a no-op once an episode is done
+      out["done"] = state.done
+      return (state, es), out
+
+    def call(loop, _):
+      state, es, carry = loop
+      carry, actions, _ = policy.step(params, carry, observe(state))
+      (state, es), out = jax.lax.scan(env_step, (state, es), jnp.swapaxes(actions, 0, 1))
+      return (state, es, carry), out
+
+    (state, _, _), out = jax.lax.scan(call, (state, es, carry), None, length=calls)
+    # (calls, emit, B, ...) -> (B, calls * emit, ...), cut to the env's step limit
+    out = jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:]), 0, 1)[:, :env.max_steps],
+                       out)
+    return state.success & ~state.unstable, out
+
+  return jax.jit(run)
+
+
+_CACHE: dict[tuple, Any] = {}  # (id(env), id(policy), id(expert)) -> (env, policy, expert, jitted)
+_EXPERTS: dict[int, Any] = {}  # id(env) -> (env, its expert)
+
+
+def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: float,
+            expert=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+  """Runs N episodes under the beta-mixture of the expert's labels and the policy's actions.
+
+  Args:
+    env: an envs Env.
+    policy, params: a batched sjax.policy.Policy and its params (as sjax.rollout.rollout).
+    task_ids: int (N,); keys: (N,) typed or uint32 (N, 2), one per episode; tokens: int32 (N, L).
+    beta: probability in [0, 1] that a step executes the expert's label instead of the policy's action.
+    expert: the labelling expert (unbatched init / act); None: envs.expert.make(env), made once per
+      env so that every call for that env reuses one compiled program.
+  Returns:
+    (success bool (N,) of the mixture's episodes, numpy per-step dict over T = env.max_steps:
+    images uint8 (N, T, C, R, R, 3), proprio (N, T, P), actions (N, T, A) the expert's labels,
+    states (N, T, nq), executed (N, T, A) the actions the env ran, label_executed bool (N, T)
+    whether the label ran (False after the episode ended), done bool (N, T) after each step).
+  """
+  from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
+  if not 0.0 <= beta <= 1.0:
+    raise ValueError(f"beta must be in [0, 1], got {beta}")
+  if expert is None:
+    if id(env) not in _EXPERTS:
+      import envs.expert  # pylint: disable=g-import-not-at-top
+      _EXPERTS[id(env)] = (env, envs.expert.make(env))
+    expert = _EXPERTS[id(env)][1]
+  task_ids, keys, tokens, _, n, _ = rollout_lib.prepare_episodes(
+      "dagger.collect", env, task_ids, keys, tokens, None)
+  key = (id(env), id(policy), id(expert))
+  if key not in _CACHE:
+    _CACHE[key] = (env, policy, expert, _build(env, policy, expert))  # holding them keeps the ids valid
+  fn = _CACHE[key][3]
+  success, out = jax.block_until_ready(fn(params, task_ids, keys, tokens, jnp.float32(beta)))
+  return np.asarray(success)[:n], {k: np.asarray(v)[:n] for k, v in out.items()}
