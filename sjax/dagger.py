@@ -8,9 +8,10 @@ simulator state, and done, so envs.dataset.pack_episodes turns it into a shard. 
 the expert's corrections from states the policy reaches, where demonstrations only show states
 the expert reaches.
 
-Keys: (reset, expert) = split(episode key) as in envs.expert.rollout, so at beta = 1 an episode is
-the expert's own demonstration of that key whatever the policy does (tested); the policy's key and
-the mixture's are folds of the episode key.
+Keys: (reset, expert) = split(episode key) as in envs.expert.rollout, and the policy's key is that
+second half too, as sjax.rollout.rollout's. So at beta = 1 an episode is the expert's own
+demonstration of that key whatever the policy does, and at beta = 0 it is the policy's own
+evaluation episode of that key (both tested); the mixture draws from a fold of the episode key.
 
 One compiled program per (env, policy): lax.scan over policy calls (ceil(max_steps / emit)), an
 inner lax.scan over the emitted actions; beta is traced, so every beta shares it.
@@ -27,8 +28,7 @@ import numpy as np
 
 from sjax.policy import Policy
 
-POLICY_FOLD = 0x90_11C7  # fold_in tags of an episode key: the policy's key and the mixture's
-MIX_FOLD = 0xB37A
+MIX_FOLD = 0xB37A  # fold_in tag of an episode key that gives its mixture draws
 
 
 def _build(env, policy: Policy, expert):
@@ -40,7 +40,7 @@ def _build(env, policy: Policy, expert):
   def run(params, task_ids, keys, tokens, beta):
     split = jax.vmap(lambda k: jax.random.split(k, 2))(keys)
     reset_keys, expert_keys = split[:, 0], split[:, 1]
-    policy_keys = jax.vmap(lambda k: jax.random.fold_in(k, POLICY_FOLD))(keys)
+    policy_keys = expert_keys  # as sjax.rollout's: one key per consumer, no draw shared
     mix_keys = jax.vmap(lambda k: jax.random.fold_in(k, MIX_FOLD))(keys)
     state = jax.vmap(env.reset)(reset_keys, task_ids)
     es = jax.vmap(expert.init)(expert_keys, state)
@@ -51,11 +51,10 @@ def _build(env, policy: Policy, expert):
       obs = jax.vmap(env.observe)(state)
       es, label = jax.vmap(expert.act)(es, state)
       use_label = jax.vmap(lambda k, t: jax.random.bernoulli(jax.random.fold_in(k, t), beta))(
-          mix_keys, state.t)
+          mix_keys, state.t) & ~state.done
       executed = jnp.where(use_label[:, None], label, action)
       out = {"images": obs["images"], "proprio": obs["proprio"], "actions": label,
-             "states": state.data.qpos, "executed": executed,
-             "label_executed": use_label & ~state.done}
+             "states": state.data.qpos, "executed": executed, "label_executed": use_label}
       state = jax.vmap(env.step)(state, executed)  # a no-op once an episode is done
       out["done"] = state.done
       return (state, es), out

@@ -1,7 +1,8 @@
 """DAgger collection: the expert's labels on the states a policy reaches, mixed per step by beta.
 
-One compiled program serves every test (the env, the policy and beta traced): a policy that emits
-chunks of 5 zero actions, on the `generated` goal dataset's env (16 px, 80 steps).
+One compiled program serves every test (beta is traced): on the `generated` goal dataset's env
+(16 px, 80 steps), a chunked policy made of the scripted expert itself, which acts once per call
+and holds that action for 5 steps (it reads the state, so no model is compiled).
 """
 
 import os
@@ -12,9 +13,11 @@ import numpy as np
 import pytest
 
 import envs
+import envs.expert
 from envs import dataset
 from experiments import dagger as dagger_cli
 from sjax import dagger
+from sjax import rollout as rollout_lib
 from sjax.policy import Policy
 from sjax.train import data as data_lib
 
@@ -26,27 +29,30 @@ def setup(generated):
   out, meta, _ = generated
   env = envs.make("goal", image_size=16, max_steps=80)
 
+  ex = envs.expert.make(env)
+
   def init(params, state, tokens, keys):
-    del params, tokens, keys
-    return jnp.zeros(state.t.shape, jnp.int32)
+    del params, tokens
+    return jax.vmap(ex.init)(keys, state)
 
   def step(params, carry, state):
-    del params, state
-    b = carry.shape[0]
-    info = {"did_plan": jnp.zeros((b,), bool), "expert_calls": jnp.zeros((b,), jnp.int32),
+    del params
+    carry, action = jax.vmap(ex.act)(carry, state)
+    b = action.shape[0]
+    info = {"did_plan": jnp.ones((b,), bool), "expert_calls": jnp.zeros((b,), jnp.int32),
             "delta": jnp.zeros((b,), jnp.float32)}
-    return carry + 1, jnp.zeros((b, EMIT, 7), jnp.float32), info
+    return carry, jnp.repeat(action[:, None], EMIT, axis=1), info
 
-  still = Policy(init=init, step=step, emit=EMIT, name="still", settings={"schedule": "still"},
-                 tokenize=lambda texts: np.zeros((len(texts), 1), np.int32), needs_state=True)
+  held = Policy(init=init, step=step, emit=EMIT, name="held", settings={"schedule": "held"},
+                tokenize=lambda texts: np.zeros((len(texts), 1), np.int32), needs_state=True)
   # gen_data's keys of shard 0 (task 0): split(fold_in(key(seed=0), 0), 2)
   keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), 0), 2)
-  return out, meta, env, still, keys
+  return out, meta, env, held, keys
 
 
 def _collect(setup, beta):
-  _, _, env, still, keys = setup
-  return dagger.collect(env, still, {}, np.zeros(2, np.int32), keys, beta=beta)
+  _, _, env, held, keys = setup
+  return dagger.collect(env, held, {}, np.zeros(2, np.int32), keys, beta=beta)
 
 
 def test_beta_one_replays_the_experts_own_demonstrations(setup):
@@ -57,20 +63,28 @@ def test_beta_one_replays_the_experts_own_demonstrations(setup):
     for k in ("images", "proprio", "actions", "states", "length", "success"):
       np.testing.assert_array_equal(shard[k], z[k][..., :shard[k].shape[-1]] if k == "states" else z[k], k)
   length = shard["length"]
-  assert all(traj["label_executed"][e, :length[e]].all() for e in range(2))
-  np.testing.assert_array_equal(traj["executed"], traj["actions"])
+  for e in range(2):
+    assert traj["label_executed"][e, :length[e]].all() and not traj["label_executed"][e, length[e]:].any()
+    np.testing.assert_array_equal(traj["executed"][e, :length[e]], traj["actions"][e, :length[e]])
 
 
-def test_beta_zero_executes_the_policy_and_labels_with_the_expert(setup):
-  out = setup[0]
+def test_beta_zero_is_the_policys_own_closed_loop_labelled_by_the_expert(setup):
+  out, _, env, held, keys = setup
   success, traj = _collect(setup, 0.0)
-  assert not traj["label_executed"].any() and not np.any(traj["executed"])
-  assert not success.any()  # a hand that never moves solves nothing
+  assert not traj["label_executed"].any()
+  length = dataset.pack_episodes(traj, success, 0, 80, traj["states"].shape[-1])["length"]
+  # the episodes sjax.rollout evaluates for these keys: same outcome, same length
+  ev = rollout_lib.rollout(env, held, {}, np.zeros(2, np.int32), keys)
+  np.testing.assert_array_equal(success, ev["success"])
+  np.testing.assert_array_equal(length, ev["steps"])
+  # executed: one action per call held for EMIT steps; the labels are the expert's at every step
+  for e in range(2):
+    blocks = traj["executed"][e, :length[e] // EMIT * EMIT].reshape(-1, EMIT, 7)
+    np.testing.assert_array_equal(blocks, np.repeat(blocks[:, :1], EMIT, axis=1))
+  assert np.abs(traj["actions"] - traj["executed"])[:, :int(length.min())].max() > 0.1
   with np.load(dataset.shard_path(out, 0)) as z:
     # same reset, same expert key: the first label is the demonstration's first action
     np.testing.assert_array_equal(traj["actions"][:, 0], z["actions"][:, 0])
-    assert not np.array_equal(traj["states"][:, -1], z["states"][:, -1, :traj["states"].shape[-1]])
-  assert np.abs(traj["actions"]).max() > 0.1  # the labels keep asking to move
 
 
 def test_beta_half_mixes_per_step_and_is_deterministic(setup):
@@ -79,21 +93,26 @@ def test_beta_half_mixes_per_step_and_is_deterministic(setup):
   assert 0.3 < frac < 0.7, frac
   ran = traj["label_executed"][..., None]
   np.testing.assert_array_equal(np.where(ran, traj["executed"], 0.0), np.where(ran, traj["actions"], 0.0))
-  np.testing.assert_array_equal(np.where(ran, 0.0, traj["executed"]), 0.0)
+  # the other steps of a call all run that call's one policy action
+  blocks = traj["executed"][:, :80].reshape(2, -1, EMIT, 7)
+  policy_steps = ~traj["label_executed"][:, :80].reshape(2, -1, EMIT)
+  for e, b in zip(*np.nonzero(policy_steps.sum(-1) >= 2)):
+    acts = blocks[e, b][policy_steps[e, b]]
+    np.testing.assert_array_equal(acts, np.repeat(acts[:1], len(acts), axis=0))
   again = _collect(setup, 0.5)
   np.testing.assert_array_equal(again[1]["images"], traj["images"])
   np.testing.assert_array_equal(again[0], success)
 
 
 def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
-  src, meta, env, still, _ = setup
+  src, meta, env, held, _ = setup
   out = str(tmp_path / "dagger")
-  kw = dict(env=env, policy=still, params={}, data=src, out=out, episodes_per_task=2, beta=0.5, seed=3)
-  got = dagger_cli.collect_dataset(**kw, provenance={"workdir": "still"})
+  kw = dict(env=env, policy=held, params={}, data=src, out=out, episodes_per_task=2, beta=0.5, seed=3)
+  got = dagger_cli.collect_dataset(**kw, provenance={"workdir": "held"})
   n_tasks = len(meta.tasks)
   assert got.shards == 2 * n_tasks and got.episodes == 4 * n_tasks
   d = got.extra["dagger"]
-  assert d["first_shard"] == n_tasks and d["workdir"] == "still" and d["beta"] == 0.5
+  assert d["first_shard"] == n_tasks and d["workdir"] == "held" and d["beta"] == 0.5
   assert 0.3 < d["label_executed_fraction"] < 0.7
   loaded = dataset.load(out)
   np.testing.assert_array_equal(loaded.task_id, np.tile(np.repeat(np.arange(n_tasks), 2), 2))
@@ -101,7 +120,7 @@ def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
     np.testing.assert_array_equal(a["images"], b["images"])  # the source's shards, as they were
   # training reads it: the successful episodes of both halves
   train, val = data_lib.split_episodes(loaded.success)
-  assert train.size + val.size == int(loaded.success.sum()) >= 2 * n_tasks
+  assert train.size + val.size == int(loaded.success.sum()) > 2 * n_tasks
   # resume: a missing collected shard comes back bit-identical, the others are kept
   victim = dataset.shard_path(out, n_tasks + 1)
   with np.load(victim) as z:
@@ -115,8 +134,8 @@ def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
 
 
 def test_bad_collections_are_refused_in_one_line(setup, tmp_path):
-  src, _, env, still, _ = setup
-  kw = dict(policy=still, params={}, data=src, episodes_per_task=1)
+  src, _, env, held, _ = setup
+  kw = dict(policy=held, params={}, data=src, episodes_per_task=1)
   with pytest.raises(dagger_cli.DaggerError, match="--beta=1.5"):
     dagger_cli.collect_dataset(env=env, out=str(tmp_path / "a"), beta=1.5, **kw)
   with pytest.raises(dagger_cli.DaggerError, match="--out must differ"):
