@@ -52,6 +52,8 @@ def label(result: Mapping[str, Any]) -> str:
     where = f", {trained}-trained" + where
   if c.get("train_exec_noise"):  # trained on DART-style data (gen_data --exec_noise): never pooled with plain
     where = f", DART {float(c['train_exec_noise']):g} data" + where
+  if c.get("train_dagger_beta") is not None:  # trained with the policy's own labelled episodes (experiments.dagger)
+    where = f", DAgger beta {float(c['train_dagger_beta']):g} data" + where
   if c.get("train_boundary_jitter"):  # trained on jittered boundary frames (train --boundary_jitter)
     where = f", frames jittered +-{int(c['train_boundary_jitter'])}" + where
   if c.get("noise_scale", 1.0) != 1.0:  # the sampling-temperature diagnostic

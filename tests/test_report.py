@@ -312,6 +312,9 @@ def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_pap
   assert report.label({"config": dict(c, train_exec_noise=0.3)}) == "Vanilla, H_exec=10, DART 0.3 data"
   assert report.label({"config": dict(c, train_exec_noise=0.3, train_boundary_jitter=5)}) == (
       "Vanilla, H_exec=10, frames jittered +-5, DART 0.3 data")
+  assert report.label({"config": dict(c, train_exec_noise=0.3, train_dagger_beta=0.5)}) == (
+      "Vanilla, H_exec=10, DAgger beta 0.5 data, DART 0.3 data")
+  assert report.label({"config": dict(c, train_dagger_beta=None)}) == "Vanilla, H_exec=10"
 
 
 def test_sr_vs_h_exec_lines_tell_apart_two_recipes_of_one_seed_at_every_horizon():

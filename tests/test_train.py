@@ -67,12 +67,13 @@ def test_the_checkpoint_records_whether_its_data_was_dart_style(dataset, stairca
   # the noise must reach Restored from the data's meta, and the jitter from the TrainConfig,
   # through W/config.json.
   plain = ckpt.restore_for_eval(str(staircase_run[0]), "latest")
-  assert (plain.data_exec_noise, plain.boundary_jitter) == (0.0, 0)
+  assert (plain.data_exec_noise, plain.boundary_jitter, plain.data_dagger_beta) == (0.0, 0, None)
   dart = str(tmp_path / "dart")
   shutil.copytree(dataset, dart)
   with open(os.path.join(dart, "meta.json")) as f:
     meta = json.load(f)
   meta.setdefault("extra", {})["exec_noise"] = 0.3
+  meta["extra"]["dagger"] = {"beta": 0.5}  # as experiments.dagger records it
   with open(os.path.join(dart, "meta.json"), "w") as f:
     json.dump(meta, f)
   with pytest.raises(ValueError, match="boundary_jitter=10 must be in"):  # G = 10: refused early
@@ -80,7 +81,15 @@ def test_the_checkpoint_records_whether_its_data_was_dart_style(dataset, stairca
   assert not os.path.exists(tmp_path / "bad")  # before any workdir file is written
   run(dart, tmp_path / "w", "vanilla", steps=2, eval_every=2, save_every=2, boundary_jitter=1)
   restored = ckpt.restore_for_eval(str(tmp_path / "w"), "latest")
-  assert (restored.data_exec_noise, restored.boundary_jitter) == (0.3, 1)
+  assert (restored.data_exec_noise, restored.boundary_jitter, restored.data_dagger_beta) == (0.3, 1, 0.5)
+  # a workdir from before config.json recorded the beta reads it off its data's meta.json
+  cfg_path = ckpt.config_path(str(tmp_path / "w"))
+  with open(cfg_path) as f:
+    cfg = json.load(f)
+  del cfg["data_dagger_beta"]
+  with open(cfg_path, "w") as f:
+    json.dump(cfg, f)
+  assert ckpt.restore_for_eval(str(tmp_path / "w"), "latest").data_dagger_beta == 0.5
 
 
 def test_frozen_encoder_and_latent_teacher_never_move(staircase_run):

@@ -120,6 +120,7 @@ class Restored(NamedTuple):
   run_id: str | None = None  # W/config.json's run_id (None: an untrained init or an older workdir)
   data_exec_noise: float | None = None  # the training data's DART noise (None: unrecorded or an init)
   boundary_jitter: int | None = None  # training's --boundary_jitter (None: unrecorded or an init)
+  data_dagger_beta: float | None = None  # beta of the training data's DAgger episodes (None: none)
 
 
 def provenance(restored: Restored | None) -> dict[str, Any]:
@@ -127,10 +128,10 @@ def provenance(restored: Restored | None) -> dict[str, Any]:
   restored None: the scripted expert (no checkpoint)."""
   if restored is None:
     return dict(checkpoint_step=None, objective="scripted", train_seed=None, train_run_id=None,
-                train_exec_noise=None, train_boundary_jitter=None)
+                train_exec_noise=None, train_boundary_jitter=None, train_dagger_beta=None)
   return dict(checkpoint_step=restored.step, objective=restored.objective, train_seed=restored.train_seed,
               train_run_id=restored.run_id, train_exec_noise=restored.data_exec_noise,
-              train_boundary_jitter=restored.boundary_jitter)
+              train_boundary_jitter=restored.boundary_jitter, train_dagger_beta=restored.data_dagger_beta)
 
 
 def read_config(workdir: str) -> dict[str, Any]:
@@ -186,4 +187,17 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
                   objective=cfg_json["objective"], step=int(step),
                   train_seed=cfg_json.get("train", {}).get("seed"), run_id=cfg_json.get("run_id"),
                   data_exec_noise=cfg_json.get("data_exec_noise"),
-                  boundary_jitter=cfg_json.get("train", {}).get("boundary_jitter"))
+                  boundary_jitter=cfg_json.get("train", {}).get("boundary_jitter"),
+                  data_dagger_beta=_dagger_beta(cfg_json))
+
+
+def _dagger_beta(cfg_json: dict[str, Any]) -> float | None:
+  """config.json's data_dagger_beta; a workdir from before it was recorded reads it off its data's
+  meta.json where that still exists (None: demonstrations only, or unknown)."""
+  if "data_dagger_beta" in cfg_json:
+    return cfg_json["data_dagger_beta"]
+  data = cfg_json.get("data")
+  if not data or not os.path.exists(os.path.join(data, "meta.json")):
+    return None
+  d = dataset_lib.load_meta(data).extra.get("dagger")
+  return None if d is None else float(d["beta"])

@@ -63,14 +63,22 @@ class RunConfig:
 def config_json(run: RunConfig, train: state_lib.TrainConfig,
                 meta: dataset_lib.DatasetMeta) -> dict[str, Any]:
   """W/config.json. data_exec_noise is the data's DART-style executed-action noise (0: the
-  expert's own states), recorded so that results name what their checkpoint was trained on."""
+  expert's own states) and data_dagger_beta the beta of DAgger-collected data (experiments.dagger;
+  None: demonstrations only), recorded so that results name what their checkpoint was trained on."""
   return {"model": {"preset": run.preset, "overrides": dict(run.overrides)},
           "objective": run.objective, "train": dataclasses.asdict(train),
           "data": os.path.abspath(run.data), "pretrained": run.pretrained,
           "init_from": run.init_from and os.path.abspath(run.init_from),
           "eval_every": run.eval_every, "save_every": run.save_every, "log_every": run.log_every,
           "val_batches": run.val_batches,
-          "data_exec_noise": float(meta.extra.get("exec_noise", 0.0))}
+          "data_exec_noise": float(meta.extra.get("exec_noise", 0.0)),
+          "data_dagger_beta": dagger_beta(meta.extra)}
+
+
+def dagger_beta(extra: dict[str, Any]) -> float | None:
+  """The beta of a dataset's DAgger-collected shards (meta.extra["dagger"]), None if it has none."""
+  d = extra.get("dagger")
+  return None if d is None else float(d["beta"])
 
 
 def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig,
