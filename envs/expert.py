@@ -33,9 +33,18 @@ PUSH_SPEED = 0.5  # action units while pushing (1 cm per step)
 PUSH_LATERAL = 0.015  # m off the push line at which the push is restarted from behind
 
 
+# Per stage kind (tasks_lib.KINDS order: none, place, push, drawer, lift), the first phase of the
+# script in which it does the task's work: place 4 (carry), push 2 (push), drawer 3 (pull), lift 3.
+WORK_PHASE = (0, 4, 2, 3, 3)
+
+
 class Expert(NamedTuple):
   init: Any  # (key, State) -> expert_state
   act: Any  # (expert_state, State) -> (expert_state, action f32 (7,))
+  # (expert_state, task_id) -> bool []: whether the script went through every stage of the task.
+  # Its phases advance on its own precise execution, so where a policy drove the env (sjax.dagger)
+  # a success the script did not follow means its labels lost track of the state.
+  finished: Any = None
 
 
 def _wrap(angle, period):
@@ -158,7 +167,16 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
               "last_target": tgt_pos[:2]}
     return new_es, action
 
-  return Expert(init=init, act=act)
+  def finished(es, task_id):
+    """The script is past its last stage, or in it at or beyond the phase that does the task's
+    work (carrying for place, lifting, pushing, pulling): an env success it did not drive into
+    (still approaching, say) means it lost track."""
+    last = jnp.sum(tb["stage_kind"][task_id] != _K["none"]) - 1
+    kind = tb["stage_kind"][task_id, jnp.clip(last, 0, 1)]
+    work = jnp.asarray(WORK_PHASE)[kind]
+    return (es["stage"] > last) | ((es["stage"] == last) & (es["phase"] >= work))
+
+  return Expert(init=init, act=act, finished=finished)
 
 
 EXEC_NOISE_FOLD = 0xDA27  # fold_in tag of the executed-action noise keys (the other keys stay as they were)

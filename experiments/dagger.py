@@ -7,8 +7,11 @@ expert's label with probability --beta and the policy's action otherwise (sjax/d
 output is a dataset (envs/dataset.py) that training reads as any other: with --aggregate (the
 default, as DAgger trains on the union) D's shards first, then one shard of collected episodes
 per task of D. Training keeps successful episodes only, so a collected episode counts where the
-mixture succeeded; meta.json's expert_success_rate is the fraction of successful episodes in the
-whole set and extra["dagger"] records how it was made. Shards are written atomically and an
+mixture succeeded and the expert's script followed it (sjax/dagger.py: where the policy drives, the
+script can lose track of the state, and its labels with it); the others are kept with success
+False. meta.json's expert_success_rate is the fraction of usable episodes in the whole set and
+extra["dagger"] records how it was made (collected_success_rate: the mixture's; kept_rate: those
+the script followed). Shards are written atomically and an
 existing one is kept, so a rerun resumes.
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
@@ -121,11 +124,18 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     ids = np.full((n,), task, np.int32)
     success, traj = dagger.collect(env, policy, params, ids, keys[j * n:(j + 1) * n],
                                    tokens=tokens_all[ids], beta=beta)
-    arrays = dataset.pack_episodes(traj, success, j, src.max_steps, int(env.model.nq))
+    tracked = success & traj["expert_finished"]  # a success the script followed (sjax/dagger.py)
+    arrays = dataset.pack_episodes(traj, tracked, j, src.max_steps, int(env.model.nq))
     length = arrays["length"]
     frac = float(sum(traj["label_executed"][e, :length[e]].sum() for e in range(n)) / length.sum())
     # the shard's own record first: a shard that exists always has its stats beside it
+    lost = int(success.sum() - tracked.sum())
+    if lost:
+      logging.warning("shard %d (%s): in %d of %d successes the expert's script lost track of the state "
+                      "(its labels are wrong there): dropped; a higher --beta keeps it on track",
+                      index, t["name"], lost, int(success.sum()))
     dataset.write_json(_stats_path(out, index), {"task": t["name"], "success_rate": float(success.mean()),
+                                                 "tracked_success_rate": float(tracked.mean()),
                                                  "label_executed_fraction": frac})
     dataset.write_shard(out, index, arrays)
     elapsed = time.time() - start
@@ -136,12 +146,13 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
   success = np.concatenate([np.load(dataset.shard_path(out, i))["success"] for i in range(shards)])
   collected = np.concatenate([np.load(dataset.shard_path(out, first + j))["success"]
                               for j in range(len(src.tasks))])
-  fractions = [dataset.read_json(_stats_path(out, first + j))["label_executed_fraction"]
-               for j in range(len(src.tasks))]
+  stats = [dataset.read_json(_stats_path(out, first + j)) for j in range(len(src.tasks))]
+  fractions = [st["label_executed_fraction"] for st in stats]
   extra = dict(src.extra)
   extra["dagger"] = dict(provenance or {}, source=os.path.abspath(data), beta=float(beta), seed=seed,
                          episodes_per_task=n, aggregate=bool(aggregate), first_shard=first,
-                         collected_success_rate=float(collected.mean()),
+                         collected_success_rate=float(np.mean([st["success_rate"] for st in stats])),
+                         kept_rate=float(collected.mean()),
                          label_executed_fraction=float(np.mean(fractions)))
   meta = dataset.DatasetMeta(
       suite=src.suite, tasks=src.tasks, episodes=int(success.shape[0]),
@@ -151,8 +162,8 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
       extra=extra)
   dataset.write_meta(out, meta)
   dataset.load(out)  # every shard readable and consistent with meta.json
-  logging.info("wrote %d episodes (%d collected, mixture success %.2f) to %s", meta.episodes,
-               collected.shape[0], collected.mean(), out)
+  logging.info("wrote %d episodes (%d collected, mixture success %.2f, kept %.2f) to %s", meta.episodes,
+               collected.shape[0], extra["dagger"]["collected_success_rate"], collected.mean(), out)
   return meta
 
 

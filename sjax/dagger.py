@@ -8,6 +8,13 @@ simulator state, and done, so envs.dataset.pack_episodes turns it into a shard. 
 the expert's corrections from states the policy reaches, where demonstrations only show states
 the expert reaches.
 
+The scripted expert is not a state-feedback policy: its phases (approach, descend, close, lift,
+...) advance on conditions its own precise motion meets. Where the policy drives most steps it
+can grasp and carry the object while the script still waits to descend, and the labels say "open
+the gripper, go back above the object" all the way to the bowl (measured: at beta = 0, 33 of 37
+of the policy's successes on the placement task; at beta = 0.5, none). So each episode reports
+whether the script finished (expert_finished), and experiments.dagger keeps only those.
+
 Keys: (reset, expert) = split(episode key) as in envs.expert.rollout, and the policy's key is that
 second half too, as sjax.rollout.rollout's. So at beta = 1 an episode is the expert's own
 demonstration of that key whatever the policy does, and at beta = 0 it is the policy's own
@@ -65,10 +72,13 @@ def _build(env, policy: Policy, expert):
       (state, es), out = jax.lax.scan(env_step, (state, es), jnp.swapaxes(actions, 0, 1))
       return (state, es, carry), out
 
-    (state, _, _), out = jax.lax.scan(call, (state, es, carry), None, length=calls)
+    (state, es, _), out = jax.lax.scan(call, (state, es, carry), None, length=calls)
     # (calls, emit, B, ...) -> (B, calls * emit, ...), cut to the env's step limit
     out = jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:]), 0, 1)[:, :env.max_steps],
                        out)
+    finished = (jnp.ones_like(state.success) if getattr(expert, "finished", None) is None
+                else jax.vmap(expert.finished)(es, task_ids))
+    out["expert_finished"] = finished
     return state.success & ~state.unstable, out
 
   return jax.jit(run)
@@ -93,7 +103,10 @@ def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: f
     (success bool (N,) of the mixture's episodes, numpy per-step dict over T = env.max_steps:
     images uint8 (N, T, C, R, R, 3), proprio (N, T, P), actions (N, T, A) the expert's labels,
     states (N, T, nq), executed (N, T, A) the actions the env ran, label_executed bool (N, T)
-    whether the label ran (False after the episode ended), done bool (N, T) after each step).
+    whether the label ran (False after the episode ended), done bool (N, T) after each step,
+    expert_finished bool (N,) whether the expert's script went through every stage of the task
+    (Expert.finished; True where the expert does not say): a success it did not follow was
+    labelled by a script that had lost track of the state).
   """
   from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
   if not 0.0 <= beta <= 1.0:

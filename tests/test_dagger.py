@@ -63,6 +63,7 @@ def test_beta_one_replays_the_experts_own_demonstrations(setup):
     for k in ("images", "proprio", "actions", "states", "length", "success"):
       np.testing.assert_array_equal(shard[k], z[k][..., :shard[k].shape[-1]] if k == "states" else z[k], k)
   length = shard["length"]
+  assert success.all() and traj["expert_finished"].all()  # the script followed its own demonstration
   for e in range(2):
     assert traj["label_executed"][e, :length[e]].all() and not traj["label_executed"][e, length[e]:].any()
     np.testing.assert_array_equal(traj["executed"][e, :length[e]], traj["actions"][e, :length[e]])
@@ -114,6 +115,8 @@ def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
   d = got.extra["dagger"]
   assert d["first_shard"] == n_tasks and d["workdir"] == "held" and d["beta"] == 0.5
   assert 0.3 < d["label_executed_fraction"] < 0.7
+  # the kept episodes are the successes the expert's script followed
+  assert 0 < d["kept_rate"] <= d["collected_success_rate"]
   loaded = dataset.load(out)
   np.testing.assert_array_equal(loaded.task_id, np.tile(np.repeat(np.arange(n_tasks), 2), 2))
   with np.load(dataset.shard_path(src, 1)) as a, np.load(dataset.shard_path(out, 1)) as b:
