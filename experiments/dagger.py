@@ -11,8 +11,8 @@ mixture succeeded and the expert's script followed it (sjax/dagger.py: where the
 script can lose track of the state, and its labels with it); the others are kept with success
 False. meta.json's expert_success_rate is the fraction of usable episodes in the whole set and
 extra["dagger"] records how it was made (collected_success_rate: the mixture's; kept_rate: those
-the script followed). Shards are written atomically and an
-existing one is kept, so a rerun resumes.
+the script followed). Shards are written atomically and an existing one is kept, so a rerun
+resumes.
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
 indices) and from evaluation's test and validation splits (experiments/eval.py).
@@ -47,7 +47,6 @@ def define_flags() -> None:
   flags.DEFINE_integer("seed", 0, "seed of the collected episodes' keys")
   flags.DEFINE_bool("aggregate", True, "copy --data's shards into --out first (DAgger's union)")
   flags.DEFINE_bool("refresh", True, "staircase: the per-boundary refresh (Algorithm 1)")
-
 
 
 class DaggerError(ValueError):
@@ -128,12 +127,12 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     arrays = dataset.pack_episodes(traj, tracked, j, src.max_steps, int(env.model.nq))
     length = arrays["length"]
     frac = float(sum(traj["label_executed"][e, :length[e]].sum() for e in range(n)) / length.sum())
-    # the shard's own record first: a shard that exists always has its stats beside it
     lost = int(success.sum() - tracked.sum())
     if lost:
       logging.warning("shard %d (%s): in %d of %d successes the expert's script lost track of the state "
                       "(its labels are wrong there): dropped; a higher --beta keeps it on track",
                       index, t["name"], lost, int(success.sum()))
+    # the shard's own record first: a shard that exists always has its stats beside it
     dataset.write_json(_stats_path(out, index), {"task": t["name"], "success_rate": float(success.mean()),
                                                  "tracked_success_rate": float(tracked.mean()),
                                                  "label_executed_fraction": frac})

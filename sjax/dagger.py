@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sjax import rollout as rollout_lib
 from sjax.policy import Policy
 
 MIX_FOLD = 0xB37A  # fold_in tag of an episode key that gives its mixture draws
@@ -56,7 +57,9 @@ def _build(env, policy: Policy, expert):
     def env_step(loop, action):
       state, es = loop
       obs = jax.vmap(env.observe)(state)
-      es, label = jax.vmap(expert.act)(es, state)
+      new_es, label = jax.vmap(expert.act)(es, state)
+      # the script stops with its episode, so expert_finished is where it stood at the end
+      es = jax.tree.map(lambda old, new: rollout_lib._select(state.done, old, new), es, new_es)  # pylint: disable=protected-access
       use_label = jax.vmap(lambda k, t: jax.random.bernoulli(jax.random.fold_in(k, t), beta))(
           mix_keys, state.t) & ~state.done
       executed = jnp.where(use_label[:, None], label, action)
@@ -108,7 +111,6 @@ def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: f
     (Expert.finished; True where the expert does not say): a success it did not follow was
     labelled by a script that had lost track of the state).
   """
-  from sjax import rollout as rollout_lib  # pylint: disable=g-import-not-at-top
   if not 0.0 <= beta <= 1.0:
     raise ValueError(f"beta must be in [0, 1], got {beta}")
   if expert is None:
