@@ -150,6 +150,12 @@ def validate_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
     raise DatasetError(f"{where}: 'length' outside [1, {t}]")
 
 
+def dagger_beta(meta: DatasetMeta) -> float | None:
+  """The beta of a dataset's DAgger-collected shards (experiments.dagger), None if it has none."""
+  d = meta.extra.get("dagger")
+  return None if d is None else float(d["beta"])
+
+
 def pack_episodes(traj: dict[str, np.ndarray], success, task_index: int, t_max: int,
                   nq_max: int) -> dict[str, np.ndarray]:
   """One shard's arrays from a batch of recorded episodes (the expert's or envs' rollouts).

@@ -126,7 +126,7 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     tracked = success & traj["expert_finished"]  # a success the script followed (sjax/dagger.py)
     arrays = dataset.pack_episodes(traj, tracked, j, src.max_steps, int(env.model.nq))
     length = arrays["length"]
-    frac = float(sum(traj["label_executed"][e, :length[e]].sum() for e in range(n)) / length.sum())
+    frac = float(traj["label_executed"].sum() / length.sum())  # False past each episode's end
     lost = int(success.sum() - tracked.sum())
     if lost:
       logging.warning("shard %d (%s): in %d of %d successes the expert's script lost track of the state "
@@ -142,9 +142,11 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
                  index, t["name"], success.mean(), frac, elapsed,
                  elapsed / (j + 1) * (len(src.tasks) - j - 1))
   shards = first + len(src.tasks)
-  success = np.concatenate([np.load(dataset.shard_path(out, i))["success"] for i in range(shards)])
-  collected = np.concatenate([np.load(dataset.shard_path(out, first + j))["success"]
-                              for j in range(len(src.tasks))])
+  per_shard = []
+  for i in range(shards):
+    with np.load(dataset.shard_path(out, i)) as z:
+      per_shard.append(z["success"])
+  success, collected = np.concatenate(per_shard), np.concatenate(per_shard[first:])
   stats = [dataset.read_json(_stats_path(out, first + j)) for j in range(len(src.tasks))]
   fractions = [st["label_executed_fraction"] for st in stats]
   extra = dict(src.extra)

@@ -199,5 +199,4 @@ def _dagger_beta(cfg_json: dict[str, Any]) -> float | None:
   data = cfg_json.get("data")
   if not data or not os.path.exists(os.path.join(data, "meta.json")):
     return None
-  d = dataset_lib.load_meta(data).extra.get("dagger")
-  return None if d is None else float(d["beta"])
+  return dataset_lib.dagger_beta(dataset_lib.load_meta(data))

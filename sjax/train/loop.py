@@ -72,13 +72,7 @@ def config_json(run: RunConfig, train: state_lib.TrainConfig,
           "eval_every": run.eval_every, "save_every": run.save_every, "log_every": run.log_every,
           "val_batches": run.val_batches,
           "data_exec_noise": float(meta.extra.get("exec_noise", 0.0)),
-          "data_dagger_beta": dagger_beta(meta.extra)}
-
-
-def dagger_beta(extra: dict[str, Any]) -> float | None:
-  """The beta of a dataset's DAgger-collected shards (meta.extra["dagger"]), None if it has none."""
-  d = extra.get("dagger")
-  return None if d is None else float(d["beta"])
+          "data_dagger_beta": dataset_lib.dagger_beta(meta)}
 
 
 def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig,
