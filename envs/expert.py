@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from envs import core
+from envs import scene as scene_lib
 from envs import tasks as tasks_lib
 
 _K = {k: i for i, k in enumerate(tasks_lib.KINDS)}
@@ -31,6 +32,10 @@ PUSH_Z = 0.02  # hand height while pushing (pads span z -5 .. 45 mm)
 PUSH_GRIP = 0.6  # fingers 9 mm out: pads 18 mm apart, 42 mm across (a cube corner cannot wedge far)
 PUSH_SPEED = 0.5  # action units while pushing (1 cm per step)
 PUSH_LATERAL = 0.015  # m off the push line at which the push is restarted from behind
+# Feedback labelling (make(feedback=True)): the object counts as held when the fingers are commanded
+# closed and its centre is within these of the hand's (a grasp puts the hand at the object's height).
+HOLD_XY = 0.03
+HOLD_Z = 0.03
 
 
 # Per stage kind (tasks_lib.KINDS order: none, place, push, drawer, lift), the first phase of the
@@ -51,8 +56,17 @@ def _wrap(angle, period):
   return (angle + period / 2) % period - period / 2
 
 
-def make(env: core.Env, *, noise: float = NOISE) -> Expert:
-  """The expert for every task of `env`. Pure, unbatched functions; vmap over episodes."""
+def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expert:
+  """The expert for every task of `env`. Pure, unbatched functions; vmap over episodes.
+
+  feedback=True (a labeller for states another policy drove, sjax.dagger): before acting, a place
+  or lift script re-reads its phase off the state, where the state contradicts it. Holding the
+  object in phases 0-1 (approach, descend: the policy grasped it before the script's precise
+  descent condition held) -> 3 (lift); not holding it in phases 3-5 (lift, move, lower: never
+  grasped, or dropped) -> 0 (approach again, fingers open). On the expert's own episodes neither
+  fires, so its actions are those of the plain script (tested); push and drawer scripts are
+  unchanged (push re-aims from the state already).
+  """
   tb = {k: jnp.asarray(v) for k, v in env.tables.items() if k != "cam_ids"}
   has_drawer = env.tables["drawer_qadr"] >= 0
 
@@ -75,6 +89,14 @@ def make(env: core.Env, *, noise: float = NOISE) -> Expert:
     phase, count = es["phase"], es["count"]
 
     obj_pos = d.xpos[tb["obj_body"][obj]]
+    if feedback:
+      rel = obj_pos - hand[:3]
+      holding = ((jnp.mean(d.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN)
+                 & (jnp.linalg.norm(rel[:2]) < HOLD_XY) & (jnp.abs(rel[2]) < HOLD_Z))
+      grasping = (kind == _K["place"]) | (kind == _K["lift"])
+      resync = jnp.where(holding & (phase <= 1), 3, jnp.where(~holding & (phase >= 3) & (phase <= 5), 0, phase))
+      resync = jnp.where(grasping, resync, phase)
+      phase, count = resync, jnp.where(resync != phase, 0, count)
     q = d.xquat[tb["obj_body"][obj]]
     obj_yaw = 2 * jnp.arctan2(q[3], q[0])
     period = tb["obj_yaw_period"][obj]

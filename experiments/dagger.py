@@ -6,13 +6,18 @@ The policy (W's checkpoint under --schedule) drives the env; at each step the en
 expert's label with probability --beta and the policy's action otherwise (sjax/dagger.py). The
 output is a dataset (envs/dataset.py) that training reads as any other: with --aggregate (the
 default, as DAgger trains on the union) D's shards first, then one shard of collected episodes
-per task of D. Training keeps successful episodes only, so a collected episode counts where the
-mixture succeeded and the expert's script followed it (sjax/dagger.py: where the policy drives, the
-script can lose track of the state, and its labels with it); the others are kept with success
-False. meta.json's expert_success_rate is the fraction of usable episodes in the whole set and
-extra["dagger"] records how it was made (collected_success_rate: the mixture's; kept_rate: those
-the script followed). Shards are written atomically and an existing one is kept, so a rerun
-resumes.
+per task of D. Training reads the episodes whose success flag is set, so that flag marks what it
+may use: with --keep=success (the default) where the mixture succeeded and the expert's script
+followed it (sjax/dagger.py: where the policy drives, the script can lose track of the state, and
+its labels with it); with --keep=all every episode whose physics stayed stable, failures included
+(DAgger's own rule: the labels on the states of a failing episode are the corrections it most
+needs; trust them only with --labeller=feedback, on grasping tasks). The others are kept with the
+flag False. meta.json's expert_success_rate is the fraction of usable episodes in the whole set and
+extra["dagger"] records how it was made (collected_success_rate: the mixture's;
+tracked_success_rate: the successes the script followed; kept_rate: the collected episodes training
+uses; --labeller=feedback re-reads the script's grasp phase off the state, so that
+it follows the policy's own grasps at a low --beta). Shards are written atomically and an existing
+one is kept, so a rerun resumes (one made with another beta, labeller, seed or count is an error).
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
 indices) and from evaluation's test and validation splits (experiments/eval.py).
@@ -47,6 +52,11 @@ def define_flags() -> None:
   flags.DEFINE_integer("seed", 0, "seed of the collected episodes' keys")
   flags.DEFINE_bool("aggregate", True, "copy --data's shards into --out first (DAgger's union)")
   flags.DEFINE_bool("refresh", True, "staircase: the per-boundary refresh (Algorithm 1)")
+  flags.DEFINE_enum("keep", "success", ["success", "all"], "the collected episodes training uses: the "
+                    "successes the script followed, or every stable one (failures too: DAgger's rule)")
+  flags.DEFINE_enum("labeller", "script", ["script", "feedback"], "the labelling expert: the "
+                    "demonstrations' script, or the script re-reading its grasp phase off the state "
+                    "(follows the policy's own grasps: for a low --beta)")
 
 
 class DaggerError(ValueError):
@@ -77,7 +87,8 @@ def _stats_path(out: str, index: int) -> str:
 
 
 def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_task: int, beta: float,
-                    seed: int = 0, aggregate: bool = True, provenance: dict | None = None):
+                    seed: int = 0, aggregate: bool = True, labeller: str = "script",
+                    keep: str = "success", provenance: dict | None = None):
   """Writes (or completes) the collected dataset at `out`; returns its DatasetMeta.
 
   env must be the suite of `data` (its tasks by name, its step limit); policy/params a sjax Policy.
@@ -88,6 +99,10 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
 
   if not 0.0 <= beta <= 1.0:
     raise DaggerError(f"--beta={beta} must be in [0, 1]")
+  if labeller not in dagger.LABELLERS:
+    raise DaggerError(f"--labeller={labeller!r} is not one of {dagger.LABELLERS}")
+  if keep not in ("success", "all"):
+    raise DaggerError(f"--keep={keep!r} is not one of ('success', 'all')")
   src = dataset.load_meta(data)
   if src.suite == "all":
     raise DaggerError(f"--data={data} mixes suites (suite 'all'): collect one suite at a time")
@@ -118,22 +133,33 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     path = dataset.shard_path(out, index)
     task = names.index(t["name"])
     if os.path.exists(path):
+      made = dataset.read_json(_stats_path(out, index))
+      asked = {"beta": float(beta), "labeller": labeller, "keep": keep, "seed": seed, "episodes": n}
+      was = {k: made.get(k, v) for k, v in asked.items()}  # records before the twenty-third session lack them
+      if was != asked:
+        raise DaggerError(f"--out={out}: shard {index} was collected with {was}, not {asked}: "
+                          "use another --out")
       logging.info("shard %d (%s) exists: skipped", index, t["name"])
       continue
     ids = np.full((n,), task, np.int32)
     success, traj = dagger.collect(env, policy, params, ids, keys[j * n:(j + 1) * n],
-                                   tokens=tokens_all[ids], beta=beta)
+                                   tokens=tokens_all[ids], beta=beta,
+                                   expert=dagger.labeller(env, labeller))
     tracked = success & traj["expert_finished"]  # a success the script followed (sjax/dagger.py)
-    arrays = dataset.pack_episodes(traj, tracked, j, src.max_steps, int(env.model.nq))
+    usable = tracked if keep == "success" else ~traj["unstable"]
+    arrays = dataset.pack_episodes(traj, usable, j, src.max_steps, int(env.model.nq))
     length = arrays["length"]
     frac = float(traj["label_executed"].sum() / length.sum())  # False past each episode's end
     lost = int(success.sum() - tracked.sum())
-    if lost:
+    if lost and keep == "success":
       logging.warning("shard %d (%s): in %d of %d successes the expert's script lost track of the state "
                       "(its labels are wrong there): dropped; a higher --beta keeps it on track",
                       index, t["name"], lost, int(success.sum()))
     # the shard's own record first: a shard that exists always has its stats beside it
-    dataset.write_json(_stats_path(out, index), {"task": t["name"], "success_rate": float(success.mean()),
+    dataset.write_json(_stats_path(out, index), {"task": t["name"], "beta": float(beta),
+                                                 "labeller": labeller, "keep": keep, "seed": seed,
+                                                 "episodes": n,
+                                                 "success_rate": float(success.mean()),
                                                  "tracked_success_rate": float(tracked.mean()),
                                                  "label_executed_fraction": frac})
     dataset.write_shard(out, index, arrays)
@@ -151,8 +177,10 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
   fractions = [st["label_executed_fraction"] for st in stats]
   extra = dict(src.extra)
   extra["dagger"] = dict(provenance or {}, source=os.path.abspath(data), beta=float(beta), seed=seed,
+                         labeller=labeller, keep=keep,
                          episodes_per_task=n, aggregate=bool(aggregate), first_shard=first,
                          collected_success_rate=float(np.mean([st["success_rate"] for st in stats])),
+                         tracked_success_rate=float(np.mean([st["tracked_success_rate"] for st in stats])),
                          kept_rate=float(collected.mean()),
                          label_executed_fraction=float(np.mean(fractions)))
   meta = dataset.DatasetMeta(
@@ -182,7 +210,8 @@ def main(argv):
     policy = eval_lib.get_policy(FLAGS.workdir, FLAGS.which, FLAGS.schedule, h_exec=FLAGS.h_exec, **kw)
     meta = collect_dataset(env=env, policy=policy, params=restored.params, data=FLAGS.data,
                            out=FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, beta=FLAGS.beta,
-                           seed=FLAGS.seed, aggregate=FLAGS.aggregate,
+                           seed=FLAGS.seed, aggregate=FLAGS.aggregate, labeller=FLAGS.labeller,
+                           keep=FLAGS.keep,
                            provenance={"workdir": os.path.abspath(FLAGS.workdir), "which": FLAGS.which,
                                        "step": int(restored.step), "settings": policy.settings})
   except ValueError as err:  # DaggerError, DatasetError, CheckpointError, PolicyError: one line

@@ -13,7 +13,8 @@ The scripted expert is not a state-feedback policy: its phases (approach, descen
 can grasp and carry the object while the script still waits to descend, and the labels say "open
 the gripper, go back above the object" all the way to the bowl (measured: at beta = 0, 33 of 37
 of the policy's successes on the placement task; at beta = 0.5, none). So each episode reports
-whether the script finished (expert_finished), and experiments.dagger keeps only those.
+whether the script finished (expert_finished), and experiments.dagger keeps only those; the
+"feedback" labeller (LABELLERS) re-reads a grasping script's phase off the state and follows them.
 
 Keys: (reset, expert) = split(episode key) as in envs.expert.rollout, and the policy's key is that
 second half too, as sjax.rollout.rollout's. So at beta = 1 an episode is the expert's own
@@ -82,13 +83,28 @@ def _build(env, policy: Policy, expert):
     finished = (jnp.ones_like(state.success) if getattr(expert, "finished", None) is None
                 else jax.vmap(expert.finished)(es, task_ids))
     out["expert_finished"] = finished
+    out["unstable"] = state.unstable
     return state.success & ~state.unstable, out
 
   return jax.jit(run)
 
 
 _CACHE: dict[tuple, Any] = {}  # (id(env), id(policy), id(expert)) -> (env, policy, expert, jitted)
-_EXPERTS: dict[int, Any] = {}  # id(env) -> (env, its expert)
+_EXPERTS: dict[tuple, Any] = {}  # (id(env), labeller) -> (env, its expert)
+# "script": envs.expert's state machine as it makes demonstrations; "feedback": the same with its
+# place / lift phase re-read off the state (envs.expert.make(feedback=True)), for low beta.
+LABELLERS = ("script", "feedback")
+
+
+def labeller(env, name: str = "script"):
+  """The labelling expert `name` (LABELLERS) of env, made once per env so that every collect call
+  with it reuses one compiled program."""
+  if name not in LABELLERS:
+    raise ValueError(f"labeller {name!r} is not one of {LABELLERS}")
+  if (id(env), name) not in _EXPERTS:
+    import envs.expert  # pylint: disable=g-import-not-at-top
+    _EXPERTS[(id(env), name)] = (env, envs.expert.make(env, feedback=name == "feedback"))
+  return _EXPERTS[(id(env), name)][1]
 
 
 def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: float,
@@ -100,8 +116,7 @@ def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: f
     policy, params: a batched sjax.policy.Policy and its params (as sjax.rollout.rollout).
     task_ids: int (N,); keys: (N,) typed or uint32 (N, 2), one per episode; tokens: int32 (N, L).
     beta: probability in [0, 1] that a step executes the expert's label instead of the policy's action.
-    expert: the labelling expert (unbatched init / act); None: envs.expert.make(env), made once per
-      env so that every call for that env reuses one compiled program.
+    expert: the labelling expert (unbatched init / act); None: labeller(env), the script.
   Returns:
     (success bool (N,) of the mixture's episodes, numpy per-step dict over T = env.max_steps:
     images uint8 (N, T, C, R, R, 3), proprio (N, T, P), actions (N, T, A) the expert's labels,
@@ -109,15 +124,11 @@ def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: f
     whether the label ran (False after the episode ended), done bool (N, T) after each step,
     expert_finished bool (N,) whether the expert's script went through every stage of the task
     (Expert.finished; True where the expert does not say): a success it did not follow was
-    labelled by a script that had lost track of the state).
+    labelled by a script that had lost track of the state), unstable bool (N,) the physics diverged).
   """
   if not 0.0 <= beta <= 1.0:
     raise ValueError(f"beta must be in [0, 1], got {beta}")
-  if expert is None:
-    if id(env) not in _EXPERTS:
-      import envs.expert  # pylint: disable=g-import-not-at-top
-      _EXPERTS[id(env)] = (env, envs.expert.make(env))
-    expert = _EXPERTS[id(env)][1]
+  expert = labeller(env) if expert is None else expert
   task_ids, keys, tokens, _, n, _ = rollout_lib.prepare_episodes(
       "dagger.collect", env, task_ids, keys, tokens, None)
   key = (id(env), id(policy), id(expert))

@@ -14,6 +14,7 @@ import pytest
 
 import envs
 import envs.expert
+import envs.tasks
 from envs import dataset
 from experiments import dagger as dagger_cli
 from sjax import dagger
@@ -105,6 +106,54 @@ def test_beta_half_mixes_per_step_and_is_deterministic(setup):
   np.testing.assert_array_equal(again[0], success)
 
 
+def test_feedback_labeller_is_the_script_on_its_own_episodes(setup):
+  # beta = 1 with the feedback labeller: the env runs its labels, which must be gen_data's
+  # demonstrations bit for bit (its resync never fires where the script drives)
+  out, _, env, held, keys = setup
+  success, traj = dagger.collect(env, held, {}, np.zeros(2, np.int32), keys, beta=1.0,
+                                 expert=dagger.labeller(env, "feedback"))
+  shard = dataset.pack_episodes(traj, success, 0, 80, traj["states"].shape[-1])
+  with np.load(dataset.shard_path(out, 0)) as z:
+    for k in ("actions", "proprio", "length", "success"):
+      np.testing.assert_array_equal(shard[k], z[k], k)
+  assert traj["expert_finished"].all()
+  with pytest.raises(ValueError, match="labeller 'oracle'"):
+    dagger.labeller(env, "oracle")
+
+
+def test_feedback_labeller_reads_the_grasp_phase_off_the_state(setup):
+  env = setup[2]
+  kinds = np.asarray(env.tables["stage_kind"])
+  task = int(np.nonzero(kinds[:, 0] == envs.tasks.KINDS.index("place"))[0][0])
+  state = env.reset(jax.random.PRNGKey(1), jnp.int32(task))
+  tb = env.tables
+  obj_pos = state.data.xpos[int(tb["obj_body"][int(tb["stage_obj"][task, 0])])]
+  hand = np.asarray(tb["hand_qadr"][:3])
+  plain, fb = envs.expert.make(env), envs.expert.make(env, feedback=True)
+  act = jax.jit(lambda ex_act, es, st: ex_act(es, st), static_argnums=0)
+
+  def at(phase, hand_pos, closed):
+    d = state.data
+    d = d.replace(qpos=d.qpos.at[hand].set(hand_pos),
+                  ctrl=d.ctrl.at[:3].set(hand_pos).at[4:6].set(0.0 if closed else d.ctrl[4]))
+    return dict(plain.init(jax.random.PRNGKey(2), state), phase=jnp.int32(phase)), state.replace(data=d)
+
+  # the policy closed the fingers on the object before the script's descent condition held
+  es, st = at(1, obj_pos + jnp.array([0.0, 0.0, 0.012]), True)
+  new, a = act(fb.act, es, st)
+  assert int(new["phase"]) == 3 and a[6] == 1.0 and a[2] > 0  # lift, fingers closed
+  new, a = act(plain.act, es, st)
+  assert int(new["phase"]) == 1 and a[6] == -1.0  # the script: still descending, fingers open
+  # carrying (phase 4) with nothing in the fingers: approach again, fingers open
+  es, st = at(4, obj_pos + jnp.array([0.1, 0.0, 0.1]), True)
+  new, a = act(fb.act, es, st)
+  assert int(new["phase"]) == 0 and a[6] == -1.0
+  assert int(act(plain.act, es, st)[0]["phase"]) == 4
+  # carrying it: the same label as the script's
+  es, st = at(4, obj_pos, True)
+  np.testing.assert_array_equal(act(fb.act, es, st)[1], act(plain.act, es, st)[1])
+
+
 def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
   src, meta, env, held, _ = setup
   out = str(tmp_path / "dagger")
@@ -134,6 +183,18 @@ def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
   with np.load(victim) as z:
     np.testing.assert_array_equal(z["actions"], before)
   assert all(os.path.getmtime(dataset.shard_path(out, i)) == m for i, m in mtimes.items() if i != n_tasks + 1)
+  # --keep=all: the same episodes, every stable one flagged for training (failures too)
+  every = dagger_cli.collect_dataset(**dict(kw, out=str(tmp_path / "all"), keep="all"))
+  assert every.extra["dagger"]["kept_rate"] == 1.0 >= d["kept_rate"]
+  assert every.extra["dagger"]["tracked_success_rate"] == d["tracked_success_rate"] == d["kept_rate"]
+  with np.load(dataset.shard_path(out, n_tasks)) as a, np.load(dataset.shard_path(str(tmp_path / "all"), n_tasks)) as b:
+    np.testing.assert_array_equal(a["actions"], b["actions"])
+    assert b["success"].all()
+  # a resume with other settings would mix two collections in one dataset
+  with pytest.raises(dagger_cli.DaggerError, match="shard .* was collected with .*'beta': 0.5.*use another --out"):
+    dagger_cli.collect_dataset(**dict(kw, beta=0.25))
+  with pytest.raises(dagger_cli.DaggerError, match="'keep': 'success'"):
+    dagger_cli.collect_dataset(**dict(kw, keep="all"))
 
 
 def test_bad_collections_are_refused_in_one_line(setup, tmp_path):
@@ -141,6 +202,8 @@ def test_bad_collections_are_refused_in_one_line(setup, tmp_path):
   kw = dict(policy=held, params={}, data=src, episodes_per_task=1)
   with pytest.raises(dagger_cli.DaggerError, match="--beta=1.5"):
     dagger_cli.collect_dataset(env=env, out=str(tmp_path / "a"), beta=1.5, **kw)
+  with pytest.raises(dagger_cli.DaggerError, match="--labeller='oracle'"):
+    dagger_cli.collect_dataset(env=env, out=str(tmp_path / "a"), beta=0.5, labeller="oracle", **kw)
   with pytest.raises(dagger_cli.DaggerError, match="--out must differ"):
     dagger_cli.collect_dataset(env=env, out=src, beta=0.5, **kw)
   longer = envs.make("goal", image_size=16, max_steps=90)
