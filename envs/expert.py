@@ -34,8 +34,10 @@ PUSH_SPEED = 0.5  # action units while pushing (1 cm per step)
 PUSH_LATERAL = 0.015  # m off the push line at which the push is restarted from behind
 # Feedback labelling (make(feedback=True)): the object counts as held when the fingers are commanded
 # closed and its centre is within these of the hand's (a grasp puts the hand at the object's height).
+# The pads reach 25 mm above and below the hand and a cube 20 mm from its centre: the policy's grasps
+# by the cube's top (hand 30 mm above its centre) hold.
 HOLD_XY = 0.03
-HOLD_Z = 0.03
+HOLD_Z = 0.045
 
 
 # Per stage kind (tasks_lib.KINDS order: none, place, push, drawer, lift), the first phase of the
@@ -62,8 +64,9 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
   feedback=True (a labeller for states another policy drove, sjax.dagger): before acting, a place
   or lift script re-reads its phase off the state, where the state contradicts it. Holding the
   object in phases 0-1 (approach, descend: the policy grasped it before the script's precise
-  descent condition held) -> 3 (lift); not holding it in phases 3-5 (lift, move, lower: never
-  grasped, or dropped) -> 0 (approach again, fingers open). On the expert's own episodes neither
+  descent condition held) -> 3 (lift); not holding it in phases 3-5 (lift, move, lower) -> 6
+  (open, then retreat) where the object is over the target (the policy let go before the script's
+  lowering condition held), else 0 (never grasped, or dropped: approach again, fingers open). On the expert's own episodes neither
   fires, so its actions are those of the plain script (tested); push and drawer scripts are
   unchanged (push re-aims from the state already).
   """
@@ -94,7 +97,11 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
       holding = ((jnp.mean(d.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN)
                  & (jnp.linalg.norm(rel[:2]) < HOLD_XY) & (jnp.abs(rel[2]) < HOLD_Z))
       grasping = (kind == _K["place"]) | (kind == _K["lift"])
-      resync = jnp.where(holding & (phase <= 1), 3, jnp.where(~holding & (phase >= 3) & (phase <= 5), 0, phase))
+      # let go over the target: the release the script would do next (open), not a drop to re-grasp
+      over = (kind == _K["place"]) & (jnp.linalg.norm(obj_pos[:2] - d.xpos[tb["fix_body"][tgt]][:2])
+                                      < tb["fix_radius"][tgt])
+      resync = jnp.where(holding & (phase <= 1), 3,
+                         jnp.where(~holding & (phase >= 3) & (phase <= 5), jnp.where(over, 6, 0), phase))
       resync = jnp.where(grasping, resync, phase)
       phase, count = resync, jnp.where(resync != phase, 0, count)
     q = d.xquat[tb["obj_body"][obj]]

@@ -149,6 +149,13 @@ def test_feedback_labeller_reads_the_grasp_phase_off_the_state(setup):
   new, a = act(fb.act, es, st)
   assert int(new["phase"]) == 0 and a[6] == -1.0
   assert int(act(plain.act, es, st)[0]["phase"]) == 4
+  # let go over the target (phase 5, lowering): open, as the script does next, not approach again
+  body = int(tb["obj_body"][int(tb["stage_obj"][task, 0])])
+  over = state.data.xpos[int(tb["fix_body"][int(tb["stage_target"][task, 0])])].at[2].set(obj_pos[2])
+  es, st = at(5, over + jnp.array([0.0, 0.0, 0.1]), False)
+  st = st.replace(data=st.data.replace(xpos=st.data.xpos.at[body].set(over)))
+  new, a = act(fb.act, es, st)
+  assert int(new["phase"]) == 6 and a[6] == -1.0
   # carrying it: the same label as the script's
   es, st = at(4, obj_pos, True)
   np.testing.assert_array_equal(act(fb.act, es, st)[1], act(plain.act, es, st)[1])
