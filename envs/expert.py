@@ -38,6 +38,7 @@ PUSH_LATERAL = 0.015  # m off the push line at which the push is restarted from 
 # by the cube's top (hand 30 mm above its centre) hold.
 HOLD_XY = 0.03
 HOLD_Z = 0.045
+APPROACH_NEAR = core.GRIPPER_REACH  # m (xy): within the open gripper's reach a feedback approach keeps its height
 
 
 # Per stage kind (tasks_lib.KINDS order: none, place, push, drawer, lift), the first phase of the
@@ -64,11 +65,15 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
   feedback=True (a labeller for states another policy drove, sjax.dagger): before acting, a place
   or lift script re-reads its phase off the state, where the state contradicts it. Holding the
   object in phases 0-1 (approach, descend: the policy grasped it before the script's precise
-  descent condition held) -> 3 (lift); not holding it in phases 3-5 (lift, move, lower) -> 6
+  descent condition held) -> 2 (close and wait, where the hand is, then lift); not holding it in phases 3-5 (lift, move, lower) -> 6
   (open, then retreat) where the object is over the target (the policy let go before the script's
-  lowering condition held), else 0 (never grasped, or dropped: approach again, fingers open). On the expert's own episodes neither
-  fires, so its actions are those of the plain script (tested); push and drawer scripts are
-  unchanged (push re-aims from the state already).
+  lowering condition held), else 0 (never grasped, or dropped: approach again, fingers open).
+  And its approach (phase 0) within APPROACH_NEAR of the object and below travel height aligns at
+  the hand's height: the script's approach climbs to travel height first, so at a policy that
+  descends while still aligning its labels say "up" (measured: 17% of the steps of the placement
+  policy's own successes at beta = 0, and a policy trained on them flew to the ceiling). On the
+  expert's own episodes none of this fires, so its actions are those of the plain script (tested);
+  push and drawer scripts are unchanged (push re-aims from the state already).
   """
   tb = {k: jnp.asarray(v) for k, v in env.tables.items() if k != "cam_ids"}
   has_drawer = env.tables["drawer_qadr"] >= 0
@@ -76,9 +81,12 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
   def init(key, state: core.State) -> dict[str, jax.Array]:
     """Expert state: stage, phase, count int32 []; rng key; grasp-height jitter; last target xy."""
     k_rng, k_z = jax.random.split(key)
-    return {"stage": jnp.int32(0), "phase": jnp.int32(0), "count": jnp.int32(0), "rng": k_rng,
-            "z_jitter": jax.random.uniform(k_z, (), minval=-0.004, maxval=0.004),
-            "last_target": jnp.zeros(2)}
+    es = {"stage": jnp.int32(0), "phase": jnp.int32(0), "count": jnp.int32(0), "rng": k_rng,
+          "z_jitter": jax.random.uniform(k_z, (), minval=-0.004, maxval=0.004),
+          "last_target": jnp.zeros(2)}
+    if feedback:  # whether the current grasp is the policy's (closing where the hand is)
+      es["grasp_here"] = jnp.bool_(False)
+    return es
 
   def act(es, state: core.State):
     d = state.data
@@ -100,9 +108,10 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
       # let go over the target: the release the script would do next (open), not a drop to re-grasp
       over = (kind == _K["place"]) & (jnp.linalg.norm(obj_pos[:2] - d.xpos[tb["fix_body"][tgt]][:2])
                                       < tb["fix_radius"][tgt])
-      resync = jnp.where(holding & (phase <= 1), 3,
+      resync = jnp.where(holding & (phase <= 1), 2,
                          jnp.where(~holding & (phase >= 3) & (phase <= 5), jnp.where(over, 6, 0), phase))
       resync = jnp.where(grasping, resync, phase)
+      grasp_here = (es["grasp_here"] | (resync == 2) & (phase <= 1)) & (resync != 0)
       phase, count = resync, jnp.where(resync != phase, 0, count)
     q = d.xquat[tb["obj_body"][obj]]
     obj_yaw = 2 * jnp.arctan2(q[3], q[0])
@@ -117,9 +126,14 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
     grasp_z = jnp.maximum(obj_pos[2], 0.018) + es["z_jitter"]
 
     # place / lift phases: 0 approach, 1 descend, 2 close, 3 lift, 4 move, 5 lower, 6 open, 7 retreat
+    approach_z = TRAVEL_Z
+    if feedback:  # near the object and below travel height: align there (never climb, then descend)
+      near = (jnp.linalg.norm(obj_pos[:2] - hand[:2]) < APPROACH_NEAR) & (hand[2] < TRAVEL_Z)
+      approach_z = jnp.where(near, hand[2], TRAVEL_Z)
     place_goals = jnp.stack([
-        jnp.array([obj_pos[0], obj_pos[1], TRAVEL_Z]), jnp.array([obj_pos[0], obj_pos[1], grasp_z]),
-        jnp.array([hand[0], hand[1], grasp_z]), jnp.array([hand[0], hand[1], TRAVEL_Z]),
+        jnp.array([obj_pos[0], obj_pos[1], approach_z]), jnp.array([obj_pos[0], obj_pos[1], grasp_z]),
+        jnp.array([hand[0], hand[1], jnp.where(grasp_here, hand[2], grasp_z) if feedback else grasp_z]),
+        jnp.array([hand[0], hand[1], TRAVEL_Z]),
         jnp.array([lead_xy[0], lead_xy[1], TRAVEL_Z]),
         jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),
         jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),
@@ -194,6 +208,8 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
     new_es = {"stage": es["stage"] + stage_over.astype(jnp.int32), "phase": new_phase,
               "count": jnp.where(advance, 0, count + 1), "rng": rng, "z_jitter": es["z_jitter"],
               "last_target": tgt_pos[:2]}
+    if feedback:
+      new_es["grasp_here"] = grasp_here & (new_phase != 0)
     return new_es, action
 
   def finished(es, task_id):

@@ -136,12 +136,13 @@ def test_feedback_labeller_reads_the_grasp_phase_off_the_state(setup):
     d = state.data
     d = d.replace(qpos=d.qpos.at[hand].set(hand_pos),
                   ctrl=d.ctrl.at[:3].set(hand_pos).at[4:6].set(0.0 if closed else d.ctrl[4]))
-    return dict(plain.init(jax.random.PRNGKey(2), state), phase=jnp.int32(phase)), state.replace(data=d)
+    return dict(fb.init(jax.random.PRNGKey(2), state), phase=jnp.int32(phase)), state.replace(data=d)
 
   # the policy closed the fingers on the object before the script's descent condition held
   es, st = at(1, obj_pos + jnp.array([0.0, 0.0, 0.012]), True)
   new, a = act(fb.act, es, st)
-  assert int(new["phase"]) == 3 and a[6] == 1.0 and a[2] > 0  # lift, fingers closed
+  assert int(new["phase"]) == 2 and new["grasp_here"] and a[6] == 1.0  # close, where the hand is
+  assert a[2] == 0.0  # the script would descend 12 mm more to its own grasp height
   new, a = act(plain.act, es, st)
   assert int(new["phase"]) == 1 and a[6] == -1.0  # the script: still descending, fingers open
   # carrying (phase 4) with nothing in the fingers: approach again, fingers open
