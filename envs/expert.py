@@ -62,24 +62,26 @@ def _wrap(angle, period):
 def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expert:
   """The expert for every task of `env`. Pure, unbatched functions; vmap over episodes.
 
-  feedback=True (a labeller for states another policy drove, sjax.dagger): before acting, a place
-  or lift script re-reads its phase off the state, where the state contradicts it. Holding the
-  object in phases 0-1 (approach, descend: the policy grasped it before the script's precise
-  descent condition held) -> 2 (close and wait, where the hand is, then lift); not holding it in phases 3-5 (lift, move, lower) -> 6
-  (open, then retreat) where the object is over the target (the policy let go before the script's
-  lowering condition held), else 0 (never grasped, or dropped: approach again, fingers open).
-  And its approach (phase 0) within APPROACH_NEAR of the object and below travel height aligns at
-  the hand's height: the script's approach climbs to travel height first, so at a policy that
-  descends while still aligning its labels say "up" (measured: 17% of the steps of the placement
-  policy's own successes at beta = 0, and a policy trained on them flew to the ceiling). On the
-  expert's own episodes none of this fires, so its actions are those of the plain script (tested);
-  push and drawer scripts are unchanged (push re-aims from the state already).
+  feedback=True (a labeller for states another policy drove, sjax.dagger): a place or lift script
+  re-reads its phase off the state where the state contradicts it, and acts from where the hand is:
+  - holding the object in phases 0-1 (the policy grasped before the script's precise descent
+    condition held) -> 2: close and wait where the hand is, then lift;
+  - not holding it in phases 3-5 (lift, move, lower) -> 6 (open, retreat) where the object is over
+    the target (the policy let go before the script's lowering condition held), else 0 (never
+    grasped, or dropped: approach again, fingers open);
+  - approaching (phase 0) within APPROACH_NEAR of the object and 3 cm or more below travel height,
+    it aligns at the hand's height: the script's approach climbs to travel height first, so at a
+    policy that descends while still aligning its labels say "up" (17% of the steps of the
+    placement policy's own successes at beta = 0; a policy trained on them flew to the ceiling).
+  On the expert's own episodes none of this fires, so its actions are those of the plain script
+  (tested); push and drawer scripts are unchanged (push re-aims from the state already).
   """
   tb = {k: jnp.asarray(v) for k, v in env.tables.items() if k != "cam_ids"}
   has_drawer = env.tables["drawer_qadr"] >= 0
 
   def init(key, state: core.State) -> dict[str, jax.Array]:
-    """Expert state: stage, phase, count int32 []; rng key; grasp-height jitter; last target xy."""
+    """Expert state: stage, phase, count int32 []; rng key; grasp-height jitter; last target xy;
+    with feedback, grasp_here bool [] (the grasp under way is where the policy closed)."""
     k_rng, k_z = jax.random.split(key)
     es = {"stage": jnp.int32(0), "phase": jnp.int32(0), "count": jnp.int32(0), "rng": k_rng,
           "z_jitter": jax.random.uniform(k_z, (), minval=-0.004, maxval=0.004),
@@ -127,8 +129,8 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
 
     # place / lift phases: 0 approach, 1 descend, 2 close, 3 lift, 4 move, 5 lower, 6 open, 7 retreat
     approach_z = TRAVEL_Z
-    if feedback:  # near the object and below travel height: align there (never climb, then descend)
-      near = (jnp.linalg.norm(obj_pos[:2] - hand[:2]) < APPROACH_NEAR) & (hand[2] < TRAVEL_Z)
+    if feedback:  # near the object and well below travel height: align there (never climb, then descend)
+      near = (jnp.linalg.norm(obj_pos[:2] - hand[:2]) < APPROACH_NEAR) & (hand[2] < TRAVEL_Z - 0.03)
       approach_z = jnp.where(near, hand[2], TRAVEL_Z)
     place_goals = jnp.stack([
         jnp.array([obj_pos[0], obj_pos[1], approach_z]), jnp.array([obj_pos[0], obj_pos[1], grasp_z]),
