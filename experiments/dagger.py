@@ -16,7 +16,9 @@ flag False. meta.json's expert_success_rate is the fraction of usable episodes i
 extra["dagger"] records how it was made (collected_success_rate: the mixture's;
 tracked_success_rate: the successes the script followed; kept_rate: the collected episodes training
 uses; --labeller=feedback re-reads the script's grasp phase off the state, so that
-it follows the policy's own grasps at a low --beta). Shards are written atomically and an existing
+it follows the policy's own grasps at a low --beta; --record=executed writes the actions that ran
+instead of the labels: at --beta=0, self-imitation, the control that tells the labels' effect from
+the frames'). Shards are written atomically and an existing
 one is kept, so a rerun resumes (one made with another beta, labeller, seed or count is an error).
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
@@ -54,6 +56,9 @@ def define_flags() -> None:
   flags.DEFINE_bool("refresh", True, "staircase: the per-boundary refresh (Algorithm 1)")
   flags.DEFINE_enum("keep", "success", ["success", "all"], "the collected episodes training uses: the "
                     "successes the script followed, or every stable one (failures too: DAgger's rule)")
+  flags.DEFINE_enum("record", "labels", ["labels", "executed"], "the actions written as targets: the "
+                    "expert's labels (DAgger), or what the env executed (at --beta=0 the policy's own "
+                    "actions: the self-imitation control, whose successes all count)")
   flags.DEFINE_enum("labeller", "script", ["script", "feedback"], "the labelling expert: the "
                     "demonstrations' script, or the script re-reading its grasp phase off the state "
                     "(follows the policy's own grasps: for a low --beta)")
@@ -88,7 +93,7 @@ def _stats_path(out: str, index: int) -> str:
 
 def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_task: int, beta: float,
                     seed: int = 0, aggregate: bool = True, labeller: str = "script",
-                    keep: str = "success", provenance: dict | None = None):
+                    keep: str = "success", record: str = "labels", provenance: dict | None = None):
   """Writes (or completes) the collected dataset at `out`; returns its DatasetMeta.
 
   env must be the suite of `data` (its tasks by name, its step limit); policy/params a sjax Policy.
@@ -103,6 +108,8 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     raise DaggerError(f"--labeller={labeller!r} is not one of {dagger.LABELLERS}")
   if keep not in ("success", "all"):
     raise DaggerError(f"--keep={keep!r} is not one of ('success', 'all')")
+  if record not in ("labels", "executed"):
+    raise DaggerError(f"--record={record!r} is not one of ('labels', 'executed')")
   src = dataset.load_meta(data)
   if src.suite == "all":
     raise DaggerError(f"--data={data} mixes suites (suite 'all'): collect one suite at a time")
@@ -134,7 +141,8 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     task = names.index(t["name"])
     if os.path.exists(path):
       made = dataset.read_json(_stats_path(out, index))
-      asked = {"beta": float(beta), "labeller": labeller, "keep": keep, "seed": seed, "episodes": n}
+      asked = {"beta": float(beta), "labeller": labeller, "keep": keep, "record": record, "seed": seed,
+               "episodes": n}
       was = {k: made.get(k, v) for k, v in asked.items()}  # records before the twenty-third session lack them
       if was != asked:
         raise DaggerError(f"--out={out}: shard {index} was collected with {was}, not {asked}: "
@@ -146,19 +154,21 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
                                    tokens=tokens_all[ids], beta=beta,
                                    expert=dagger.labeller(env, labeller))
     tracked = success & traj["expert_finished"]  # a success the script followed (sjax/dagger.py)
-    usable = tracked if keep == "success" else ~traj["unstable"]
+    if record == "executed":  # what ran is its own target: every success counts
+      traj = dict(traj, actions=traj["executed"])
+    usable = ~traj["unstable"] if keep == "all" else success if record == "executed" else tracked
     arrays = dataset.pack_episodes(traj, usable, j, src.max_steps, int(env.model.nq))
     length = arrays["length"]
     frac = float(traj["label_executed"].sum() / length.sum())  # False past each episode's end
     lost = int(success.sum() - tracked.sum())
-    if lost and keep == "success":
+    if lost and keep == "success" and record == "labels":
       logging.warning("shard %d (%s): in %d of %d successes the expert's script lost track of the state "
                       "(its labels are wrong there): dropped; a higher --beta keeps it on track",
                       index, t["name"], lost, int(success.sum()))
     # the shard's own record first: a shard that exists always has its stats beside it
     dataset.write_json(_stats_path(out, index), {"task": t["name"], "beta": float(beta),
-                                                 "labeller": labeller, "keep": keep, "seed": seed,
-                                                 "episodes": n,
+                                                 "labeller": labeller, "keep": keep, "record": record,
+                                                 "seed": seed, "episodes": n,
                                                  "success_rate": float(success.mean()),
                                                  "tracked_success_rate": float(tracked.mean()),
                                                  "label_executed_fraction": frac})
@@ -177,7 +187,7 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
   fractions = [st["label_executed_fraction"] for st in stats]
   extra = dict(src.extra)
   extra["dagger"] = dict(provenance or {}, source=os.path.abspath(data), beta=float(beta), seed=seed,
-                         labeller=labeller, keep=keep,
+                         labeller=labeller, keep=keep, record=record,
                          episodes_per_task=n, aggregate=bool(aggregate), first_shard=first,
                          collected_success_rate=float(np.mean([st["success_rate"] for st in stats])),
                          tracked_success_rate=float(np.mean([st["tracked_success_rate"] for st in stats])),
@@ -211,7 +221,7 @@ def main(argv):
     meta = collect_dataset(env=env, policy=policy, params=restored.params, data=FLAGS.data,
                            out=FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, beta=FLAGS.beta,
                            seed=FLAGS.seed, aggregate=FLAGS.aggregate, labeller=FLAGS.labeller,
-                           keep=FLAGS.keep,
+                           keep=FLAGS.keep, record=FLAGS.record,
                            provenance={"workdir": os.path.abspath(FLAGS.workdir), "which": FLAGS.which,
                                        "step": int(restored.step), "settings": policy.settings})
   except ValueError as err:  # DaggerError, DatasetError, CheckpointError, PolicyError: one line

@@ -198,6 +198,12 @@ def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
   with np.load(dataset.shard_path(out, n_tasks)) as a, np.load(dataset.shard_path(str(tmp_path / "all"), n_tasks)) as b:
     np.testing.assert_array_equal(a["actions"], b["actions"])
     assert b["success"].all()
+  # --record=executed: the actions that ran are the targets, every success counts
+  ran = dagger_cli.collect_dataset(**dict(kw, out=str(tmp_path / "ran"), record="executed"))
+  assert ran.extra["dagger"]["kept_rate"] == pytest.approx(ran.extra["dagger"]["collected_success_rate"])
+  with np.load(dataset.shard_path(out, n_tasks)) as a, np.load(dataset.shard_path(str(tmp_path / "ran"), n_tasks)) as b:
+    np.testing.assert_array_equal(a["images"], b["images"])
+    assert np.abs(a["actions"] - b["actions"]).max() > 0.1  # labels and the mixture's actions differ
   # a resume with other settings would mix two collections in one dataset
   with pytest.raises(dagger_cli.DaggerError, match="shard .* was collected with .*'beta': 0.5.*use another --out"):
     dagger_cli.collect_dataset(**dict(kw, beta=0.25))

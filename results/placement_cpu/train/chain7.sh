@@ -3,21 +3,22 @@
 # the env, the expert only labels; training keeps the episodes the policy itself solved, so
 # EPISODES = 128 collected at beta 0, where the policy solves ~1 in 6 of the collection keys).
 # Twenty-third session: LABELLER=feedback (the script re-reads its grasp phase off the state) and
-# KEEP=all (every stable episode trains, failures too, as DAgger does; run with EPISODES=32).
+# KEEP=all (every stable episode trains, failures too, as DAgger does; run with EPISODES=32);
+# RECORD=executed (the actions that ran as targets: at beta 0 self-imitation, the control).
 # Needs chain6.sh's ft-staircase for (NOISE, SEED); into
-# results/placement_cpu/dagger/dartN[/seedS]/daggerB[fb][all].
+# results/placement_cpu/dagger/dartN[/seedS]/daggerB[fb][all] (daggerBself for RECORD=executed).
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
 NOISE=${NOISE:-0.3} SEED=${SEED:-2026} BETA=${BETA:-0} STEPS=${STEPS:-500} EPISODES=${EPISODES:-128}
-LABELLER=${LABELLER:-script} KEEP=${KEEP:-success}
-A=$BETA; [ $LABELLER = feedback ] && A=${A}fb; [ $KEEP = all ] && A=${A}all
+LABELLER=${LABELLER:-script} KEEP=${KEEP:-success} RECORD=${RECORD:-labels}
+A=$BETA; [ $LABELLER = feedback ] && A=${A}fb; [ $KEEP = all ] && A=${A}all; [ $RECORD = executed ] && A=${A}self
 D=runs/placement/dart$NOISE O=results/placement_cpu/dagger/dart$NOISE R=$D
 [ "$SEED" = 2026 ] || { R=$D/seed$SEED O=$O/seed$SEED; }
 grep -q "final:" $R/ft-staircase.log || { echo "run chain6.sh for NOISE=$NOISE SEED=$SEED first"; exit 1; }
 W=$R/ft-staircase-dagger$A
 $PY -m experiments.dagger --workdir=$R/ft-staircase --data=$D/data --beta=$BETA --episodes_per_task=$EPISODES \
-  --labeller=$LABELLER --keep=$KEEP --seed=0 --out=$R/dagger$A-data > $R/dagger$A-data.log 2>&1
+  --labeller=$LABELLER --keep=$KEEP --record=$RECORD --seed=0 --out=$R/dagger$A-data > $R/dagger$A-data.log 2>&1
 grep -q "final:" $W.log 2>/dev/null || $PY -m experiments.train --preset=small --batch_size=16 --eval_every=100 \
   --save_every=100 --seed=$SEED --data=$R/dagger$A-data --init_from=$R/ft-staircase --schedule=staircase \
   --steps=$STEPS --workdir=$W > $W.log 2>&1
