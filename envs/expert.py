@@ -113,7 +113,7 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
       resync = jnp.where(holding & (phase <= 1), 2,
                          jnp.where(~holding & (phase >= 3) & (phase <= 5), jnp.where(over, 6, 0), phase))
       resync = jnp.where(grasping, resync, phase)
-      grasp_here = (es["grasp_here"] | (resync == 2) & (phase <= 1)) & (resync != 0)
+      grasp_here = (es["grasp_here"] | ((resync == 2) & (phase <= 1))) & (resync != 0)
       phase, count = resync, jnp.where(resync != phase, 0, count)
     q = d.xquat[tb["obj_body"][obj]]
     obj_yaw = 2 * jnp.arctan2(q[3], q[0])

@@ -11,7 +11,8 @@ may use: with --keep=success (the default) where the mixture succeeded and the e
 followed it (sjax/dagger.py: where the policy drives, the script can lose track of the state, and
 its labels with it); with --keep=all every episode whose physics stayed stable, failures included
 (DAgger's own rule: the labels on the states of a failing episode are the corrections it most
-needs; trust them only with --labeller=feedback, on grasping tasks). The others are kept with the
+needs; trust them only with --labeller=feedback, on grasping tasks, and see BUILD_NOTES: at beta
+0 even those contradict what ran and collapse a chunked policy). The others are kept with the
 flag False. meta.json's expert_success_rate is the fraction of usable episodes in the whole set and
 extra["dagger"] records how it was made (collected_success_rate: the mixture's;
 tracked_success_rate: the successes the script followed; kept_rate: the collected episodes training
@@ -19,7 +20,7 @@ uses; --labeller=feedback re-reads the script's grasp phase off the state, so th
 it follows the policy's own grasps at a low --beta; --record=executed writes the actions that ran
 instead of the labels: at --beta=0, self-imitation, the control that tells the labels' effect from
 the frames'). Shards are written atomically and an existing
-one is kept, so a rerun resumes (one made with another beta, labeller, seed or count is an error).
+one is kept, so a rerun resumes (one made with other settings is an error).
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
 indices) and from evaluation's test and validation splits (experiments/eval.py).
