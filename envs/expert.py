@@ -102,19 +102,6 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
     phase, count = es["phase"], es["count"]
 
     obj_pos = d.xpos[tb["obj_body"][obj]]
-    if feedback:
-      rel = obj_pos - hand[:3]
-      holding = ((jnp.mean(d.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN)
-                 & (jnp.linalg.norm(rel[:2]) < HOLD_XY) & (jnp.abs(rel[2]) < HOLD_Z))
-      grasping = (kind == _K["place"]) | (kind == _K["lift"])
-      # let go over the target: the release the script would do next (open), not a drop to re-grasp
-      over = (kind == _K["place"]) & (jnp.linalg.norm(obj_pos[:2] - d.xpos[tb["fix_body"][tgt]][:2])
-                                      < tb["fix_radius"][tgt])
-      resync = jnp.where(holding & (phase <= 1), 2,
-                         jnp.where(~holding & (phase >= 3) & (phase <= 5), jnp.where(over, 6, 0), phase))
-      resync = jnp.where(grasping, resync, phase)
-      grasp_here = (es["grasp_here"] | ((resync == 2) & (phase <= 1))) & (resync != 0)
-      phase, count = resync, jnp.where(resync != phase, 0, count)
     q = d.xquat[tb["obj_body"][obj]]
     obj_yaw = 2 * jnp.arctan2(q[3], q[0])
     period = tb["obj_yaw_period"][obj]
@@ -127,15 +114,28 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
     lead_xy = tgt_pos[:2] + 6.0 * moved  # a few steps ahead of a target on the turntable
     grasp_z = jnp.maximum(obj_pos[2], 0.018) + es["z_jitter"]
 
-    # place / lift phases: 0 approach, 1 descend, 2 close, 3 lift, 4 move, 5 lower, 6 open, 7 retreat
-    approach_z = TRAVEL_Z
-    if feedback:  # near the object and well below travel height: align there (never climb, then descend)
+    approach_z, close_z = TRAVEL_Z, grasp_z
+    if feedback:  # the place / lift phase re-read off the state (make's docstring)
+      rel = obj_pos - hand[:3]
+      holding = ((jnp.mean(d.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN)
+                 & (jnp.linalg.norm(rel[:2]) < HOLD_XY) & (jnp.abs(rel[2]) < HOLD_Z))
+      grasping = (kind == _K["place"]) | (kind == _K["lift"])
+      # let go over the target: the release the script would do next (open), not a drop to re-grasp
+      over = (kind == _K["place"]) & (jnp.linalg.norm(obj_pos[:2] - tgt_pos[:2]) < tb["fix_radius"][tgt])
+      resync = jnp.where(holding & (phase <= 1), 2,
+                         jnp.where(~holding & (phase >= 3) & (phase <= 5), jnp.where(over, 6, 0), phase))
+      resync = jnp.where(grasping, resync, phase)
+      grasp_here = (es["grasp_here"] | ((resync == 2) & (phase <= 1))) & (resync != 0)
+      phase, count = resync, jnp.where(resync != phase, 0, count)
+      close_z = jnp.where(grasp_here, hand[2], grasp_z)  # the policy's grasp: close where the hand is
+      # near the object and well below travel height: align there (never climb, then descend)
       near = (jnp.linalg.norm(obj_pos[:2] - hand[:2]) < APPROACH_NEAR) & (hand[2] < TRAVEL_Z - 0.03)
       approach_z = jnp.where(near, hand[2], TRAVEL_Z)
+
+    # place / lift phases: 0 approach, 1 descend, 2 close, 3 lift, 4 move, 5 lower, 6 open, 7 retreat
     place_goals = jnp.stack([
         jnp.array([obj_pos[0], obj_pos[1], approach_z]), jnp.array([obj_pos[0], obj_pos[1], grasp_z]),
-        jnp.array([hand[0], hand[1], jnp.where(grasp_here, hand[2], grasp_z) if feedback else grasp_z]),
-        jnp.array([hand[0], hand[1], TRAVEL_Z]),
+        jnp.array([hand[0], hand[1], close_z]), jnp.array([hand[0], hand[1], TRAVEL_Z]),
         jnp.array([lead_xy[0], lead_xy[1], TRAVEL_Z]),
         jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),
         jnp.array([lead_xy[0], lead_xy[1], tgt_pos[2] + rest + 0.025]),

@@ -19,8 +19,8 @@ tracked_success_rate: the successes the script followed; kept_rate: the collecte
 uses; --labeller=feedback re-reads the script's grasp phase off the state, so that
 it follows the policy's own grasps at a low --beta; --record=executed writes the actions that ran
 instead of the labels: at --beta=0, self-imitation, the control that tells the labels' effect from
-the frames'). Shards are written atomically and an existing
-one is kept, so a rerun resumes (one made with other settings is an error).
+the frames'). Shards are written atomically and an existing one is kept, so a rerun resumes (one
+made with other settings is an error).
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
 indices) and from evaluation's test and validation splits (experiments/eval.py).
@@ -38,6 +38,8 @@ from sjax import runtime
 
 FLAGS = flags.FLAGS
 DAGGER_TAG = 0xDA66_E4ED
+KEEP = ("success", "all")  # --keep: the successes the script followed, or every stable episode
+RECORD = ("labels", "executed")  # --record: the expert's labels, or the actions that ran
 
 
 def define_flags() -> None:
@@ -55,12 +57,13 @@ def define_flags() -> None:
   flags.DEFINE_integer("seed", 0, "seed of the collected episodes' keys")
   flags.DEFINE_bool("aggregate", True, "copy --data's shards into --out first (DAgger's union)")
   flags.DEFINE_bool("refresh", True, "staircase: the per-boundary refresh (Algorithm 1)")
-  flags.DEFINE_enum("keep", "success", ["success", "all"], "the collected episodes training uses: the "
+  from sjax import dagger  # pylint: disable=g-import-not-at-top
+  flags.DEFINE_enum("keep", "success", list(KEEP), "the collected episodes training uses: the "
                     "successes the script followed, or every stable one (failures too: DAgger's rule)")
-  flags.DEFINE_enum("record", "labels", ["labels", "executed"], "the actions written as targets: the "
+  flags.DEFINE_enum("record", "labels", list(RECORD), "the actions written as targets: the "
                     "expert's labels (DAgger), or what the env executed (at --beta=0 the policy's own "
                     "actions: the self-imitation control, whose successes all count)")
-  flags.DEFINE_enum("labeller", "script", ["script", "feedback"], "the labelling expert: the "
+  flags.DEFINE_enum("labeller", "script", list(dagger.LABELLERS), "the labelling expert: the "
                     "demonstrations' script, or the script re-reading its grasp phase off the state "
                     "(follows the policy's own grasps: for a low --beta)")
 
@@ -70,10 +73,8 @@ class DaggerError(ValueError):
 
 
 def episode_keys(seed: int, n: int):
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  base = jax.random.fold_in(jax.random.key(seed), DAGGER_TAG)
-  return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  return eval_lib.tagged_keys(seed, DAGGER_TAG, n)
 
 
 def _copy(src: str, dst: str) -> None:
@@ -107,10 +108,10 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     raise DaggerError(f"--beta={beta} must be in [0, 1]")
   if labeller not in dagger.LABELLERS:
     raise DaggerError(f"--labeller={labeller!r} is not one of {dagger.LABELLERS}")
-  if keep not in ("success", "all"):
-    raise DaggerError(f"--keep={keep!r} is not one of ('success', 'all')")
-  if record not in ("labels", "executed"):
-    raise DaggerError(f"--record={record!r} is not one of ('labels', 'executed')")
+  if keep not in KEEP:
+    raise DaggerError(f"--keep={keep!r} is not one of {KEEP}")
+  if record not in RECORD:
+    raise DaggerError(f"--record={record!r} is not one of {RECORD}")
   src = dataset.load_meta(data)
   if src.suite == "all":
     raise DaggerError(f"--data={data} mixes suites (suite 'all'): collect one suite at a time")
@@ -135,6 +136,9 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
   tokens_all = policy.tokenize([t.instruction for t in env.tasks])
   n = episodes_per_task
   keys = episode_keys(seed, n * len(src.tasks))
+  # recorded beside each shard: a resume with other settings would mix two collections
+  settings = {"beta": float(beta), "labeller": labeller, "keep": keep, "record": record, "seed": seed,
+              "episodes": n}
   start = time.time()
   for j, t in enumerate(src.tasks):
     index = first + j
@@ -142,11 +146,9 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     task = names.index(t["name"])
     if os.path.exists(path):
       made = dataset.read_json(_stats_path(out, index))
-      asked = {"beta": float(beta), "labeller": labeller, "keep": keep, "record": record, "seed": seed,
-               "episodes": n}
-      was = {k: made.get(k, v) for k, v in asked.items()}  # records before the twenty-third session lack them
-      if was != asked:
-        raise DaggerError(f"--out={out}: shard {index} was collected with {was}, not {asked}: "
+      was = {k: made.get(k, v) for k, v in settings.items()}  # records before the twenty-third session lack them
+      if was != settings:
+        raise DaggerError(f"--out={out}: shard {index} was collected with {was}, not {settings}: "
                           "use another --out")
       logging.info("shard %d (%s) exists: skipped", index, t["name"])
       continue
@@ -157,7 +159,10 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     tracked = success & traj["expert_finished"]  # a success the script followed (sjax/dagger.py)
     if record == "executed":  # what ran is its own target: every success counts
       traj = dict(traj, actions=traj["executed"])
-    usable = ~traj["unstable"] if keep == "all" else success if record == "executed" else tracked
+    if keep == "all":
+      usable = ~traj["unstable"]
+    else:
+      usable = success if record == "executed" else tracked
     arrays = dataset.pack_episodes(traj, usable, j, src.max_steps, int(env.model.nq))
     length = arrays["length"]
     frac = float(traj["label_executed"].sum() / length.sum())  # False past each episode's end
@@ -167,9 +172,7 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
                       "(its labels are wrong there): dropped; a higher --beta keeps it on track",
                       index, t["name"], lost, int(success.sum()))
     # the shard's own record first: a shard that exists always has its stats beside it
-    dataset.write_json(_stats_path(out, index), {"task": t["name"], "beta": float(beta),
-                                                 "labeller": labeller, "keep": keep, "record": record,
-                                                 "seed": seed, "episodes": n,
+    dataset.write_json(_stats_path(out, index), {"task": t["name"], **settings,
                                                  "success_rate": float(success.mean()),
                                                  "tracked_success_rate": float(tracked.mean()),
                                                  "label_executed_fraction": frac})

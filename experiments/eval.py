@@ -163,9 +163,14 @@ def get_policy(workdir: str, which: str, schedule: str, **kw):
 
 def episode_keys(seed: int, split: str, n: int):
   """Per-episode keys of an evaluation split (module docstring)."""
+  return tagged_keys(seed, SPLIT_TAGS[split], n)
+
+
+def tagged_keys(seed: int, tag: int, n: int):
+  """Keys fold_in(fold_in(key(seed), tag), i) for i < n: one stream of episodes per tag."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  base = jax.random.fold_in(jax.random.key(seed), SPLIT_TAGS[split])
+  base = jax.random.fold_in(jax.random.key(seed), tag)
   return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
 
 
