@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import tempfile
 import zipfile
 from typing import Any
@@ -189,6 +190,18 @@ def write_shard(directory: str, index: int, arrays: dict[str, np.ndarray]) -> st
   return path
 
 
+def link_or_copy(src: str, dst: str) -> None:
+  """dst <- src atomically (a hard link where the filesystem allows, else a copy)."""
+  tmp = os.path.join(os.path.dirname(dst), ".tmp-" + os.path.basename(dst))
+  if os.path.exists(tmp):
+    os.remove(tmp)
+  try:
+    os.link(src, tmp)
+  except OSError:
+    shutil.copyfile(src, tmp)
+  os.replace(tmp, dst)
+
+
 def write_meta(directory: str, meta: DatasetMeta) -> None:
   write_json(os.path.join(directory, "meta.json"), meta.to_json())
 
@@ -255,3 +268,81 @@ def load(directory: str) -> Dataset:
   if np.any(data["task_id"] < 0) or np.any(data["task_id"] >= len(meta.tasks)):
     raise DatasetError(f"{directory}: task_id outside [0, {len(meta.tasks)})")
   return Dataset(meta=meta, **data)
+
+
+# Fields two datasets must share to be one: a window of one must be a window the other could hold.
+MERGE_FIELDS = ("suite", "action_dim", "proprio_dim", "control_hz", "image_size", "cameras", "max_steps",
+                "dynamic")
+
+
+def merge(sources: list[str], out: str) -> DatasetMeta:
+  """Writes the union of datasets `sources` to `out` (every source's shards, in order); returns its meta.
+
+  The sources must agree on MERGE_FIELDS (the error names the field and both directories). Tasks are
+  the union by name in order of first appearance (one name, one instruction); a shard whose task_ids
+  keep their index is hard-linked, any other is rewritten with the merged indices. meta.extra holds
+  the keys on which every source's extra agrees (so exec_noise survives a merge of like datasets)
+  and "merged": each source's directory, episodes, seed and extra. Shards and meta.json are written
+  atomically, meta last; rerunning with the same sources completes or keeps `out`, other sources
+  are an error.
+  """
+  if len(sources) < 2:
+    raise DatasetError(f"merge needs at least two datasets, got {sources}")
+  here = [os.path.abspath(s) for s in sources]
+  if len(set(here)) != len(here):
+    raise DatasetError(f"merge: a dataset is named twice in {sources}")
+  if os.path.abspath(out) in here:
+    raise DatasetError(f"merge: --out={out} is one of the sources")
+  metas = [load_meta(s) for s in sources]
+  first = metas[0]
+  for src, m in zip(sources[1:], metas[1:]):
+    for field in MERGE_FIELDS:
+      a, b = getattr(first, field), getattr(m, field)
+      if a != b:
+        raise DatasetError(f"merge: {field} is {a!r} in {sources[0]} but {b!r} in {src}")
+  tasks: dict[str, str] = {}
+  for src, m in zip(sources, metas):
+    for t in m.tasks:
+      if tasks.setdefault(t["name"], t["instruction"]) != t["instruction"]:
+        raise DatasetError(f"merge: task {t['name']!r} has instruction {t['instruction']!r} in {src}, "
+                           f"{tasks[t['name']]!r} before")
+  names = list(tasks)
+  record = [{"source": h, "episodes": m.episodes, "seed": m.seed, "extra": m.extra}
+            for h, m in zip(here, metas)]
+  meta_path = os.path.join(out, "meta.json")
+  if os.path.exists(meta_path):
+    done = load_meta(out)
+    if done.extra.get("merged") != json.loads(json.dumps(record)):
+      raise DatasetError(f"merge: {out} exists and is not the merge of {sources}: use another --out")
+    return done
+  os.makedirs(out, exist_ok=True)
+  index, success = 0, []
+  for src, m in zip(sources, metas):
+    remap = np.array([names.index(t["name"]) for t in m.tasks], np.int32)
+    for i in range(m.shards):
+      path, dst = shard_path(src, i), shard_path(out, index)
+      try:
+        with np.load(path) as z:
+          arrays = {k: z[k] for k in z.files}
+      except (FileNotFoundError, zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+        raise DatasetError(f"{path} is missing or corrupt: {err}") from None
+      validate_arrays(arrays, path)
+      if np.any(arrays["task_id"] < 0) or np.any(arrays["task_id"] >= len(m.tasks)):
+        raise DatasetError(f"{path}: task_id outside [0, {len(m.tasks)})")
+      if not os.path.exists(dst):
+        new = remap[arrays["task_id"]]
+        if np.array_equal(new, arrays["task_id"]):
+          link_or_copy(path, dst)
+        else:
+          write_shard(out, index, dict(arrays, task_id=new))
+      success.append(arrays["success"])
+      index += 1
+  success = np.concatenate(success)
+  shared = {k: v for k, v in first.extra.items() if all(k in m.extra and m.extra[k] == v for m in metas)}
+  meta = dataclasses.replace(
+      first, tasks=tuple({"name": n, "instruction": tasks[n]} for n in names),
+      episodes=int(success.shape[0]), expert_success_rate=float(success.mean()), shards=index,
+      extra={**shared, "merged": record})
+  write_meta(out, meta)
+  load(out)  # every shard readable and consistent with meta.json
+  return meta

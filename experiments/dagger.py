@@ -29,7 +29,6 @@ indices) and from evaluation's test and validation splits (experiments/eval.py).
 from __future__ import annotations
 
 import os
-import shutil
 import time
 
 from absl import app, flags, logging
@@ -77,18 +76,6 @@ def episode_keys(seed: int, n: int):
   return eval_lib.tagged_keys(seed, DAGGER_TAG, n)
 
 
-def _copy(src: str, dst: str) -> None:
-  """dst <- src atomically (a hard link where the filesystem allows, else a copy)."""
-  tmp = os.path.join(os.path.dirname(dst), ".tmp-" + os.path.basename(dst))
-  if os.path.exists(tmp):
-    os.remove(tmp)
-  try:
-    os.link(src, tmp)
-  except OSError:
-    shutil.copyfile(src, tmp)
-  os.replace(tmp, dst)
-
-
 def _stats_path(out: str, index: int) -> str:
   return os.path.join(out, f"dagger-{index:05d}.json")
 
@@ -132,7 +119,7 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
   if aggregate:
     for i in range(src.shards):
       if not os.path.exists(dataset.shard_path(out, i)):
-        _copy(dataset.shard_path(data, i), dataset.shard_path(out, i))
+        dataset.link_or_copy(dataset.shard_path(data, i), dataset.shard_path(out, i))
   tokens_all = policy.tokenize([t.instruction for t in env.tasks])
   n = episodes_per_task
   keys = episode_keys(seed, n * len(src.tasks))

@@ -1,5 +1,8 @@
 """Training windows: boundary grid, end-of-episode padding and clamping, split, normalisation, determinism."""
 
+import dataclasses
+import os
+
 import numpy as np
 import pytest
 
@@ -145,3 +148,43 @@ def test_every_target_step_is_an_action_of_its_episode_so_no_end_marker_reaches_
     valid = data.norm.normalize(ds.actions[e, :ds.length[e]])  # (L, A)
     dist = np.abs(b["actions"][n][:, None, :] - valid[None]).max(-1).min(-1)  # (H,)
     np.testing.assert_allclose(dist, 0.0, atol=1e-6, err_msg=f"episode {e} from step {start[n]}")
+
+
+def test_merge_is_the_union_with_task_ids_by_name(tmp_path):
+  a, b, out = (str(tmp_path / n) for n in ("a", "b", "out"))
+  testing.write_synthetic_dataset(a, episodes=6, steps=12, image_size=8, tasks=2, failed=1, seed=1)
+  testing.write_synthetic_dataset(b, episodes=5, steps=12, image_size=8, tasks=3, failed=0, seed=2)
+  # b's tasks in another order: task2 first, so its indices must be rewritten, not linked
+  mb = dataset_lib.load_meta(b)
+  dataset_lib.write_meta(b, dataclasses.replace(mb, tasks=mb.tasks[::-1], extra={"exec_noise": 0.3}))
+  dataset_lib.write_meta(a, dataclasses.replace(dataset_lib.load_meta(a), extra={"exec_noise": 0.3, "x": 1}))
+  meta = dataset_lib.merge([a, b], out)
+  da, db, dm = (dataset_lib.load(d) for d in (a, b, out))
+  assert meta.episodes == 11 and meta.shards == 2
+  assert [t["name"] for t in meta.tasks] == ["task0", "task1", "task2"]
+  np.testing.assert_array_equal(dm.actions, np.concatenate([da.actions, db.actions]))
+  np.testing.assert_array_equal(dm.success, np.concatenate([da.success, db.success]))
+  names = lambda d: [d.meta.tasks[i]["name"] for i in d.task_id]
+  assert names(dm) == names(da) + names(db)  # every episode keeps its task's name
+  assert meta.expert_success_rate == pytest.approx(10 / 11)
+  assert meta.extra["exec_noise"] == 0.3 and "x" not in meta.extra  # only what all sources agree on
+  assert [m["episodes"] for m in meta.extra["merged"]] == [6, 5]
+  assert os.stat(dataset_lib.shard_path(out, 0)).st_ino == os.stat(dataset_lib.shard_path(a, 0)).st_ino
+  assert dataset_lib.merge([a, b], out) == meta  # a rerun keeps it
+  with pytest.raises(dataset_lib.DatasetError, match="not the merge of"):
+    dataset_lib.merge([b, a], out)
+
+
+def test_merge_refuses_datasets_that_cannot_share_windows(tmp_path):
+  a, b = str(tmp_path / "a"), str(tmp_path / "b")
+  testing.write_synthetic_dataset(a, episodes=3, steps=12, image_size=8)
+  testing.write_synthetic_dataset(b, episodes=3, steps=12, image_size=16)
+  with pytest.raises(dataset_lib.DatasetError, match=r"image_size is 8 in .*a but 16 in .*b"):
+    dataset_lib.merge([a, b], str(tmp_path / "out"))
+  with pytest.raises(dataset_lib.DatasetError, match="is one of the sources"):
+    dataset_lib.merge([a, b], a)
+  mb = dataset_lib.load_meta(b)
+  dataset_lib.write_meta(b, dataclasses.replace(mb, image_size=8, tasks=(
+      {"name": "task0", "instruction": "something else"},) + mb.tasks[1:]))
+  with pytest.raises(dataset_lib.DatasetError, match="task 'task0' has instruction"):
+    dataset_lib.merge([a, b], str(tmp_path / "out"))
