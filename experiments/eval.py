@@ -75,6 +75,8 @@ def define_flags() -> None:
                        "first observation")
   flags.DEFINE_boolean("refresh_backbone", False, "staircase/gated diagnostic: also re-run the backbone "
                        "on the newest observation at every boundary (a backbone pass per sub-chunk)")
+  flags.DEFINE_enum("refresh_only", None, ["h", "f_hat"], "staircase/gated diagnostic: refresh only "
+                    "the expert's h (f_hat stays g(h_0, z)) or only the predictor's (the expert keeps h_0)")
   flags.DEFINE_float("noise_scale", 1.0, "diagnostic: each chunk starts from noise_scale * N(0, I) "
                      "(1: the flow's prior; 0: deterministic readouts)")
   flags.DEFINE_string("out", None, "result JSON path")
@@ -352,7 +354,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
                       max_steps: int = 0, bench: bool = True, bench_calls: int = 200,
                       preset: str | None = None, which: str = "best", tasks=None,
                       refresh: bool = True, refresh_backbone: bool = False,
-                      noise_scale: float = 1.0) -> list[dict[str, Any]]:
+                      noise_scale: float = 1.0, refresh_only: str | None = None) -> list[dict[str, Any]]:
   """Evaluates several settings of one checkpoint in one compiled rollout; one result dict each.
 
   Args:
@@ -369,6 +371,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
       at every boundary (make_schedule(refresh_backbone=True)); config "refresh_backbone".
     noise_scale: the sampling-temperature diagnostic (make_schedule(noise_scale=...)); config
       "noise_scale".
+    refresh_only: the diagnostic that refreshes only the expert's h ("h") or only the predictor's
+      ("f_hat") (make_schedule(refresh_only=...)); config "refresh_only".
   Returns:
     One result per variant, in order, each as `evaluate` returns it. The episodes and keys are those
     of the variant evaluated alone, and so are the outcomes up to batch-dependent floating point
@@ -406,7 +410,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
   first = variants[0]
   ablation = dict({} if refresh else {"refresh": False},
                   **({"refresh_backbone": True} if refresh_backbone else {}),
-                  **({"noise_scale": float(noise_scale)} if noise_scale != 1.0 else {}))
+                  **({"noise_scale": float(noise_scale)} if noise_scale != 1.0 else {}),
+                  **({"refresh_only": refresh_only} if refresh_only else {}))
   kw = dict(_schedule_kw(first, n_steps), **ablation)
   if first["schedule"] == "vanilla" and emit != samplers.default_emit(cfg, first["h_exec"]):
     kw["emit"] = emit
@@ -433,7 +438,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
       logging.info("speed: %.1f act/s, TTFA %.2f ms (%s)", spd["actions_per_second"], spd["ttfa_ms"],
                    spd["device"])
     settings = policy_lib.schedule_settings(cfg, v["schedule"], n_steps, v["h_exec"], v["threshold"],
-                                            v["min_commit"], refresh, refresh_backbone, noise_scale)
+                                            v["min_commit"], refresh, refresh_backbone, noise_scale,
+                                            refresh_only)
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
                   **checkpoint.provenance(restored), suite=suite,
                   dynamic=dynamic, perturbation=perturbation, level=level if perturbation else None,
@@ -509,7 +515,8 @@ def main(argv):
                         max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,
                         preset=FLAGS.preset, which=FLAGS.which, label=FLAGS.label,
                         tasks=FLAGS.tasks, refresh=FLAGS.refresh,
-                        refresh_backbone=FLAGS.refresh_backbone, noise_scale=FLAGS.noise_scale)
+                        refresh_backbone=FLAGS.refresh_backbone, noise_scale=FLAGS.noise_scale,
+                        refresh_only=FLAGS.refresh_only)
   except ValueError as err:  # EvalError, PolicyError, CheckpointError, unknown suite: one line
     raise SystemExit(f"eval: {err}") from None
   from sjax import results  # pylint: disable=g-import-not-at-top

@@ -1,7 +1,7 @@
 """Many evaluations in one launch, one result JSON each; resumes by skipping results that exist.
 
   python -m experiments.sweep --workdir=W_STAIRCASE --vanilla_workdir=W_VANILLA --out=DIR \
-      [--groups=vanilla,staircase,refresh,kg,gate,perturbations,dynamic,hosts,expert] \
+      [--groups=vanilla,staircase,refresh,refresh_parts,kg,gate,perturbations,dynamic,hosts,expert] \
       [--workdirs=K3G10=Wa,K5G5=Wb,...] [--host_workdirs=pi05=Wc,flower=Wd] [--episodes_per_task=50]
       [--latencies=none,measured,150,300 --turntable_speeds=11.25,22.5,45]
 
@@ -11,6 +11,8 @@ Groups (file names under DIR in brackets):
   staircase      the staircase checkpoint, full chunk                                    [staircase]
   refresh        the same without the per-boundary refresh (the expert keeps each chunk's first
                  observation, as vanilla's chunk does): what re-encoding o_j is worth   [staircase_norefresh]
+  refresh_parts  the refresh's halves alone: only the expert's h re-encoded (f_hat stays g(h_0, z)),
+                 or only the predictor's (the expert keeps h_0)   [staircase_refresh_h, staircase_refresh_f]
   kg             staircase on each --workdirs checkpoint (one per chunking, e.g. K in {3,5,7,10}
                  at G=10 and G in {3,5,10,15,20} at K=5); K and G are read from each checkpoint
                                                                                        [staircase_{name}]
@@ -50,7 +52,7 @@ from experiments.eval import EXPERT  # the --workdir of the scripted expert
 
 FLAGS = flags.FLAGS
 
-GROUPS = ("vanilla", "staircase", "refresh", "kg", "gate", "perturbations", "dynamic", "hosts",
+GROUPS = ("vanilla", "staircase", "refresh", "refresh_parts", "kg", "gate", "perturbations", "dynamic", "hosts",
           "expert", "latency")
 VANILLA_H_EXEC = (1, 5, 10, 20, 30, 50)
 GATE_PERCENTILES = ("p50", "p70", "p80", "p90", "p95")
@@ -155,6 +157,9 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
              for h in map(int, staircase_h_exec) if h < h_max]
   if "refresh" in groups:  # the ablation: is the per-boundary refresh what the staircase gains by?
     jobs.append(("staircase_norefresh", dict(workdir=workdir, schedule="staircase", refresh=False)))
+  if "refresh_parts" in groups:  # which half of the refresh carries its closed-loop effect?
+    jobs += [(f"staircase_refresh_{name}", dict(workdir=workdir, schedule="staircase", refresh_only=part))
+             for name, part in (("h", "h"), ("f", "f_hat"))]
   if "kg" in groups:
     jobs += [(f"staircase_{name}", dict(workdir=w, schedule="staircase")) for name, w in workdirs]
   if "gate" in groups:

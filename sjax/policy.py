@@ -140,14 +140,14 @@ def io_norm(cfg, norm) -> tuple[Callable[[dict], dict], Callable[[jax.Array], ja
 
 def schedule_settings(cfg, schedule: str, n_steps: int, h_exec: int, threshold: float,
                       min_commit: int, refresh: bool = True, refresh_backbone: bool = False,
-                      noise_scale: float = 1.0) -> dict[str, Any]:
+                      noise_scale: float = 1.0, refresh_only: str | None = None) -> dict[str, Any]:
   """The schedule settings a result file stores (Policy.settings)."""
   gated = schedule == "gated"
   return {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
           "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
           "threshold": float(threshold) if gated else None, "min_commit": min_commit if gated else None,
           "refresh": bool(refresh), "refresh_backbone": bool(refresh_backbone),
-          "noise_scale": float(noise_scale)}
+          "noise_scale": float(noise_scale), "refresh_only": refresh_only}
 
 
 def _as_batched_key(keys):
@@ -160,7 +160,7 @@ def _as_batched_key(keys):
 def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: int | None = None,
                 threshold: float = math.inf, min_commit: int = 4, emit: int | None = None,
                 prompt_cache: bool = False, refresh: bool = True, refresh_backbone: bool = False,
-                noise_scale: float = 1.0) -> Policy:
+                noise_scale: float = 1.0, refresh_only: str | None = None) -> Policy:
   """A trained model + a schedule as a Policy.
 
   Args:
@@ -178,6 +178,8 @@ def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: in
       Batched evaluation does not: the carry then holds every episode's prefix states.
     refresh: False for the staircase ablation without the per-boundary refresh (make_schedule).
     refresh_backbone: the staircase diagnostic that re-runs the backbone at every boundary too.
+    refresh_only: the staircase diagnostic that refreshes one half only, "h" (the expert's) or
+      "f_hat" (the predictor's) (make_schedule).
     noise_scale: the diagnostic that scales each chunk's starting noise (make_schedule; 1: the
       flow's prior, 0: deterministic readouts).
   Returns:
@@ -210,6 +212,12 @@ def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: in
     if schedule == "vanilla" or not refresh:
       raise PolicyError("--refresh_backbone is a staircase / gated diagnostic and needs the refresh on")
     kw["refresh_backbone"] = True
+  if refresh_only is not None:
+    if schedule == "vanilla" or not refresh or refresh_backbone:
+      raise PolicyError("--refresh_only is a staircase / gated diagnostic and needs the plain refresh on")
+    if refresh_only not in schedules.REFRESH_PARTS:
+      raise PolicyError(f"--refresh_only={refresh_only!r} must be one of {schedules.REFRESH_PARTS}")
+    kw["refresh_only"] = refresh_only
   if not 0.0 <= noise_scale < math.inf:
     raise PolicyError(f"--noise_scale={noise_scale} must be finite and >= 0")
   if noise_scale != 1.0:
@@ -247,7 +255,7 @@ def make_policy(source, schedule: str, *, n_steps: int | None = None, h_exec: in
   return Policy(init=init, step=step, emit=int(sched.emit), name=schedule,
                 tokenize=lambda texts: np.asarray(tok.encode(list(texts)), np.int32),
                 settings=schedule_settings(cfg, schedule, n_steps, h_exec, threshold, min_commit,
-                                           refresh, refresh_backbone, noise_scale),
+                                           refresh, refresh_backbone, noise_scale, refresh_only),
                 has_delta=schedule != "vanilla", start=start, proceed=proceed,
                 knobs=sched.knobs)
 

@@ -68,7 +68,8 @@ def label(result: Mapping[str, Any]) -> str:
   if schedule == "gated":
     return f"Gated {gate_name(c)}" + where
   stale = ("" if c.get("refresh", True) else ", no refresh") + (
-      ", backbone refreshed" if c.get("refresh_backbone") else "")
+      ", backbone refreshed" if c.get("refresh_backbone") else "") + (
+      f", refresh {c['refresh_only']} only" if c.get("refresh_only") else "")
   return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')}){stale}{where}"
 
 

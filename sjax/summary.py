@@ -118,7 +118,8 @@ def _policy(r: Mapping[str, Any]) -> str | None:
   and vanilla with Euler steps other than the paper's K or the 10 that
   this project used until the twelfth session, are no plain schedule)."""
   c = r["config"]
-  if c.get("refresh") is False or c.get("refresh_backbone") or c.get("noise_scale", 1.0) != 1.0:
+  if (c.get("refresh") is False or c.get("refresh_backbone") or c.get("refresh_only")
+      or c.get("noise_scale", 1.0) != 1.0):
     return None
   if other_objective(c):
     return None  # a schedule run on the other objective's checkpoint (e.g. Algorithm 1 on vanilla)
@@ -288,7 +289,7 @@ def _refresh_claim(studies) -> dict[str, Any]:
       c = r["config"]
       if (c.get("schedule") != "staircase" or (c.get("h_exec") or c.get("H")) != 50 or _host(r) != "lawam"
           or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"
-          or c.get("refresh_backbone") or c.get("noise_scale", 1.0) != 1.0):
+          or c.get("refresh_backbone") or c.get("refresh_only") or c.get("noise_scale", 1.0) != 1.0):
         continue
       cell = (training_run(c), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
       cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))

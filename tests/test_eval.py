@@ -111,6 +111,9 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   # The ablation is its own program (refresh is not a knob) on the staircase checkpoint.
   assert jobs["staircase_norefresh"] == dict(workdir="S", schedule="staircase", refresh=False)
   assert sweep_lib._program(jobs["staircase_norefresh"]) != sweep_lib._program(jobs["staircase"])
+  halves = [jobs["staircase_refresh_h"], jobs["staircase_refresh_f"]]  # each half its own program
+  assert [kw["refresh_only"] for kw in halves] == ["h", "f_hat"]
+  assert len({sweep_lib._program(kw) for kw in halves + [jobs["staircase"]]}) == 3
   lat = {j: kw for j, kw in jobs.items() if j.startswith("lat_")}
   # vanilla 10/20 (50 > h_max), async vanilla, RTC, staircase at 2 latencies x 2 speeds
   assert len(lat) == 5 * 2 * 2

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from sjax import report, results
+from sjax import report, results, summary
 
 
 def test_wilson_interval_matches_known_values_and_brackets_estimate():
@@ -304,6 +304,9 @@ def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_pap
   st = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "n_steps": 10}
   assert report.label({"config": dict(st, refresh=False)}).endswith(", no refresh")
   assert report.label({"config": dict(st, refresh_backbone=True)}).endswith(", backbone refreshed")
+  assert report.label({"config": dict(st, refresh_only="f_hat")}).endswith(", refresh f_hat only")
+  assert summary._policy({"config": dict(st, refresh_only="h")}) is None  # a diagnostic, not staircase50
+  assert summary._policy({"config": st}) == "staircase50"
   assert report.label({"config": dict(c, split="validation")}) == "Vanilla, H_exec=10, validation episodes"
   assert report.label({"config": dict(c, split="test", label="mine")}) == "mine"
   assert report.label({"config": dict(c, objective="staircase")}) == "Vanilla, H_exec=10, staircase-trained"

@@ -206,6 +206,34 @@ def test_backbone_refresh_replans_e_and_z_at_every_boundary_and_keeps_the_buffer
     schedules.make_schedule("vanilla", host, cfg, refresh_backbone=True)
 
 
+def test_refresh_only_wires_each_half_of_the_refresh_to_its_own_input():
+  cfg = _cfg()
+  reads_h = fake_host(cfg, nonlinear=True)  # its expert reads h alone
+  # the same expert fed f_hat where it reads h: it then reads the prediction alone
+  reads_f = reads_h._replace(velocity=lambda p, x, tau, h, f, e: reads_h.velocity(p, x, tau, f, f, e))
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(12), cfg.K)
+  run = lambda host, **kw: schedules.run_chunk(schedules.make_schedule("gated", host, cfg, **kw),
+                                               params, obs, TOKENS, jax.random.PRNGKey(0))
+  close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+  for host in (reads_h, reads_f):
+    fresh, info_fresh = run(host)
+    stale, info_stale = run(host, refresh=False)
+    assert np.abs(stale[:, cfg.G:] - fresh[:, cfg.G:]).mean() > 1e-2  # so the checks below can tell them apart
+    only_h, info_h = run(host, refresh_only="h")
+    only_f, info_f = run(host, refresh_only="f_hat")
+    close(only_h, fresh if host is reads_h else stale)  # "h" reaches the expert's h and nothing else
+    close(only_f, stale if host is reads_h else fresh)  # "f_hat" reaches the prediction alone
+    # delta_j is MSE(f_hat_{j-1}, h_j) of the prediction each ran with
+    close(info_h["delta"], info_stale["delta"])
+    close(info_f["delta"], info_fresh["delta"])
+  for bad in (dict(refresh_only="x"), dict(refresh_only="h", refresh=False),
+              dict(refresh_only="f_hat", refresh_backbone=True)):
+    with pytest.raises(ValueError, match="refresh_only"):
+      schedules.make_schedule("staircase", reads_h, cfg, **bad)
+  with pytest.raises(ValueError, match="refresh_only"):
+    schedules.make_schedule("vanilla", reads_h, cfg, refresh_only="h")
+
+
 @pytest.mark.parametrize("min_commit", [1, 2, 4, 5])
 def test_gate_never_ends_a_chunk_before_the_minimum_commit(min_commit):
   cfg = _cfg()

@@ -58,6 +58,7 @@ from sjax.models.hosts import Host, check_obs
 from sjax.schedules import flow
 
 SCHEDULES = ("vanilla", "staircase", "gated")
+REFRESH_PARTS = ("h", "f_hat")  # make_schedule(refresh_only=...): the two halves of the refresh
 
 
 class Schedule(NamedTuple):
@@ -237,8 +238,9 @@ def _make_vanilla(host: Host, cfg: ModelConfig, n_steps: int, h_exec: int, unrol
 
 def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, threshold: float,
                     min_commit: int, refresh: bool = True, refresh_backbone: bool = False,
-                    noise_scale: float = 1.0) -> Schedule:
+                    noise_scale: float = 1.0, refresh_only: str | None = None) -> Schedule:
   K, G = cfg.K, cfg.G
+  hold = not refresh or refresh_only is not None  # the carry keeps the chunk's first h
   n_sub = h_exec // G
   knob_names = ("h_exec", "threshold", "min_commit")
   if not gated:  # the staircase is the gate that never fires
@@ -258,7 +260,7 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
                           n_sub=_knob(knobs, "h_exec", h_exec, b, jnp.int32) // G,
                           threshold=_knob(knobs, "threshold", threshold, b, jnp.float32),
                           min_commit=_knob(knobs, "min_commit", min_commit, b, jnp.int32),
-                          h_chunk=None if refresh else zeros(h))
+                          h_chunk=zeros(h) if hold else None)
 
   def fresh(c, plan_out):
     """c at the start of a chunk: (e, z) = plan_out, the buffer new noise at tau = 0."""
@@ -272,17 +274,20 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
       e, z = host.plan(params, obs, carry.tokens)
       carry = carry.replace(e=e, z=z)
     h_obs = h = host.encode(params, obs)               # refresh: h_j = E(o_j)
-    if not refresh:  # the ablation: the expert keeps the chunk's first h (and so its f_hat)
+    if hold:  # the ablation: the expert keeps the chunk's first h (and so its f_hat)
       h = jnp.where(need[:, None, None], h_obs, carry.h_chunk)
-    f_hat = host.predict(params, h, carry.z)           # f_hat_j = g(h_j, z), z and e fixed
-    v = host.velocity(params, carry.x, carry.tau, h, f_hat, carry.e)  # one expert pass
+    # the diagnostic halves: only the expert's h, or only the predictor's, sees o_j
+    h_pred = h_obs if refresh_only == "f_hat" else h
+    h_exp = h_obs if refresh_only == "h" else h
+    f_hat = host.predict(params, h_pred, carry.z)      # f_hat_j = g(h_j, z), z and e fixed
+    v = host.velocity(params, carry.x, carry.tau, h_exp, f_hat, carry.e)  # one expert pass
     actions = _slice(flow.readout(carry.x, v, carry.tau), carry.j * G, G)
     delta = jnp.where(carry.j >= 1, jnp.mean(jnp.square(carry.f_prev - h_obs), axis=(1, 2)), 0.0)
     j_next = carry.j + 1
     end = (j_next >= carry.n_sub) | ((delta > carry.threshold) & (j_next >= carry.min_commit))
     carry = carry.replace(x=flow.euler_step(carry.x, v, 1.0 / K), tau=carry.tau + 1.0 / K,
                           j=jnp.where(end, 0, j_next), f_prev=f_hat,
-                          h_chunk=None if refresh else h)
+                          h_chunk=h if hold else None)
     info = {"did_plan": need | refresh_backbone, "expert_calls": jnp.ones(need.shape, jnp.int32),
             "delta": delta}
     return carry, actions, info
@@ -315,7 +320,7 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
                   h_exec: int | None = None, threshold: float = math.inf,
                   min_commit: int = 4, unroll: bool = False, emit: int | None = None,
                   refresh: bool = True, refresh_backbone: bool = False,
-                  noise_scale: float = 1.0) -> Schedule:
+                  noise_scale: float = 1.0, refresh_only: str | None = None) -> Schedule:
   """A schedule over `host`; settings are checked here, before anything is traced.
 
   Args:
@@ -336,6 +341,10 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
       deployment schedule (a backbone pass per sub-chunk). Measured (BUILD_NOTES, tenth session):
       an expert trained under Algorithm 1 reads (e, z) as anchored at the chunk's first step, so
       sub-chunk j then emits the actions jG steps later than its positions (SR 0 in closed loop).
+    refresh_only: staircase / gated diagnostic that splits the refresh in its two halves (refresh
+      on): "h" refreshes only the expert's h (h_j = E(o_j) in its cross-attention, f_hat stays
+      g(h_0, z)); "f_hat" only the predictor's (f_hat_j = g(h_j, z), the expert keeps h_0). Which
+      half of Algorithm 1's conditioning carries what the refresh does in closed loop.
     noise_scale: the chunk's starting noise is noise_scale * N(0, I) (1: the flow's prior). A
       diagnostic (sampling temperature), not the paper's method: 0 makes every readout a
       deterministic function of the observations, so what is left of the later sub-chunks' loss
@@ -351,10 +360,12 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
   noise_scale = float(noise_scale)
   if not 0.0 <= noise_scale < math.inf:
     raise ValueError(f"noise_scale={noise_scale} must be finite and >= 0")
+  if refresh_only not in (None,) + REFRESH_PARTS:
+    raise ValueError(f"refresh_only={refresh_only!r} must be None or one of {REFRESH_PARTS}")
   if name == "vanilla":
-    if not refresh or refresh_backbone:
-      raise ValueError("refresh=False and refresh_backbone=True are staircase / gated settings; "
-                       "vanilla reads one observation a chunk")
+    if not refresh or refresh_backbone or refresh_only:
+      raise ValueError("refresh=False, refresh_backbone=True and refresh_only are staircase / gated "
+                       "settings; vanilla reads one observation a chunk")
     n_steps = vanilla_steps(cfg, n_steps)
     if n_steps < 1:
       raise ValueError(f"n_steps={n_steps} must be >= 1")
@@ -370,8 +381,11 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
     raise ValueError("threshold must not be NaN")
   if refresh_backbone and not refresh:
     raise ValueError("refresh_backbone=True re-runs the backbone on o_j, which refresh=False holds")
+  if refresh_only and (not refresh or refresh_backbone):
+    raise ValueError(f"refresh_only={refresh_only!r} splits the refresh: it needs refresh=True and "
+                     "refresh_backbone=False")
   return _make_staircase(host, cfg, h_exec, name == "gated", float(threshold), int(min_commit),
-                         bool(refresh), bool(refresh_backbone), noise_scale)
+                         bool(refresh), bool(refresh_backbone), noise_scale, refresh_only)
 
 
 def default_emit(cfg: ModelConfig, h_exec: int) -> int:
