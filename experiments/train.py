@@ -46,6 +46,9 @@ flags.DEFINE_integer("val_batches", 2, "Validation batches per pass.")
 flags.DEFINE_integer("boundary_jitter", _D.boundary_jitter, "Training only: boundary frame j >= 1 "
                      "comes from step j G + U{-d..d} (d < G) while the targets stay put, so the expert "
                      "cannot read the demonstration's progress off o_j (sjax.train.data).")
+flags.DEFINE_enum("refresh_only", None, ["h", "f_hat"], "Streaming objective only: refresh one half of "
+                  "the conditioning at each boundary, the expert's h (f_hat = g(h_0, z)) or the predictor's "
+                  "(the expert keeps h_0); evaluate with the same --refresh_only.")
 flags.DEFINE_multi_string("override", [], "ModelConfig override FIELD=VALUE (repeatable), e.g. H=75.")
 
 flags.mark_flags_as_required(["data", "workdir"])
@@ -74,7 +77,7 @@ def main(argv):
                                 lr_min=min(FLAGS.lr_min, FLAGS.lr), warmup_steps=FLAGS.warmup_steps,
                                 decay_steps=FLAGS.decay_steps, weight_decay=FLAGS.weight_decay,
                                 ema_decay=FLAGS.ema_decay, seed=FLAGS.seed,
-                                boundary_jitter=FLAGS.boundary_jitter)
+                                boundary_jitter=FLAGS.boundary_jitter, refresh_only=FLAGS.refresh_only)
   rows = loop.run_training(run, train)
   if rows:
     logging.info("final: %s", rows[-1])

@@ -23,7 +23,8 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
-                      train_dagger_beta: the beta of DAgger episodes in the training data, null if none)
+                      train_dagger_beta: the beta of DAgger episodes in the training data, null if none;
+                      train_refresh_only: the streaming training's --refresh_only, null for Algorithm 1's)
 
 Success rates are fractions; the report prints percentages like the paper.
 """

@@ -32,7 +32,7 @@ def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_pat
   cfg, params, norm = tiny
   eval_lib._RESTORED[("init:tiny", "best")] = checkpoint.Restored(
       config=cfg, params=params, norm=norm, objective="init", step=0, train_seed=7, run_id="r0",
-      data_exec_noise=0.1, boundary_jitter=5, data_dagger_beta=0.5)
+      data_exec_noise=0.1, boundary_jitter=5, data_dagger_beta=0.5, refresh_only="f_hat")
   eval_lib._ENVS[("fake", False, cfg.image_size)] = pixel_env
   r = eval_lib.evaluate(workdir="init:tiny", schedule="staircase", episodes_per_task=2, suite="fake",
                         bench=True, bench_calls=3, max_steps=30)
@@ -46,10 +46,11 @@ def test_eval_writes_a_result_with_every_contract_field(tiny, pixel_env, tmp_pat
   assert loaded["throughput"]["env_steps_per_second"] > 0
   assert loaded["config"]["split"] == "test" and loaded["config"]["K"] == cfg.K
   # Which training: its seed, its run (where two share a path), its data's DART noise, its jitter.
-  keys = ("train_seed", "train_run_id", "train_exec_noise", "train_boundary_jitter", "train_dagger_beta")
+  keys = ("train_seed", "train_run_id", "train_exec_noise", "train_boundary_jitter", "train_dagger_beta",
+          "train_refresh_only")
   assert {k: loaded["config"][k] for k in keys} == {
       "train_seed": 7, "train_run_id": "r0", "train_exec_noise": 0.1, "train_boundary_jitter": 5,
-      "train_dagger_beta": 0.5}
+      "train_dagger_beta": 0.5, "train_refresh_only": "f_hat"}
   # 30 steps at G = 10: 3 calls, one plan; the staircase backbone runs once per episode.
   assert loaded["counters"]["backbone_calls"] == pytest.approx(1.0)
   assert loaded["counters"]["actions_per_backbone_call"] == pytest.approx(30.0)

@@ -118,6 +118,32 @@ def test_held_refresh_reads_out_as_if_every_boundary_showed_frame_zero(host, par
   np.testing.assert_allclose(stale.l_f[0], fresh.l_f[0], rtol=1e-6)  # l_f still targets h_{j+1}
 
 
+@pytest.mark.parametrize("part", ["h", "f_hat"])
+def test_refresh_only_training_feeds_each_half_its_own_frame(host, params, part):
+  """The readout under refresh_only equals a hand-written boundary loop with the halves split."""
+  from sjax.schedules import flow  # pylint: disable=g-import-not-at-top
+  batch = make_batch(seed=9)
+  x0 = jax.random.normal(jax.random.key(10), (B, H, A))
+  t = losses.streaming_terms(host, params, batch, x0, K=K, refresh_only=part)
+  e, z = host.plan(params, losses.boundary_obs(batch, 0), batch["tokens"])
+  h = [host.encode(params, losses.boundary_obs(batch, j)) for j in range(K + 1)]
+  x, tau = x0, 0.0
+  for j in range(K):
+    h_exp, h_pred = (h[j], h[0]) if part == "h" else (h[0], h[j])
+    f_hat = host.predict(params, h_pred, z)
+    v = host.velocity(params, x, jnp.full((B,), tau), h_exp, f_hat, e)
+    want = jnp.sum(jnp.square(flow.readout(x, v, jnp.float32(tau)) - batch["actions"]), -1)
+    np.testing.assert_allclose(t.sq[j], want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(t.l_f[j], jnp.mean(jnp.square(f_hat - h[j + 1])), rtol=1e-5)
+    x, tau = flow.euler_step(x, v, 1.0 / K), tau + 1.0 / K
+  fresh = losses.streaming_terms(host, params, batch, x0, K=K)
+  assert float(jnp.abs(t.sq[1:] - fresh.sq[1:]).max()) > 1e-6  # the split is not Algorithm 1
+  with pytest.raises(ValueError, match="refresh_only"):
+    losses.streaming_terms(host, params, batch, x0, K=K, refresh_only=part, refresh=False)
+  with pytest.raises(ValueError, match="streaming-objective"):
+    losses.objective_loss("vanilla", host, params, batch, jax.random.key(0), K=K, refresh_only=part)
+
+
 def test_staircase_first_readout_is_the_one_step_vanilla_chunk_and_n_steps_is_euler(host, params):
   batch = make_batch(seed=7)
   x0 = jax.random.normal(jax.random.key(9), (B, H, A))

@@ -121,6 +121,7 @@ class Restored(NamedTuple):
   data_exec_noise: float | None = None  # the training data's DART noise (None: unrecorded or an init)
   boundary_jitter: int | None = None  # training's --boundary_jitter (None: unrecorded or an init)
   data_dagger_beta: float | None = None  # beta of the training data's DAgger episodes (None: none)
+  refresh_only: str | None = None  # training's --refresh_only (None: Algorithm 1's refresh, or unrecorded)
 
 
 def provenance(restored: Restored | None) -> dict[str, Any]:
@@ -128,10 +129,12 @@ def provenance(restored: Restored | None) -> dict[str, Any]:
   restored None: the scripted expert (no checkpoint)."""
   if restored is None:
     return dict(checkpoint_step=None, objective="scripted", train_seed=None, train_run_id=None,
-                train_exec_noise=None, train_boundary_jitter=None, train_dagger_beta=None)
+                train_exec_noise=None, train_boundary_jitter=None, train_dagger_beta=None,
+                train_refresh_only=None)
   return dict(checkpoint_step=restored.step, objective=restored.objective, train_seed=restored.train_seed,
               train_run_id=restored.run_id, train_exec_noise=restored.data_exec_noise,
-              train_boundary_jitter=restored.boundary_jitter, train_dagger_beta=restored.data_dagger_beta)
+              train_boundary_jitter=restored.boundary_jitter, train_dagger_beta=restored.data_dagger_beta,
+              train_refresh_only=restored.refresh_only)
 
 
 def read_config(workdir: str) -> dict[str, Any]:
@@ -188,7 +191,8 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
                   train_seed=cfg_json.get("train", {}).get("seed"), run_id=cfg_json.get("run_id"),
                   data_exec_noise=cfg_json.get("data_exec_noise"),
                   boundary_jitter=cfg_json.get("train", {}).get("boundary_jitter"),
-                  data_dagger_beta=_dagger_beta(cfg_json))
+                  data_dagger_beta=_dagger_beta(cfg_json),
+                  refresh_only=cfg_json.get("train", {}).get("refresh_only"))
 
 
 def _dagger_beta(cfg_json: dict[str, Any]) -> float | None:

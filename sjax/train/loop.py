@@ -162,6 +162,9 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   meta = dataset_lib.load_meta(run.data)
   check_dataset_fits(cfg, meta, run.data)
   data_lib.check_boundary_jitter(train.boundary_jitter, H=cfg.H, K=cfg.K)  # before W is written
+  if train.refresh_only is not None and run.objective != "staircase":
+    raise ValueError(f"--refresh_only={train.refresh_only} is a streaming-objective setting; "
+                     f"--schedule={run.objective} has no refresh")
   prepare_workdir(run, train, meta)
   npath = data_lib.norm_path(run.workdir)
   if run.init_from and not os.path.exists(npath):  # the weights expect their own action scaling
@@ -200,7 +203,7 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
   log = MetricsLog(os.path.join(run.workdir, "metrics.jsonl"), keep_until=start)
 
   train_step = state_lib.make_train_step(host, run.objective, train, tx, K=cfg.K, mesh=mesh)
-  eval_step = state_lib.make_eval_step(host, run.objective, K=cfg.K, mesh=mesh)
+  eval_step = state_lib.make_eval_step(host, run.objective, K=cfg.K, mesh=mesh, refresh_only=train.refresh_only)
   example = state_lib.shard_batch(data.train.batch(start), mesh)
   t0 = time.perf_counter()
   compiled = train_step.lower(state, example, state_lib.step_key(train.seed, 0)).compile()

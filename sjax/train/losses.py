@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from sjax.schedules import flow
+from sjax.schedules.samplers import REFRESH_PARTS
 
 LAMBDA_NE = 0.25
 BETA = 0.1
@@ -118,7 +119,8 @@ class StreamingTerms(NamedTuple):
 
 
 def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: int,
-                    detach: bool = True, unroll: bool = False, refresh: bool = True) -> StreamingTerms:
+                    detach: bool = True, unroll: bool = False, refresh: bool = True,
+                    refresh_only: str | None = None) -> StreamingTerms:
   """Unrolls Algorithm 1 over one window from the initial buffer x0 (B, H, A) at tau = 0.
 
   detach=False removes the stop_gradient on the buffer; it exists only so tests can show that the
@@ -126,6 +128,8 @@ def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: in
   boundaries (same values; used for FLOP counting, as XLA's cost analysis counts a loop body once).
   refresh=False conditions every boundary on h_0 (the schedules' refresh ablation; l_f still
   targets the real h_{j+1}): experiments.refresh_probe compares the two readouts.
+  refresh_only="h" | "f_hat" refreshes one half, as make_schedule(refresh_only=...) does: the
+  expert's h_j with f_hat = g(h_0, z), or f_hat_j = g(h_j, z) with the expert on h_0.
   """
   A = batch["actions"]
   B, H, _ = A.shape
@@ -135,9 +139,9 @@ def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: in
 
   def boundary(carry, hs):
     x, tau = carry
-    h_j, h_next = hs
-    f_hat = host.predict(params, h_j, z)  # self-predicted, attached: L_act trains g and z
-    v = host.velocity(params, x, jnp.full((B,), tau), h_j, f_hat, e).astype(jnp.float32)
+    h_exp, h_pred, h_next = hs
+    f_hat = host.predict(params, h_pred, z)  # self-predicted, attached: L_act trains g and z
+    v = host.velocity(params, x, jnp.full((B,), tau), h_exp, f_hat, e).astype(jnp.float32)
     a_full = flow.readout(x, v, tau)
     sq = jnp.sum(jnp.square(a_full - A), axis=-1)
     l_f = jnp.mean(jnp.square(f_hat.astype(jnp.float32) - h_next))
@@ -146,24 +150,31 @@ def streaming_terms(host, params, batch: dict[str, Any], x0: jax.Array, *, K: in
       x = jax.lax.stop_gradient(x)
     return (x, tau + 1.0 / K), (sq, l_f)
 
-  h_in = h_seq[:-1] if refresh else jnp.broadcast_to(h_seq[:1], h_seq[:-1].shape)
-  _, (sq, l_f) = jax.lax.scan(boundary, (x0, jnp.float32(0.0)), (h_in, h_seq[1:]),
+  if refresh_only is not None and (refresh_only not in REFRESH_PARTS or not refresh):
+    raise ValueError(f"refresh_only={refresh_only!r} must be one of {REFRESH_PARTS}, with refresh on")
+  held = jnp.broadcast_to(h_seq[:1], h_seq[:-1].shape)
+  h_in = h_seq[:-1] if refresh else held
+  h_exp = held if refresh_only == "f_hat" else h_in
+  h_pred = held if refresh_only == "h" else h_in
+  _, (sq, l_f) = jax.lax.scan(boundary, (x0, jnp.float32(0.0)), (h_exp, h_pred, h_seq[1:]),
                               unroll=bool(unroll))
   return StreamingTerms(sq=sq, l_f=l_f, z=z, h_all=h_all)
 
 
 def streaming_loss(host, params, batch: dict[str, Any], key: jax.Array, *, K: int,
-                   lambda_ne: float = LAMBDA_NE, beta: float = BETA, unroll: bool = False) -> LossOut:
+                   lambda_ne: float = LAMBDA_NE, beta: float = BETA, unroll: bool = False,
+                   refresh_only: str | None = None) -> LossOut:
   """The paper's Eq. 3: L = L_act + beta (L_f + L_z), one backward pass through the K boundaries.
 
   L_act = sum_{j,p} w_j(p) ||A_hat_j^full(p) - A(p)||^2 / (d_a sum_{j,p} w_j(p)), pooled over the
-  batch, with w_j(p) = mask(p) (1 on sub-chunk j, lambda_ne elsewhere).
+  batch, with w_j(p) = mask(p) (1 on sub-chunk j, lambda_ne elsewhere). refresh_only: train the
+  streaming_terms variant that refreshes one half of the conditioning (None: Algorithm 1).
   """
   A, mask = batch["actions"], batch["mask"]
   B, H, d_a = A.shape
   check_batch(batch, H=H, K=K)
   x0 = jax.random.normal(key, A.shape, jnp.float32)
-  t = streaming_terms(host, params, batch, x0, K=K, unroll=unroll)
+  t = streaming_terms(host, params, batch, x0, K=K, unroll=unroll, refresh_only=refresh_only)
   w = subchunk_weights(H, K, lambda_ne)[:, None, :] * mask[None]  # (K, B, H)
   l_act = jnp.sum(w * t.sq) / (d_a * jnp.maximum(jnp.sum(w), 1e-8))
   l_f = jnp.mean(t.l_f)
@@ -212,16 +223,19 @@ OBJECTIVES = ("staircase", "vanilla")
 
 
 def objective_loss(objective: str, host, params, batch, key, *, K: int,
-                   unroll: bool = False) -> LossOut:
+                   unroll: bool = False, refresh_only: str | None = None) -> LossOut:
   """Dispatches on the objective name (the --schedule flag of experiments.train)."""
   if objective == "staircase":
-    return streaming_loss(host, params, batch, key, K=K, unroll=unroll)
+    return streaming_loss(host, params, batch, key, K=K, unroll=unroll, refresh_only=refresh_only)
+  if refresh_only is not None:
+    raise ValueError(f"refresh_only={refresh_only!r} is a streaming-objective setting, not {objective!r}'s")
   if objective == "vanilla":
     return vanilla_loss(host, params, batch, key, K=K)
   raise ValueError(f"unknown objective {objective!r}; expected one of {OBJECTIVES}")
 
 
-def validation_metric(objective: str, host, params, batch, key, *, K: int) -> dict[str, jax.Array]:
+def validation_metric(objective: str, host, params, batch, key, *, K: int,
+                      refresh_only: str | None = None) -> dict[str, jax.Array]:
   """The readout error of the objective's own inference schedule (lower is better), plus its loss.
 
   Staircase: the emitted sub-chunks' error along Algorithm 1 (teacher-forced boundary frames);
@@ -229,7 +243,7 @@ def validation_metric(objective: str, host, params, batch, key, *, K: int) -> di
   action units, so comparable.
   """
   k_loss, k_read = jax.random.split(key)
-  out = objective_loss(objective, host, params, batch, k_loss, K=K)
+  out = objective_loss(objective, host, params, batch, k_loss, K=K, refresh_only=refresh_only)
   if objective == "staircase":
     readout = out.metrics["readout_mse"]
   else:

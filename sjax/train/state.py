@@ -44,6 +44,7 @@ class TrainConfig:
   seed: int = 2026
   frozen: tuple[str, ...] = ("encoder", "latent")  # E and q
   boundary_jitter: int = 0  # training frames' shift (sjax.train.data); 0: the exact grid
+  refresh_only: str | None = None  # streaming objective: refresh one half only (losses.streaming_terms)
 
   def __post_init__(self):
     if self.steps < 1 or self.batch_size < 1:
@@ -52,6 +53,8 @@ class TrainConfig:
       raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
     if self.boundary_jitter < 0:
       raise ValueError(f"boundary_jitter must be >= 0, got {self.boundary_jitter}")
+    if self.refresh_only not in (None,) + losses.REFRESH_PARTS:
+      raise ValueError(f"--refresh_only={self.refresh_only!r} must be one of {losses.REFRESH_PARTS}")
     if self.lr <= 0 or self.lr_min < 0 or self.lr_min > self.lr:
       raise ValueError(f"need 0 <= lr_min <= lr and lr > 0, got lr={self.lr}, lr_min={self.lr_min}")
 
@@ -152,7 +155,8 @@ def make_train_step(host, objective: str, cfg: TrainConfig, tx: optax.GradientTr
 
   def grads_fn(params, batch, key):
     def loss_fn(p):
-      out = losses.objective_loss(objective, host, p, batch, key, K=K, unroll=unroll)
+      out = losses.objective_loss(objective, host, p, batch, key, K=K, unroll=unroll,
+                                  refresh_only=cfg.refresh_only)
       return out.loss, out.metrics
     return jax.grad(loss_fn, has_aux=True)(params)
 
@@ -171,10 +175,10 @@ def make_train_step(host, objective: str, cfg: TrainConfig, tx: optax.GradientTr
   return jax.jit(step_fn, in_shardings=(rep, bat, rep), out_shardings=(rep, rep), donate_argnums=(0,))
 
 
-def make_eval_step(host, objective: str, *, K: int, mesh: Mesh) -> Callable:
+def make_eval_step(host, objective: str, *, K: int, mesh: Mesh, refresh_only: str | None = None) -> Callable:
   """(params, batch, key) -> {'val_loss', 'val_readout_mse'}, jitted, batch-sharded, device-averaged."""
   def eval_fn(params, batch, key):
-    return losses.validation_metric(objective, host, params, batch, key, K=K)
+    return losses.validation_metric(objective, host, params, batch, key, K=K, refresh_only=refresh_only)
 
   rep, bat = replicated(mesh), batch_sharding(mesh)
   return jax.jit(data_parallel(eval_fn, mesh), in_shardings=(rep, bat, rep), out_shardings=rep)
