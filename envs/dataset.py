@@ -270,6 +270,15 @@ def load(directory: str) -> Dataset:
   return Dataset(meta=meta, **data)
 
 
+def _same_shard(path: str, length: np.ndarray, task_id: np.ndarray) -> bool:
+  """Whether the shard at path exists, is readable and holds these episodes' lengths and tasks."""
+  try:
+    with np.load(path) as z:
+      return np.array_equal(z["length"], length) and np.array_equal(z["task_id"], task_id)
+  except (FileNotFoundError, zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError):
+    return False
+
+
 # Fields two datasets must share to be one: a window of one must be a window the other could hold.
 MERGE_FIELDS = ("suite", "action_dim", "proprio_dim", "control_hz", "image_size", "cameras", "max_steps",
                 "dynamic")
@@ -329,8 +338,8 @@ def merge(sources: list[str], out: str) -> DatasetMeta:
       validate_arrays(arrays, path)
       if np.any(arrays["task_id"] < 0) or np.any(arrays["task_id"] >= len(m.tasks)):
         raise DatasetError(f"{path}: task_id outside [0, {len(m.tasks)})")
-      if not os.path.exists(dst):
-        new = remap[arrays["task_id"]]
+      new = remap[arrays["task_id"]]
+      if not _same_shard(dst, arrays["length"], new):  # absent, or left by another interrupted merge
         if np.array_equal(new, arrays["task_id"]):
           link_or_copy(path, dst)
         else:

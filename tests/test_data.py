@@ -171,6 +171,11 @@ def test_merge_is_the_union_with_task_ids_by_name(tmp_path):
   assert [m["episodes"] for m in meta.extra["merged"]] == [6, 5]
   assert os.stat(dataset_lib.shard_path(out, 0)).st_ino == os.stat(dataset_lib.shard_path(a, 0)).st_ino
   assert dataset_lib.merge([a, b], out) == meta  # a rerun keeps it
+  # an interrupted merge resumes: a missing meta and a torn shard are written again
+  os.remove(os.path.join(out, "meta.json"))
+  open(dataset_lib.shard_path(out, 1), "wb").write(b"torn")
+  assert dataset_lib.merge([a, b], out) == meta
+  np.testing.assert_array_equal(dataset_lib.load(out).actions, dm.actions)
   with pytest.raises(dataset_lib.DatasetError, match="not the merge of"):
     dataset_lib.merge([b, a], out)
 
