@@ -41,7 +41,8 @@ def run(dataset, workdir, objective="staircase", steps=30, factory=fake_factory,
                            log_every=kw.pop("log_every", 5))
   train = state_lib.TrainConfig(steps=steps, batch_size=4, lr=kw.pop("lr", 3e-2), warmup_steps=2,
                                 decay_steps=kw.pop("decay_steps", None), seed=1,
-                                boundary_jitter=kw.pop("boundary_jitter", 0))
+                                boundary_jitter=kw.pop("boundary_jitter", 0),
+                                refresh_only=kw.pop("refresh_only", None))
   return loop.run_training(run_cfg, train, host_factory=factory)
 
 
@@ -141,6 +142,11 @@ def test_missing_or_corrupt_checkpoint_raises_naming_the_path(staircase_run, tmp
 def test_workdir_of_another_objective_refuses_to_resume(dataset, staircase_run):
   with pytest.raises(ckpt.CheckpointError, match="objective"):
     run(dataset, staircase_run[0], "vanilla", steps=41)
+  with pytest.raises(ckpt.CheckpointError, match="refresh_only"):  # the split refresh is one too
+    run(dataset, staircase_run[0], "staircase", steps=41, refresh_only="f_hat")
+  with pytest.raises(ValueError, match="streaming-objective"):  # before any workdir is written
+    run(dataset, staircase_run[0].parent / "never", "vanilla", steps=1, refresh_only="h")
+  assert not (staircase_run[0].parent / "never").exists()
 
 
 _KILLABLE = """

@@ -90,6 +90,10 @@ def prepare_workdir(run: RunConfig, train: state_lib.TrainConfig,
       raise ckpt.CheckpointError(
           f"{path} was made with {key}={old.get(key)!r}, this run asks for {new[key]!r}; "
           f"use another --workdir or the same settings")
+  was = old.get("train", {}).get("refresh_only") if old else None
+  if old and was != train.refresh_only:  # another objective in all but name
+    raise ckpt.CheckpointError(f"{path} was trained with --refresh_only={was}, this run asks for "
+                               f"{train.refresh_only}; use another --workdir or the same settings")
   # A workdir made before run ids stays without one, so its results before and after this resume agree.
   new["run_id"] = old.get("run_id") if old else uuid.uuid4().hex[:12]
   os.makedirs(run.workdir, exist_ok=True)
