@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Twenty-fourth session: a staircase trained to refresh only the predictor (--refresh_only=f_hat:
-# f_hat_j = g(h_j, z), the expert kept on h_0), the half whose closed-loop cost was smallest. The
+# f_hat_j = g(h_j, z), the expert kept on h_0), the half whose closed-loop cost looked smallest on
+# the first six checkpoints (eighteen later showed the halves equal). The
 # same STEPS-step continuation of ft-staircase on the demonstrations as chain6.sh's "more" control
 # (Algorithm 1's refresh), scored the same way, with every refresh setting (full, held, each half).
 # Needs chain6.sh's ft-staircase for (NOISE, SEED); into results/placement_cpu/dagger/dartN[/seedS]/fonly.
