@@ -237,46 +237,50 @@ def load_meta(directory: str) -> DatasetMeta:
   return DatasetMeta.from_json(read_json(path), path)
 
 
+def read_shard(directory: str, index: int, meta: DatasetMeta) -> dict[str, np.ndarray]:
+  """Shard `index` of a dataset, checked against its meta; DatasetError names the file and field."""
+  path = shard_path(directory, index)
+  if not os.path.exists(path):
+    raise DatasetError(f"{path} is missing ({meta.shards} shards in meta.json)")
+  try:
+    with np.load(path) as z:
+      arrays = {k: z[k] for k in z.files}
+  except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+    raise DatasetError(f"{path} is corrupt: {err}") from None
+  validate_arrays(arrays, path)
+  expect = (len(meta.cameras), meta.image_size, meta.image_size, 3)
+  if arrays["images"].shape[2:] != expect:
+    raise DatasetError(f"{path}: images are (cams, R, R, 3) = {arrays['images'].shape[2:]}, meta says {expect}")
+  if arrays["actions"].shape[-1] != meta.action_dim:
+    raise DatasetError(f"{path}: actions have dim {arrays['actions'].shape[-1]}, meta says {meta.action_dim}")
+  if arrays["proprio"].shape[-1] != meta.proprio_dim:
+    raise DatasetError(f"{path}: proprio has dim {arrays['proprio'].shape[-1]}, meta says {meta.proprio_dim}")
+  if np.any(arrays["task_id"] < 0) or np.any(arrays["task_id"] >= len(meta.tasks)):
+    raise DatasetError(f"{path}: task_id outside [0, {len(meta.tasks)})")
+  return arrays
+
+
 def load(directory: str) -> Dataset:
   """Loads and validates a whole dataset; raises DatasetError naming the bad file or field."""
   meta = load_meta(directory)
-  parts: dict[str, list[np.ndarray]] = {k: [] for k in ARRAY_SPECS}
-  for i in range(meta.shards):
-    path = shard_path(directory, i)
-    if not os.path.exists(path):
-      raise DatasetError(f"{path} is missing ({meta.shards} shards in meta.json)")
-    try:
-      with np.load(path) as z:
-        arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-      raise DatasetError(f"{path} is corrupt: {err}") from None
-    validate_arrays(arrays, path)
-    for k in ARRAY_SPECS:
-      parts[k].append(arrays[k])
-  data = {k: np.concatenate(v, axis=0) for k, v in parts.items()}
+  parts = [read_shard(directory, i, meta) for i in range(meta.shards)]
+  data = {k: np.concatenate([p[k] for p in parts], axis=0) for k in ARRAY_SPECS}
   n = data["length"].shape[0]
   if n != meta.episodes:
     raise DatasetError(f"{directory}: meta.json says {meta.episodes} episodes, shards hold {n}")
-  images = data["images"]
-  expect = (len(meta.cameras), meta.image_size, meta.image_size, 3)
-  if images.shape[2:] != expect:
-    raise DatasetError(f"{directory}: images are (cams, R, R, 3) = {images.shape[2:]}, meta says {expect}")
-  if data["actions"].shape[-1] != meta.action_dim:
-    raise DatasetError(f"{directory}: actions have dim {data['actions'].shape[-1]}, meta says {meta.action_dim}")
-  if data["proprio"].shape[-1] != meta.proprio_dim:
-    raise DatasetError(f"{directory}: proprio has dim {data['proprio'].shape[-1]}, meta says {meta.proprio_dim}")
-  if np.any(data["task_id"] < 0) or np.any(data["task_id"] >= len(meta.tasks)):
-    raise DatasetError(f"{directory}: task_id outside [0, {len(meta.tasks)})")
   return Dataset(meta=meta, **data)
 
 
-def _same_shard(path: str, length: np.ndarray, task_id: np.ndarray) -> bool:
-  """Whether the shard at path exists, is readable and holds these episodes' lengths and tasks."""
-  try:
-    with np.load(path) as z:
-      return np.array_equal(z["length"], length) and np.array_equal(z["task_id"], task_id)
-  except (FileNotFoundError, zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError):
+def _same_shard(directory: str, index: int, meta: DatasetMeta, length: np.ndarray,
+                task_id: np.ndarray) -> bool:
+  """Whether shard `index` of `directory` exists, is whole and holds these episodes and tasks."""
+  if not os.path.exists(shard_path(directory, index)):
     return False
+  try:
+    done = read_shard(directory, index, meta)
+  except DatasetError:
+    return False
+  return np.array_equal(done["length"], length) and np.array_equal(done["task_id"], task_id)
 
 
 # Fields two datasets must share to be one: a window of one must be a window the other could hold.
@@ -325,33 +329,27 @@ def merge(sources: list[str], out: str) -> DatasetMeta:
       raise DatasetError(f"merge: {out} exists and is not the merge of {sources}: use another --out")
     return done
   os.makedirs(out, exist_ok=True)
+  merged_tasks = tuple({"name": n, "instruction": tasks[n]} for n in names)
+  out_meta = dataclasses.replace(first, tasks=merged_tasks)  # what a written shard is checked against
   index, success = 0, []
   for src, m in zip(sources, metas):
     remap = np.array([names.index(t["name"]) for t in m.tasks], np.int32)
     for i in range(m.shards):
-      path, dst = shard_path(src, i), shard_path(out, index)
-      try:
-        with np.load(path) as z:
-          arrays = {k: z[k] for k in z.files}
-      except (FileNotFoundError, zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-        raise DatasetError(f"{path} is missing or corrupt: {err}") from None
-      validate_arrays(arrays, path)
-      if np.any(arrays["task_id"] < 0) or np.any(arrays["task_id"] >= len(m.tasks)):
-        raise DatasetError(f"{path}: task_id outside [0, {len(m.tasks)})")
+      arrays = read_shard(src, i, m)  # each source shard checked once, here, against its own meta
       new = remap[arrays["task_id"]]
-      if not _same_shard(dst, arrays["length"], new):  # absent, or left by another interrupted merge
+      # absent, or left by another interrupted merge: otherwise whole and of these episodes
+      if not _same_shard(out, index, out_meta, arrays["length"], new):
         if np.array_equal(new, arrays["task_id"]):
-          link_or_copy(path, dst)
+          link_or_copy(shard_path(src, i), shard_path(out, index))
         else:
           write_shard(out, index, dict(arrays, task_id=new))
       success.append(arrays["success"])
       index += 1
   success = np.concatenate(success)
   shared = {k: v for k, v in first.extra.items() if all(k in m.extra and m.extra[k] == v for m in metas)}
-  meta = dataclasses.replace(
-      first, tasks=tuple({"name": n, "instruction": tasks[n]} for n in names),
-      episodes=int(success.shape[0]), expert_success_rate=float(success.mean()), shards=index,
-      extra={**shared, "merged": record})
+  # every shard was checked on the way, so meta.json holds by construction (no second full read)
+  meta = dataclasses.replace(out_meta, episodes=int(success.shape[0]),
+                             expert_success_rate=float(success.mean()), shards=index,
+                             extra={**shared, "merged": record})
   write_meta(out, meta)
-  load(out)  # every shard readable and consistent with meta.json
   return meta

@@ -75,7 +75,8 @@ def define_flags() -> None:
                        "first observation")
   flags.DEFINE_boolean("refresh_backbone", False, "staircase/gated diagnostic: also re-run the backbone "
                        "on the newest observation at every boundary (a backbone pass per sub-chunk)")
-  flags.DEFINE_enum("refresh_only", None, ["h", "f_hat"], "staircase/gated diagnostic: refresh only "
+  from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
+  flags.DEFINE_enum("refresh_only", None, list(samplers.REFRESH_PARTS), "staircase/gated diagnostic: refresh only "
                     "the expert's h (f_hat stays g(h_0, z)) or only the predictor's (the expert keeps h_0)")
   flags.DEFINE_float("noise_scale", 1.0, "diagnostic: each chunk starts from noise_scale * N(0, I) "
                      "(1: the flow's prior; 0: deterministic readouts)")

@@ -46,7 +46,7 @@ flags.DEFINE_integer("val_batches", 2, "Validation batches per pass.")
 flags.DEFINE_integer("boundary_jitter", _D.boundary_jitter, "Training only: boundary frame j >= 1 "
                      "comes from step j G + U{-d..d} (d < G) while the targets stay put, so the expert "
                      "cannot read the demonstration's progress off o_j (sjax.train.data).")
-flags.DEFINE_enum("refresh_only", None, ["h", "f_hat"], "Streaming objective only: refresh one half of "
+flags.DEFINE_enum("refresh_only", None, list(losses.REFRESH_PARTS), "Streaming objective only: refresh one half of "
                   "the conditioning at each boundary, the expert's h (f_hat = g(h_0, z)) or the predictor's "
                   "(the expert keeps h_0); evaluate with the same --refresh_only.")
 flags.DEFINE_multi_string("override", [], "ModelConfig override FIELD=VALUE (repeatable), e.g. H=75.")
