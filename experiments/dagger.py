@@ -17,9 +17,11 @@ flag False. meta.json's expert_success_rate is the fraction of usable episodes i
 extra["dagger"] records how it was made (collected_success_rate: the mixture's;
 tracked_success_rate: the successes the script followed; kept_rate: the collected episodes training
 uses; --labeller=feedback re-reads the script's grasp phase off the state, so that
-it follows the policy's own grasps at a low --beta; --record=executed writes the actions that ran
-instead of the labels: at --beta=0, self-imitation, the control that tells the labels' effect from
-the frames'). Shards are written atomically and an existing one is kept, so a rerun resumes (one
+it follows the policy's own grasps at a low --beta, and --labeller=reactive is envs/reactive.py's
+state-feedback controller, a function of the state at any --beta (for its own gen_data datasets;
+BUILD_NOTES: at beta 0 its per-step labels still collapse a chunked policy); --record=executed
+writes the actions that ran instead of the labels: at --beta=0, self-imitation, the control that
+tells the labels' effect from the frames'). Shards are written atomically and an existing one is kept, so a rerun resumes (one
 made with other settings is an error).
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
@@ -63,8 +65,9 @@ def define_flags() -> None:
                     "expert's labels (DAgger), or what the env executed (at --beta=0 the policy's own "
                     "actions: the self-imitation control, whose successes all count)")
   flags.DEFINE_enum("labeller", "script", list(dagger.LABELLERS), "the labelling expert: the "
-                    "demonstrations' script, or the script re-reading its grasp phase off the state "
-                    "(follows the policy's own grasps: for a low --beta)")
+                    "demonstrations' script, the script re-reading its grasp phase off the state "
+                    "(follows the policy's own grasps: for a low --beta), or the reactive controller "
+                    "(a function of the state: for data made by gen_data --expert=reactive)")
 
 
 class DaggerError(ValueError):

@@ -4,11 +4,14 @@
   python -m experiments.gen_data --suite=all --episodes_per_task=8 --out=DIR --preview=DIR/preview.png
   python -m experiments.gen_data --suite=spatial --perturbation=displace --level=2 --out=DIR
   python -m experiments.gen_data --suite=spatial --exec_noise=0.3 --out=DIR   (DART-style recoveries)
+  python -m experiments.gen_data --suite=spatial --expert=reactive --out=DIR   (the state-feedback expert)
 
 One jitted rollout per suite (lax.scan over steps, vmap over the episodes of one task); one shard per
 task, written atomically; a rerun resumes from the first missing shard. All episodes are kept with
-their success flag (training filters). With --suite=all, task names are prefixed by the suite, and
-episodes (and qpos states, whose width differs per suite) are zero/last-frame padded to the longest.
+their success flag (training filters). The settings are recorded in DIR/generation.json first,
+and a rerun with other settings is an error (its shards would mix two datasets). With
+--suite=all, task names are prefixed by the suite, and episodes (and qpos states, whose width
+differs per suite) are zero/last-frame padded to the longest.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from absl import app, flags, logging
 from sjax import runtime
 
 import envs  # noqa: E402
-from envs import dataset, expert as expert_lib, tasks as tasks_lib  # noqa: E402
+from envs import dataset, expert as expert_lib, reactive, tasks as tasks_lib  # noqa: E402
 from sjax.rollout import PERTURB_FOLD  # noqa: E402
 
 _SUITE = flags.DEFINE_enum("suite", "spatial", list(tasks_lib.SUITES) + ["all"], "Task suite, or all.")
@@ -37,6 +40,11 @@ _PERTURBATION = flags.DEFINE_string("perturbation", None, "Perturb every demonst
                                     "of envs.perturb (e.g. displace: the object jumps once mid-episode "
                                     "and the expert re-targets it).")
 _LEVEL = flags.DEFINE_integer("level", 2, "Perturbation level, 1..3.", lower_bound=1, upper_bound=3)
+# "script": envs.expert's sequential state machines; "reactive": envs.reactive's state-feedback
+# controller for the grasping tasks (the script for the others), whose labels stay a plan where
+# another policy drove (experiments.dagger --labeller=reactive).
+EXPERTS = {"script": expert_lib.make, "reactive": reactive.make}
+_EXPERT = flags.DEFINE_enum("expert", "script", list(EXPERTS), "The demonstrating expert.")
 _EXEC_NOISE = flags.DEFINE_float("exec_noise", 0.0, "Std of Gaussian noise added to the executed motion "
                                  "(action units); the labels stay the expert's own actions, so the "
                                  "data shows its corrections (DART).", lower_bound=0.0)
@@ -62,21 +70,26 @@ def plan(suite: str, only: list[str] | None) -> list[tuple[str, int, str]]:
 def main(argv):
   del argv
   runtime.enable_compilation_cache()
-  generate(suite=_SUITE.value, episodes_per_task=_EPISODES.value, out=_OUT.value, seed=_SEED.value,
-           dynamic=_DYNAMIC.value, image_size=_IMAGE_SIZE.value, preview=_PREVIEW.value,
-           tasks=_TASKS.value, max_steps=_MAX_STEPS.value, perturbation=_PERTURBATION.value,
-           level=_LEVEL.value, exec_noise=_EXEC_NOISE.value)
+  try:
+    generate(suite=_SUITE.value, episodes_per_task=_EPISODES.value, out=_OUT.value, seed=_SEED.value,
+             dynamic=_DYNAMIC.value, image_size=_IMAGE_SIZE.value, preview=_PREVIEW.value,
+             tasks=_TASKS.value, max_steps=_MAX_STEPS.value, perturbation=_PERTURBATION.value,
+             level=_LEVEL.value, exec_noise=_EXEC_NOISE.value, expert=_EXPERT.value)
+  except ValueError as err:  # unknown task or family, settings that differ from the dataset's: one line
+    raise SystemExit(f"gen_data: {err}") from None
 
 
 def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dynamic: bool = False,
              image_size: int = 32, preview: str | None = None, tasks: list[str] | None = None,
              max_steps: int | None = None, perturbation: str | None = None, level: int = 2,
-             exec_noise: float = 0.0, _cache: dict | None = None) -> dataset.DatasetMeta:
+             exec_noise: float = 0.0, expert: str = "script",
+             _cache: dict | None = None) -> dataset.DatasetMeta:
   """Writes (or completes) the dataset at `out`; returns its meta. Arguments mirror the flags.
 
   perturbation: every episode gets its own sample of this envs.perturb family at `level` (key
   fold_in(episode key, sjax.rollout.PERTURB_FOLD), as evaluation draws them); None: unperturbed.
   exec_noise: envs.expert.rollout's executed-action noise (meta.extra records it).
+  expert: a name of EXPERTS (meta.extra records it).
   """
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -85,6 +98,8 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
 
   if perturbation is not None:
     envs.perturb.check_family(perturbation)
+  if expert not in EXPERTS:
+    raise ValueError(f"--expert={expert!r} is not one of {sorted(EXPERTS)}")
 
   items = plan(suite, tasks)
   kw = {"max_steps": max_steps} if max_steps else {}
@@ -95,6 +110,22 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
   n = episodes_per_task
   rollouts = {} if _cache is None else _cache  # tests share compiled rollouts across calls
   os.makedirs(out, exist_ok=True)
+  settings = {"suite": suite, "tasks": [name for _, _, name in items], "episodes_per_task": n,
+              "seed": seed, "dynamic": dynamic, "image_size": image_size, "max_steps": t_max,
+              "perturbation": perturbation, "level": level if perturbation else None,
+              "exec_noise": float(exec_noise), "expert": expert}
+  record = os.path.join(out, "generation.json")
+  if os.path.exists(record):
+    was = dataset.read_json(record)
+    if was != settings:
+      diff = sorted(k for k in settings if was.get(k) != settings[k])
+      raise ValueError(f"--out={out} was generated with other settings ({', '.join(diff)}: "
+                       f"{[was.get(k) for k in diff]}, not {[settings[k] for k in diff]}): use another --out")
+  elif any(os.path.exists(dataset.shard_path(out, i)) for i in range(len(items))):
+    logging.warning("%s holds shards but no generation.json (made before it was recorded): resuming "
+                    "on trust", out)
+  else:
+    dataset.write_json(record, settings)
   successes, first_frames, start = [], [], time.time()
   for index, (s, task_index, name) in enumerate(items):
     path = dataset.shard_path(out, index)
@@ -105,9 +136,9 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
         first_frames.append(z["images"][0, 0])
       logging.info("shard %d (%s) exists: skipped", index, name)
       continue
-    cache_key = (s, dynamic, image_size, env.max_steps, perturbation, level, exec_noise)
+    cache_key = (s, dynamic, image_size, env.max_steps, perturbation, level, exec_noise, expert)
     if cache_key not in rollouts:
-      ex = expert_lib.make(env)
+      ex = EXPERTS[expert](env)
 
       def one(k, t, env=env, ex=ex):
         p = None if perturbation is None else envs.perturb.sample(
@@ -135,7 +166,7 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
       cameras=any_env.cameras, max_steps=t_max, shards=len(items), dynamic=dynamic, seed=seed,
       extra={"per_task_success": {name: float(sr.mean()) for (_, _, name), sr in zip(items, successes)},
              "perturbation": perturbation, "level": level if perturbation else None,
-             "exec_noise": float(exec_noise)})
+             "exec_noise": float(exec_noise), "expert": expert})
   dataset.write_meta(out, meta)
   logging.info("wrote %d episodes to %s, expert success %.3f", meta.episodes, out, rate)
   if preview:

@@ -14,7 +14,8 @@ can grasp and carry the object while the script still waits to descend, and the 
 the gripper, go back above the object" all the way to the bowl (measured: at beta = 0, 33 of 37
 of the policy's successes on the placement task; at beta = 0.5, none). So each episode reports
 whether the script finished (expert_finished), and experiments.dagger keeps only those; the
-"feedback" labeller (LABELLERS) re-reads a grasping script's phase off the state and follows them.
+"feedback" labeller (LABELLERS) re-reads a grasping script's phase off the state and follows them,
+and the "reactive" one (envs/reactive.py) has no phases to lose: its label is a function of the state.
 
 Keys: (reset, expert) = split(episode key) as in envs.expert.rollout, and the policy's key is that
 second half too, as sjax.rollout.rollout's. So at beta = 1 an episode is the expert's own
@@ -92,8 +93,10 @@ def _build(env, policy: Policy, expert):
 _CACHE: dict[tuple, Any] = {}  # (id(env), id(policy), id(expert)) -> (env, policy, expert, jitted)
 _EXPERTS: dict[tuple, Any] = {}  # (id(env), labeller) -> (env, its expert)
 # "script": envs.expert's state machine as it makes demonstrations; "feedback": the same with its
-# place / lift phase re-read off the state (envs.expert.make(feedback=True)), for low beta.
-LABELLERS = ("script", "feedback")
+# place / lift phase re-read off the state (envs.expert.make(feedback=True)), for low beta;
+# "reactive": envs.reactive's state-feedback controller (no phases: its label is a function of the
+# state), for data it made itself (gen_data --expert=reactive).
+LABELLERS = ("script", "feedback", "reactive")
 
 
 def labeller(env, name: str = "script"):
@@ -103,7 +106,9 @@ def labeller(env, name: str = "script"):
     raise ValueError(f"labeller {name!r} is not one of {LABELLERS}")
   if (id(env), name) not in _EXPERTS:
     import envs.expert  # pylint: disable=g-import-not-at-top
-    _EXPERTS[(id(env), name)] = (env, envs.expert.make(env, feedback=name == "feedback"))
+    import envs.reactive  # pylint: disable=g-import-not-at-top
+    ex = envs.reactive.make(env) if name == "reactive" else envs.expert.make(env, feedback=name == "feedback")
+    _EXPERTS[(id(env), name)] = (env, ex)
   return _EXPERTS[(id(env), name)][1]
 
 

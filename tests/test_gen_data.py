@@ -21,6 +21,7 @@ def test_gen_data_writes_a_dataset_that_load_accepts(generated):
   assert data.images.shape[1:] == (80, 2, 16, 16, 3) and data.images.dtype == np.uint8
   assert [t["name"] for t in data.meta.tasks] == GOAL_TASKS
   assert data.meta.extra["exec_noise"] == 0.0  # plain demonstrations (--exec_noise: DART-style)
+  assert data.meta.extra["expert"] == "script"
   np.testing.assert_array_equal(data.task_id, np.repeat(np.arange(len(GOAL_TASKS)), 2))
   assert os.path.getsize(os.path.join(out, "preview.png")) > 1000
   # padding repeats the last valid frame
@@ -70,4 +71,21 @@ def test_unknown_task_names_are_rejected_with_a_suggestion():
 def test_unknown_perturbation_family_is_rejected_before_any_rollout(tmp_path):
   with pytest.raises(ValueError, match="did you mean 'displace'"):
     gen_data.generate(suite="goal", episodes_per_task=1, out=str(tmp_path / "d"), perturbation="displac")
+  assert not (tmp_path / "d").exists()
+
+
+def test_a_rerun_with_other_settings_is_refused_before_any_rollout(generated):
+  # its shards would mix two datasets; generation.json names what differs
+  out = generated[0]
+  with pytest.raises(ValueError, match=r"other settings \(exec_noise, expert: \[0.0, 'script'\]"):
+    gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=80,
+                      exec_noise=0.3, expert="reactive")
+  with pytest.raises(ValueError, match=r"other settings \(episodes_per_task"):
+    gen_data.generate(suite="goal", episodes_per_task=3, out=out, seed=0, image_size=16, max_steps=80)
+  assert dataset.load(out).num_episodes == 2 * len(GOAL_TASKS)
+
+
+def test_unknown_expert_is_rejected_before_any_rollout(tmp_path):
+  with pytest.raises(ValueError, match="--expert='oracle' is not one of"):
+    gen_data.generate(suite="goal", episodes_per_task=1, out=str(tmp_path / "d"), expert="oracle")
   assert not (tmp_path / "d").exists()
