@@ -1,6 +1,6 @@
 """How a labeller's labels compare with what a policy ran, on its beta = 0 episodes (twenty-third session).
 
-  .venv/bin/python results/placement_cpu/train/label_check.py WORKDIR [script|feedback] [N] [best|latest]
+  [DATA=D] .venv/bin/python results/placement_cpu/train/label_check.py WORKDIR [script|feedback|reactive] [N] [best|latest]
 
 WORKDIR's staircase drives N episodes (default 128) of the DART 0.3 placement data's task on
 experiments.dagger's keys (seed 0: the collections of chain7.sh), the labeller labelling every
@@ -9,6 +9,7 @@ label closes the gripper, per axis the fraction of steps where label and execute
 above 0.2 in size and of opposite sign, and the highest the hand went after the gripper closed.
 """
 
+import os
 import sys
 
 import numpy as np
@@ -22,7 +23,7 @@ from experiments import dagger as dagger_cli  # noqa: E402  pylint: disable=g-im
 from experiments import eval as eval_lib  # noqa: E402  pylint: disable=g-import-not-at-top,wrong-import-position
 from sjax import dagger  # noqa: E402  pylint: disable=g-import-not-at-top,wrong-import-position
 
-DATA = "runs/placement/dart0.3/data"
+DATA = os.environ.get("DATA", "runs/placement/dart0.3/data")  # DATA=runs/placement/reactive0.3/data: chain10.sh
 
 
 def main(workdir: str, name: str, n: int, which: str) -> None:
