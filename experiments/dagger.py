@@ -16,13 +16,18 @@ needs; trust them only with --labeller=feedback, on grasping tasks, and see BUIL
 flag False. meta.json's expert_success_rate is the fraction of usable episodes in the whole set and
 extra["dagger"] records how it was made (collected_success_rate: the mixture's;
 tracked_success_rate: the successes the script followed; kept_rate: the collected episodes training
-uses; --labeller=feedback re-reads the script's grasp phase off the state, so that
+uses; reached_rate: with --takeover, the episodes still running when the labeller took over, the
+others counting as failures; --labeller=feedback re-reads the script's grasp phase off the state, so that
 it follows the policy's own grasps at a low --beta, and --labeller=reactive is envs/reactive.py's
 state-feedback controller, a function of the state at any --beta (for its own gen_data datasets;
 BUILD_NOTES: at beta 0 its per-step labels still collapse a chunked policy); --record=executed
 writes the actions that ran instead of the labels: at --beta=0, self-imitation, the control that
-tells the labels' effect from the frames'). Shards are written atomically and an existing one is kept, so a rerun resumes (one
-made with other settings is an error).
+tells the labels' effect from the frames'); --takeover=S1,S2,... hands each episode to the
+labeller at step S (episode e of a task at the e-th of the list, cyclically) and keeps only the
+labeller's part: its own continuation from a state the policy reached, whose every window is a
+chunk target (sjax/dagger.py; with --labeller=reactive, whose label is a function of the state).
+Shards are written atomically and an existing one is kept, so a rerun resumes (one made with other
+settings is an error).
 
 Episode keys fold_in(fold_in(key(seed), DAGGER_TAG), i): disjoint from gen_data's (small shard
 indices) and from evaluation's test and validation splits (experiments/eval.py).
@@ -68,6 +73,9 @@ def define_flags() -> None:
                     "demonstrations' script, the script re-reading its grasp phase off the state "
                     "(follows the policy's own grasps: for a low --beta), or the reactive controller "
                     "(a function of the state: for data made by gen_data --expert=reactive)")
+  flags.DEFINE_list("takeover", None, "steps at which the labeller takes each episode over (the "
+                    "e-th episode of a task at the e-th step of the list, cyclically), keeping only "
+                    "its part; default: the beta-mixture over the whole episode")
 
 
 class DaggerError(ValueError):
@@ -85,10 +93,12 @@ def _stats_path(out: str, index: int) -> str:
 
 def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_task: int, beta: float,
                     seed: int = 0, aggregate: bool = True, labeller: str = "script",
-                    keep: str = "success", record: str = "labels", provenance: dict | None = None):
+                    keep: str = "success", record: str = "labels", takeover=None,
+                    provenance: dict | None = None):
   """Writes (or completes) the collected dataset at `out`; returns its DatasetMeta.
 
   env must be the suite of `data` (its tasks by name, its step limit); policy/params a sjax Policy.
+  takeover: None, or the --takeover steps (ints, or their strings as the flag gives them).
   """
   import numpy as np  # pylint: disable=g-import-not-at-top
   from envs import dataset  # pylint: disable=g-import-not-at-top
@@ -102,7 +112,14 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     raise DaggerError(f"--keep={keep!r} is not one of {KEEP}")
   if record not in RECORD:
     raise DaggerError(f"--record={record!r} is not one of {RECORD}")
+  if takeover is not None:
+    try:
+      takeover = [int(s) for s in takeover]
+    except (TypeError, ValueError):
+      raise DaggerError(f"--takeover={takeover!r} must be a list of integer steps") from None
   src = dataset.load_meta(data)
+  if takeover is not None and (not takeover or min(takeover) < 0 or max(takeover) >= src.max_steps):
+    raise DaggerError(f"--takeover={takeover} must be a non-empty list of steps in [0, {src.max_steps})")
   if src.suite == "all":
     raise DaggerError(f"--data={data} mixes suites (suite 'all'): collect one suite at a time")
   if env.max_steps != src.max_steps:
@@ -128,7 +145,8 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
   keys = episode_keys(seed, n * len(src.tasks))
   # recorded beside each shard: a resume with other settings would mix two collections
   settings = {"beta": float(beta), "labeller": labeller, "keep": keep, "record": record, "seed": seed,
-              "episodes": n}
+              "episodes": n, "takeover": takeover}
+  starts = None if takeover is None else np.resize(np.asarray(takeover, np.int64), n)
   start = time.time()
   for j, t in enumerate(src.tasks):
     index = first + j
@@ -145,12 +163,16 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     ids = np.full((n,), task, np.int32)
     success, traj = dagger.collect(env, policy, params, ids, keys[j * n:(j + 1) * n],
                                    tokens=tokens_all[ids], beta=beta,
-                                   expert=dagger.labeller(env, labeller))
+                                   expert=dagger.labeller(env, labeller), takeover=starts)
+    reached = np.ones_like(success)
+    if starts is not None:  # the labeller's part only; an episode over before its takeover has none
+      traj, reached = dagger.crop(traj, starts)
+      success = success & reached
     tracked = success & traj["expert_finished"]  # a success the script followed (sjax/dagger.py)
     if record == "executed":  # what ran is its own target: every success counts
       traj = dict(traj, actions=traj["executed"])
     if keep == "all":
-      usable = ~traj["unstable"]
+      usable = ~traj["unstable"] & reached
     else:
       usable = success if record == "executed" else tracked
     arrays = dataset.pack_episodes(traj, usable, j, src.max_steps, int(env.model.nq))
@@ -165,6 +187,7 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     dataset.write_json(_stats_path(out, index), {"task": t["name"], **settings,
                                                  "success_rate": float(success.mean()),
                                                  "tracked_success_rate": float(tracked.mean()),
+                                                 "reached_rate": float(reached.mean()),
                                                  "label_executed_fraction": frac})
     dataset.write_shard(out, index, arrays)
     elapsed = time.time() - start
@@ -181,11 +204,12 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
   fractions = [st["label_executed_fraction"] for st in stats]
   extra = dict(src.extra)
   extra["dagger"] = dict(provenance or {}, source=os.path.abspath(data), beta=float(beta), seed=seed,
-                         labeller=labeller, keep=keep, record=record,
+                         labeller=labeller, keep=keep, record=record, takeover=takeover,
                          episodes_per_task=n, aggregate=bool(aggregate), first_shard=first,
                          collected_success_rate=float(np.mean([st["success_rate"] for st in stats])),
                          tracked_success_rate=float(np.mean([st["tracked_success_rate"] for st in stats])),
                          kept_rate=float(collected.mean()),
+                         reached_rate=float(np.mean([st.get("reached_rate", 1.0) for st in stats])),
                          label_executed_fraction=float(np.mean(fractions)))
   meta = dataset.DatasetMeta(
       suite=src.suite, tasks=src.tasks, episodes=int(success.shape[0]),
@@ -215,7 +239,7 @@ def main(argv):
     meta = collect_dataset(env=env, policy=policy, params=restored.params, data=FLAGS.data,
                            out=FLAGS.out, episodes_per_task=FLAGS.episodes_per_task, beta=FLAGS.beta,
                            seed=FLAGS.seed, aggregate=FLAGS.aggregate, labeller=FLAGS.labeller,
-                           keep=FLAGS.keep, record=FLAGS.record,
+                           keep=FLAGS.keep, record=FLAGS.record, takeover=FLAGS.takeover,
                            provenance={"workdir": os.path.abspath(FLAGS.workdir), "which": FLAGS.which,
                                        "step": int(restored.step), "settings": policy.settings})
   except ValueError as err:  # DaggerError, DatasetError, CheckpointError, PolicyError: one line

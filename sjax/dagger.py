@@ -22,8 +22,16 @@ second half too, as sjax.rollout.rollout's. So at beta = 1 an episode is the exp
 demonstration of that key whatever the policy does, and at beta = 0 it is the policy's own
 evaluation episode of that key (both tested); the mixture draws from a fold of the episode key.
 
+Takeover (collect's `takeover`, then `crop`): the policy drives an episode up to a given step and
+the expert alone from there, and only the expert's part is kept. Per-step labels along the
+policy's path are not chunk targets: a chunked policy executes a window of them open loop, and
+where another policy drove they over-correct (BUILD_NOTES: at beta = 0 they trained the staircase
+to 0% whoever labelled). The expert's own continuation from the policy's state is a chunk target
+at every step: each window of it is what the expert ran, from states the policy reaches.
+
 One compiled program per (env, policy): lax.scan over policy calls (ceil(max_steps / emit)), an
-inner lax.scan over the emitted actions; beta is traced, so every beta shares it.
+inner lax.scan over the emitted actions; beta and the takeover steps are traced, so every setting
+shares it.
 """
 
 from __future__ import annotations
@@ -39,6 +47,9 @@ from sjax import rollout as rollout_lib
 from sjax.policy import Policy
 
 MIX_FOLD = 0xB37A  # fold_in tag of an episode key that gives its mixture draws
+NEVER = np.iinfo(np.int32).max  # a takeover step no episode reaches: the plain beta-mixture
+# the per-step arrays of collect's output (the others are per episode)
+STEP_KEYS = ("images", "proprio", "actions", "states", "executed", "label_executed", "done")
 
 
 def _build(env, policy: Policy, expert):
@@ -47,7 +58,7 @@ def _build(env, policy: Policy, expert):
   def observe(state):
     return state if policy.needs_state else jax.vmap(env.observe)(state)
 
-  def run(params, task_ids, keys, tokens, beta):
+  def run(params, task_ids, keys, tokens, beta, takeover):
     split = jax.vmap(lambda k: jax.random.split(k, 2))(keys)
     reset_keys, expert_keys = split[:, 0], split[:, 1]
     policy_keys = expert_keys  # as sjax.rollout's: one key per consumer, no draw shared
@@ -62,8 +73,8 @@ def _build(env, policy: Policy, expert):
       new_es, label = jax.vmap(expert.act)(es, state)
       # the script stops with its episode, so expert_finished is where it stood at the end
       es = jax.tree.map(lambda old, new: rollout_lib._select(state.done, old, new), es, new_es)  # pylint: disable=protected-access
-      use_label = jax.vmap(lambda k, t: jax.random.bernoulli(jax.random.fold_in(k, t), beta))(
-          mix_keys, state.t) & ~state.done
+      use_label = jax.vmap(lambda k, t, s: jax.random.bernoulli(jax.random.fold_in(k, t), beta) | (t >= s))(
+          mix_keys, state.t, takeover) & ~state.done
       executed = jnp.where(use_label[:, None], label, action)
       out = {"images": obs["images"], "proprio": obs["proprio"], "actions": label,
              "states": state.data.qpos, "executed": executed, "label_executed": use_label}
@@ -113,7 +124,7 @@ def labeller(env, name: str = "script"):
 
 
 def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: float,
-            expert=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+            expert=None, takeover=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
   """Runs N episodes under the beta-mixture of the expert's labels and the policy's actions.
 
   Args:
@@ -122,6 +133,8 @@ def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: f
     task_ids: int (N,); keys: (N,) typed or uint32 (N, 2), one per episode; tokens: int32 (N, L).
     beta: probability in [0, 1] that a step executes the expert's label instead of the policy's action.
     expert: the labelling expert (unbatched init / act); None: labeller(env), the script.
+    takeover: int (N,) or None: from its step takeover[i] on, episode i executes the expert's labels
+      whatever beta draws (0: the expert's own episode; None: never); `crop` keeps that part.
   Returns:
     (success bool (N,) of the mixture's episodes, numpy per-step dict over T = env.max_steps:
     images uint8 (N, T, C, R, R, 3), proprio (N, T, P), actions (N, T, A) the expert's labels,
@@ -136,9 +149,43 @@ def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: f
   expert = labeller(env) if expert is None else expert
   task_ids, keys, tokens, _, n, _ = rollout_lib.prepare_episodes(
       "dagger.collect", env, task_ids, keys, tokens, None)
+  takeover = np.full((n,), NEVER, np.int64) if takeover is None else np.asarray(takeover)
+  if takeover.shape != (n,) or not np.issubdtype(takeover.dtype, np.integer) or (takeover < 0).any():
+    raise ValueError(f"dagger.collect: takeover must be non-negative ints of shape ({n},) (one step "
+                     f"per episode), got {takeover.dtype} {takeover.shape}")
+  takeover = np.minimum(takeover, NEVER).astype(np.int32)
+  takeover = np.concatenate([takeover, np.repeat(takeover[:1], task_ids.shape[0] - n)])  # as prepare pads
   key = (id(env), id(policy), id(expert))
   if key not in _CACHE:
     _CACHE[key] = (env, policy, expert, _build(env, policy, expert))  # holding them keeps the ids valid
   fn = _CACHE[key][3]
-  success, out = jax.block_until_ready(fn(params, task_ids, keys, tokens, jnp.float32(beta)))
+  success, out = jax.block_until_ready(fn(params, task_ids, keys, tokens, jnp.float32(beta),
+                                          jnp.asarray(takeover)))
   return np.asarray(success)[:n], {k: np.asarray(v)[:n] for k, v in out.items()}
+
+
+def crop(traj: dict[str, np.ndarray], start) -> tuple[dict[str, np.ndarray], np.ndarray]:
+  """The episodes of collect's output from their step start[i] on (where the expert took over).
+
+  Per-step arrays (STEP_KEYS) are shifted left by start, the last step repeated past the end, and
+  done marks the new last step, so envs.dataset.pack_episodes gives each episode length L - start
+  (L its collected length). Returns (traj, reached bool (N,)): whether the episode was still running
+  at start (one that had ended keeps a single step and must not be used).
+  """
+  start = np.asarray(start, np.int64)
+  done = np.asarray(traj["done"])
+  n, t = done.shape
+  if start.shape != (n,) or (start < 0).any():
+    raise ValueError(f"crop: start must be non-negative ints of shape ({n},), got {start.shape}")
+  length = np.where(done.any(1), done.argmax(1) + 1, t)
+  reached = start < length
+  new_length = np.where(reached, length - start, 1)
+  steps = np.minimum(start[:, None] + np.arange(t)[None], t - 1)
+  out = dict(traj)
+  for k in STEP_KEYS:
+    v = np.asarray(traj[k])
+    out[k] = np.take_along_axis(v, steps.reshape(steps.shape + (1,) * (v.ndim - 2)), 1)
+  within = np.arange(t)[None] < new_length[:, None]
+  out["done"] = np.arange(t)[None] >= new_length[:, None] - 1
+  out["label_executed"] = out["label_executed"] & within
+  return out, reached

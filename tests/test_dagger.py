@@ -106,6 +106,37 @@ def test_beta_half_mixes_per_step_and_is_deterministic(setup):
   np.testing.assert_array_equal(again[0], success)
 
 
+def test_takeover_hands_the_episode_to_the_expert_and_crop_keeps_its_part(setup):
+  _, _, env, held, keys = setup
+  ids = np.zeros(2, np.int32)
+  # a takeover at step 0 is the expert's own episode, as beta = 1 (whatever beta draws)
+  _, own = dagger.collect(env, held, {}, ids, keys, beta=0.0, takeover=np.zeros(2, np.int64))
+  _, ref = _collect(setup, 1.0)
+  for k in dagger.STEP_KEYS:
+    np.testing.assert_array_equal(own[k], ref[k], k)
+  _, alone = _collect(setup, 0.0)  # takeover None: the policy alone
+  start = np.array([10, 79])
+  success, traj = dagger.collect(env, held, {}, ids, keys, beta=0.0, takeover=start)
+  length = dataset.pack_episodes(traj, success, 0, 80, traj["states"].shape[-1])["length"]
+  assert length[0] > 10
+  # the policy's own episode up to the takeover, the expert's labels run from there to the end
+  np.testing.assert_array_equal(traj["images"][0, :11], alone["images"][0, :11])
+  assert not traj["label_executed"][0, :10].any() and traj["label_executed"][0, 10:length[0]].all()
+  np.testing.assert_array_equal(traj["executed"][0, 10:length[0]], traj["actions"][0, 10:length[0]])
+  assert not np.array_equal(traj["states"][0, 11:length[0]], alone["states"][0, 11:length[0]])
+  cut, reached = dagger.crop(traj, start)
+  np.testing.assert_array_equal(reached, start < length)
+  shard = dataset.pack_episodes(cut, success & reached, 0, 80, traj["states"].shape[-1])
+  n0 = length[0] - 10
+  assert shard["length"][0] == n0 and (shard["length"][1] == length[1] - 79 if reached[1] else True)
+  for k in ("images", "proprio", "actions", "states"):
+    np.testing.assert_array_equal(shard[k][0, :n0], traj[k][0, 10:length[0]], k)
+    np.testing.assert_array_equal(shard[k][0, n0:], np.repeat(traj[k][0, length[0] - 1:length[0]], 80 - n0, 0), k)
+  assert cut["label_executed"][0, :n0].all() and not cut["label_executed"][0, n0:].any()
+  with pytest.raises(ValueError, match="takeover must be non-negative ints of shape"):
+    dagger.collect(env, held, {}, ids, keys, beta=0.0, takeover=np.array([-1, 3]))
+
+
 def test_feedback_labeller_is_the_script_on_its_own_episodes(setup):
   # beta = 1 with the feedback labeller: the env runs its labels, which must be gen_data's
   # demonstrations bit for bit (its resync never fires where the script drives)
@@ -204,6 +235,12 @@ def test_collected_dataset_aggregates_trains_and_resumes(setup, tmp_path):
   with np.load(dataset.shard_path(out, n_tasks)) as a, np.load(dataset.shard_path(str(tmp_path / "ran"), n_tasks)) as b:
     np.testing.assert_array_equal(a["images"], b["images"])
     assert np.abs(a["actions"] - b["actions"]).max() > 0.1  # labels and the mixture's actions differ
+  # --takeover: only the labeller's part of each episode, every kept step a label that ran
+  took = dagger_cli.collect_dataset(**dict(kw, out=str(tmp_path / "took"), beta=0.0, takeover=("5", "10")))
+  t = took.extra["dagger"]
+  assert t["takeover"] == [5, 10] and t["label_executed_fraction"] == 1.0 and t["reached_rate"] == 1.0
+  with np.load(dataset.shard_path(str(tmp_path / "took"), n_tasks)) as a:
+    assert (a["length"] <= np.array([75, 70])).all()
   # a resume with other settings would mix two collections in one dataset
   with pytest.raises(dagger_cli.DaggerError, match="shard .* was collected with .*'beta': 0.5.*use another --out"):
     dagger_cli.collect_dataset(**dict(kw, beta=0.25))
@@ -218,6 +255,10 @@ def test_bad_collections_are_refused_in_one_line(setup, tmp_path):
     dagger_cli.collect_dataset(env=env, out=str(tmp_path / "a"), beta=1.5, **kw)
   with pytest.raises(dagger_cli.DaggerError, match="--labeller='oracle'"):
     dagger_cli.collect_dataset(env=env, out=str(tmp_path / "a"), beta=0.5, labeller="oracle", **kw)
+  with pytest.raises(dagger_cli.DaggerError, match=r"--takeover=\[80\] must be a non-empty list of steps in \[0, 80\)"):
+    dagger_cli.collect_dataset(env=env, out=str(tmp_path / "a"), beta=0.0, takeover=["80"], **kw)
+  with pytest.raises(dagger_cli.DaggerError, match="--takeover=.* must be a list of integer steps"):
+    dagger_cli.collect_dataset(env=env, out=str(tmp_path / "a"), beta=0.0, takeover=["ten"], **kw)
   with pytest.raises(dagger_cli.DaggerError, match="--out must differ"):
     dagger_cli.collect_dataset(env=env, out=src, beta=0.5, **kw)
   longer = envs.make("goal", image_size=16, max_steps=90)
