@@ -59,6 +59,41 @@ def _wrap(angle, period):
   return (angle + period / 2) % period - period / 2
 
 
+class Grasp(NamedTuple):
+  """A grasping stage's geometry, read off the state every step (make's and envs.reactive's act)."""
+  obj_pos: jax.Array  # (3,) the object's centre
+  grasp_yaw: jax.Array  # [] the hand yaw that closes the pads across it (a long block's narrow side)
+  rest: jax.Array  # [] its centre's height resting on the table
+  tgt_pos: jax.Array  # (3,) the target fixture's position
+  lead_xy: jax.Array  # (2,) the target's xy a few steps ahead (a bowl on the turntable moves)
+  grasp_z: jax.Array  # [] the hand's grasp height, with the episode's jitter
+
+
+def grasp_geometry(tb, data, obj, tgt, es) -> Grasp:
+  """Grasp of object `obj` for target fixture `tgt` (int []); tb: env.tables as arrays; es: an
+  expert state (its z_jitter, and last_target, the target's xy at the previous step or zeros)."""
+  obj_pos = data.xpos[tb["obj_body"][obj]]
+  q = data.xquat[tb["obj_body"][obj]]
+  obj_yaw = 2 * jnp.arctan2(q[3], q[0])
+  period = tb["obj_yaw_period"][obj]
+  grasp_yaw = _wrap(obj_yaw, period)
+  is_block = period > 2  # long blocks: close across the narrow x side
+  grasp_yaw = jnp.where(is_block, _wrap(obj_yaw + jnp.pi / 2, jnp.pi), grasp_yaw)
+  tgt_pos = data.xpos[tb["fix_body"][tgt]]
+  moved = jnp.where(jnp.any(es["last_target"] != 0), tgt_pos[:2] - es["last_target"], 0.0)
+  lead_xy = tgt_pos[:2] + 6.0 * moved
+  grasp_z = jnp.maximum(obj_pos[2], 0.018) + es["z_jitter"]
+  return Grasp(obj_pos, grasp_yaw, tb["obj_rest"][obj], tgt_pos, lead_xy, grasp_z)
+
+
+def grip_around(data, obj_pos, hand):
+  """Whether the fingers are commanded closed with the object's centre between the pads (HOLD_XY,
+  HOLD_Z of the hand's); bool []. Holding it also needs the fingers to have closed on it."""
+  rel = obj_pos - hand[:3]
+  return ((jnp.mean(data.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN)
+          & (jnp.linalg.norm(rel[:2]) < HOLD_XY) & (jnp.abs(rel[2]) < HOLD_Z))
+
+
 def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expert:
   """The expert for every task of `env`. Pure, unbatched functions; vmap over episodes.
 
@@ -101,24 +136,11 @@ def make(env: core.Env, *, noise: float = NOISE, feedback: bool = False) -> Expe
     cmd = d.ctrl[:4]
     phase, count = es["phase"], es["count"]
 
-    obj_pos = d.xpos[tb["obj_body"][obj]]
-    q = d.xquat[tb["obj_body"][obj]]
-    obj_yaw = 2 * jnp.arctan2(q[3], q[0])
-    period = tb["obj_yaw_period"][obj]
-    grasp_yaw = _wrap(obj_yaw, period)
-    is_block = period > 2  # long blocks: close across the narrow x side
-    grasp_yaw = jnp.where(is_block, _wrap(obj_yaw + jnp.pi / 2, jnp.pi), grasp_yaw)
-    rest = tb["obj_rest"][obj]
-    tgt_pos = d.xpos[tb["fix_body"][tgt]]
-    moved = jnp.where(jnp.any(es["last_target"] != 0), tgt_pos[:2] - es["last_target"], 0.0)
-    lead_xy = tgt_pos[:2] + 6.0 * moved  # a few steps ahead of a target on the turntable
-    grasp_z = jnp.maximum(obj_pos[2], 0.018) + es["z_jitter"]
+    obj_pos, grasp_yaw, rest, tgt_pos, lead_xy, grasp_z = grasp_geometry(tb, d, obj, tgt, es)
 
     approach_z, close_z = TRAVEL_Z, grasp_z
     if feedback:  # the place / lift phase re-read off the state (make's docstring)
-      rel = obj_pos - hand[:3]
-      holding = ((jnp.mean(d.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN)
-                 & (jnp.linalg.norm(rel[:2]) < HOLD_XY) & (jnp.abs(rel[2]) < HOLD_Z))
+      holding = grip_around(d, obj_pos, hand)
       grasping = (kind == _K["place"]) | (kind == _K["lift"])
       # let go over the target: the release the script would do next (open), not a drop to re-grasp
       over = (kind == _K["place"]) & (jnp.linalg.norm(obj_pos[:2] - tgt_pos[:2]) < tb["fix_radius"][tgt])

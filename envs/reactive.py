@@ -79,25 +79,13 @@ def make(env: core.Env, *, noise: float = expert_lib.NOISE, speed: float = SPEED
     fingers = d.qpos[tb["hand_qadr"][4:6]]
     cmd = d.ctrl[:4]
 
-    obj_pos = d.xpos[tb["obj_body"][obj]]
-    q = d.xquat[tb["obj_body"][obj]]
-    obj_yaw = 2 * jnp.arctan2(q[3], q[0])
-    period = tb["obj_yaw_period"][obj]
-    grasp_yaw = jnp.where(period > 2, expert_lib._wrap(obj_yaw + jnp.pi / 2, jnp.pi),  # pylint: disable=protected-access
-                          expert_lib._wrap(obj_yaw, period))  # pylint: disable=protected-access
-    rest = tb["obj_rest"][obj]
-    tgt_pos = d.xpos[tb["fix_body"][tgt]]
-    moved = jnp.where(jnp.any(es["last_target"] != 0), tgt_pos[:2] - es["last_target"], 0.0)
-    lead_xy = tgt_pos[:2] + 6.0 * moved
-    grasp_z = jnp.maximum(obj_pos[2], 0.018) + es["z_jitter"]
+    obj_pos, grasp_yaw, rest, tgt_pos, lead_xy, grasp_z = expert_lib.grasp_geometry(tb, d, obj, tgt, es)
     release_z = tgt_pos[2] + rest + 0.025
 
-    rel = obj_pos - hand[:3]
-    closed_cmd = jnp.mean(d.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN
-    in_hand = (jnp.linalg.norm(rel[:2]) < expert_lib.HOLD_XY) & (jnp.abs(rel[2]) < expert_lib.HOLD_Z)
+    around = expert_lib.grip_around(d, obj_pos, hand)
     squeezed = jnp.mean(fingers) < grip_half[obj] + SQUEEZE_MARGIN
-    holding = closed_cmd & in_hand & squeezed
-    closing = closed_cmd & in_hand & ~squeezed
+    holding = around & squeezed
+    closing = around & ~squeezed
     fingers_open = jnp.min(fingers) > OPEN_ENOUGH * scene_lib.FINGER_OPEN
     on_target = ((kind == k_place) & (jnp.linalg.norm(obj_pos[:2] - tgt_pos[:2]) < tb["fix_radius"][tgt])
                  & (obj_pos[2] < release_z + 0.01))
