@@ -8,7 +8,7 @@
 # policy reached. The control is the same collection with --takeover=0: the expert's own episodes
 # on the same keys (as many new demonstrations, no policy state). Each continues ft-staircase STEPS
 # steps on the union with the demonstrations; all scored with and without the refresh and at
-# H_exec 10 on chain10.sh's 50 test episodes. The recipe (data, pretraining, vanilla, streaming) is
+# H_exec 10 on chain10.sh's 50 test episodes, against the checkpoint they continue (base11). The recipe (data, pretraining, vanilla, streaming) is
 # chain10.sh's, rebuilt where missing. Into results/placement_cpu/reactive/dartN[/seedS].
 set -e
 cd "$(dirname "$0")/../../.."
@@ -27,8 +27,10 @@ train() { grep -q "final:" $R/$1.log 2>/dev/null || $PY -m experiments.train $co
 train train-vanilla --data=$D/data --pretrained=$D/pretrain --schedule=vanilla --steps=3000
 train ft-staircase --data=$D/data --init_from=$R/train-vanilla --schedule=staircase --steps=1000
 sw="--groups=staircase,refresh --staircase_h_exec=10 --episodes_per_task=50 --nobench"
-[ -e $O/base/staircase.json ] || $PY -m experiments.sweep --workdir=$R/ft-staircase $sw --which=best \
-  --out=$O/base > $R/base.sweep.log 2>&1
+# base11: ft-staircase as rebuilt here, swept again (a rebuild on this CPU matched chain10.sh's to
+# ~1e-5 in the losses, not bit for bit, so the arms are compared with the checkpoint they continue)
+[ -e $O/base11/staircase.json ] || $PY -m experiments.sweep --workdir=$R/ft-staircase $sw --which=best \
+  --out=$O/base11 > $R/base11.sweep.log 2>&1
 for arm in takeover:$TAKEOVER expertown:0; do
   A=${arm%%:*} T=${arm#*:}
   $PY -m experiments.dagger --workdir=$R/ft-staircase --data=$D/data --beta=0 --episodes_per_task=$EPISODES \
