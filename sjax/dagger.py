@@ -164,6 +164,14 @@ def collect(env, policy: Policy, params, task_ids, keys, *, tokens=None, beta: f
   return np.asarray(success)[:n], {k: np.asarray(v)[:n] for k, v in out.items()}
 
 
+def executed_fraction(label_executed, length, reached) -> float:
+  """The fraction of the reached episodes' steps that executed the label: label_executed bool (N, T)
+  (False past each episode's end), length int (N,) of the packed episodes, reached bool (N,) (crop's;
+  an unreached episode keeps one unused step that must not count)."""
+  reached = np.asarray(reached, bool)
+  return float(np.asarray(label_executed)[reached].sum() / max(int(np.asarray(length)[reached].sum()), 1))
+
+
 def crop(traj: dict[str, np.ndarray], start) -> tuple[dict[str, np.ndarray], np.ndarray]:
   """The episodes of collect's output from their step start[i] on (where the expert took over).
 

@@ -133,6 +133,9 @@ def test_takeover_hands_the_episode_to_the_expert_and_crop_keeps_its_part(setup)
     np.testing.assert_array_equal(shard[k][0, :n0], traj[k][0, 10:length[0]], k)
     np.testing.assert_array_equal(shard[k][0, n0:], np.repeat(traj[k][0, length[0] - 1:length[0]], 80 - n0, 0), k)
   assert cut["label_executed"][0, :n0].all() and not cut["label_executed"][0, n0:].any()
+  # an episode over before its takeover keeps one unused step: it must not lower the fraction
+  assert dagger.executed_fraction(cut["label_executed"], shard["length"], [True, False]) == 1.0
+  assert dagger.executed_fraction(np.zeros((2, 80), bool), np.array([3, 1]), [True, False]) == 0.0
   with pytest.raises(ValueError, match="takeover must be non-negative ints of shape"):
     dagger.collect(env, held, {}, ids, keys, beta=0.0, takeover=np.array([-1, 3]))
 
