@@ -9,7 +9,8 @@
 # on the same keys (as many new demonstrations, no policy state). Each continues ft-staircase STEPS
 # steps on the union with the demonstrations; all scored with and without the refresh and at
 # H_exec 10 on chain10.sh's 50 test episodes, against the checkpoint they continue (base11). The recipe (data, pretraining, vanilla, streaming) is
-# chain10.sh's, rebuilt where missing. Into results/placement_cpu/reactive/dartN[/seedS].
+# chain10.sh's, rebuilt where missing. ARMS="name:steps ..." runs other arms on the same base
+# (twenty-seventh session: ARMS="early:10,20,30,40 late:50,60,70,80"). Into results/placement_cpu/reactive/dartN[/seedS].
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
@@ -31,7 +32,7 @@ sw="--groups=staircase,refresh --staircase_h_exec=10 --episodes_per_task=50 --no
 # ~1e-5 in the losses, not bit for bit, so the arms are compared with the checkpoint they continue)
 [ -e $O/base11/staircase.json ] || $PY -m experiments.sweep --workdir=$R/ft-staircase $sw --which=best \
   --out=$O/base11 > $R/base11.sweep.log 2>&1
-for arm in takeover:$TAKEOVER expertown:0; do
+for arm in ${ARMS:-takeover:$TAKEOVER expertown:0}; do
   A=${arm%%:*} T=${arm#*:}
   $PY -m experiments.dagger --workdir=$R/ft-staircase --data=$D/data --beta=0 --episodes_per_task=$EPISODES \
     --labeller=reactive --takeover=$T --seed=0 --out=$R/$A-data > $R/$A-data.log 2>&1

@@ -1,12 +1,14 @@
 """How a labeller's labels compare with what a policy ran, on its beta = 0 episodes (twenty-third session).
 
-  [DATA=D] .venv/bin/python results/placement_cpu/train/label_check.py WORKDIR [script|feedback|reactive] [N] [best|latest]
+  [DATA=D] [H_EXEC=h] .venv/bin/python results/placement_cpu/train/label_check.py WORKDIR [script|feedback|reactive] [N] [best|latest]
 
 WORKDIR's staircase drives N episodes (default 128) of the DART 0.3 placement data's task on
 experiments.dagger's keys (seed 0: the collections of chain7.sh), the labeller labelling every
 step. Prints how many successes the labeller's script followed, the fraction of steps whose
 label closes the gripper, per axis the fraction of steps where label and executed action are both
-above 0.2 in size and of opposite sign, and the highest the hand went after the gripper closed.
+above 0.2 in size and of opposite sign, and the highest the hand went after the gripper closed;
+then what the policy ran: how often it closed, and below 0.12 m with the gripper opening how often
+it lifted or descended (twenty-seventh session: the takeover-trained staircase lifts open).
 """
 
 import os
@@ -30,7 +32,8 @@ def main(workdir: str, name: str, n: int, which: str) -> None:
   src = dataset.load_meta(DATA)
   restored = eval_lib.get_restored(workdir, which)
   env = eval_lib.get_env(src.suite, src.dynamic, src.image_size)
-  policy = eval_lib.get_policy(workdir, which, "staircase")
+  h_exec = os.environ.get("H_EXEC")  # H_EXEC=10: its first sub-chunk replanned (sweep's staircase_h10)
+  policy = eval_lib.get_policy(workdir, which, "staircase", **({"h_exec": int(h_exec)} if h_exec else {}))
   task = [t.name for t in env.tasks].index(src.tasks[0]["name"])
   ids = np.full((n,), task, np.int32)
   tokens = policy.tokenize([t.instruction for t in env.tasks])[ids]
@@ -52,6 +55,10 @@ def main(workdir: str, name: str, n: int, which: str) -> None:
           f"sign x {opposite[0]:.2f} y {opposite[1]:.2f} z {opposite[2]:.2f}; label up (> 0.99) while "
           f"descending (< -0.2) {np.mean((lab[:, 2] > 0.99) & (ran[:, 2] < -0.2)):.2f}; hand z after "
           f"closing up to {np.min(top):.3f}-{np.max(top):.3f} m")
+    low_open = (np.concatenate([tr["proprio"][e, :length[e], 2] for e in e_set]) < 0.12) & (ran[:, 6] < 0)
+    print(f"  {what}, the policy: closes the gripper on {np.mean(ran[:, 6] > 0):.2f} of the steps; below "
+          f"0.12 m with the gripper opening it lifts (z > 0.2) on {np.mean(ran[low_open, 2] > 0.2):.2f} "
+          f"of {int(low_open.sum())} steps, descends (z < -0.2) on {np.mean(ran[low_open, 2] < -0.2):.2f}")
 
 
 if __name__ == "__main__":
