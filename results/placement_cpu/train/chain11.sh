@@ -10,7 +10,8 @@
 # steps on the union with the demonstrations; all scored with and without the refresh and at
 # H_exec 10 on chain10.sh's 50 test episodes, against the checkpoint they continue (base11). The recipe (data, pretraining, vanilla, streaming) is
 # chain10.sh's, rebuilt where missing. ARMS="name:steps ..." runs other arms on the same base
-# (twenty-seventh session: ARMS="early:10,20,30,40 late:50,60,70,80"). Into results/placement_cpu/reactive/dartN[/seedS].
+# (twenty-seventh session: ARMS="early:10,20,30,40 late:50,60,70,80"); COLLECT_SEED=s collects on
+# other episode keys (experiments.dagger --seed). Into results/placement_cpu/reactive/dartN[/seedS].
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
@@ -35,7 +36,7 @@ sw="--groups=staircase,refresh --staircase_h_exec=10 --episodes_per_task=50 --no
 for arm in ${ARMS:-takeover:$TAKEOVER expertown:0}; do
   A=${arm%%:*} T=${arm#*:}
   $PY -m experiments.dagger --workdir=$R/ft-staircase --data=$D/data --beta=0 --episodes_per_task=$EPISODES \
-    --labeller=reactive --takeover=$T --seed=0 --out=$R/$A-data > $R/$A-data.log 2>&1
+    --labeller=reactive --takeover=$T --seed=${COLLECT_SEED:-0} --out=$R/$A-data > $R/$A-data.log 2>&1
   train ft-staircase-$A --data=$R/$A-data --init_from=$R/ft-staircase --schedule=staircase --steps=$STEPS
   [ -e $O/$A/staircase.json ] || $PY -m experiments.sweep --workdir=$R/ft-staircase-$A $sw --which=latest \
     --out=$O/$A > $R/$A.sweep.log 2>&1
