@@ -176,8 +176,7 @@ def collect_dataset(*, env, policy, params, data: str, out: str, episodes_per_ta
     else:
       usable = success if record == "executed" else tracked
     arrays = dataset.pack_episodes(traj, usable, j, src.max_steps, int(env.model.nq))
-    length = arrays["length"]
-    frac = dagger.executed_fraction(traj["label_executed"], length, reached)
+    frac = dagger.executed_fraction(traj["label_executed"], arrays["length"], reached)
     lost = int(success.sum() - tracked.sum())
     if lost and keep == "success" and record == "labels":
       logging.warning("shard %d (%s): in %d of %d successes the expert's script lost track of the state "

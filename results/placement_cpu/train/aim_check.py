@@ -14,14 +14,7 @@ import sys
 
 import numpy as np
 
-from sjax import runtime
-
-runtime.configure_xla_flags()
-runtime.enable_compilation_cache()
-from envs import dataset  # noqa: E402  pylint: disable=g-import-not-at-top,wrong-import-position
-from experiments import dagger as dagger_cli  # noqa: E402  pylint: disable=g-import-not-at-top,wrong-import-position
-from experiments import eval as eval_lib  # noqa: E402  pylint: disable=g-import-not-at-top,wrong-import-position
-from sjax import dagger  # noqa: E402  pylint: disable=g-import-not-at-top,wrong-import-position
+import label_check  # this directory's (a script's own directory is on sys.path); sets up XLA first
 
 DATA = os.environ.get("DATA", "runs/placement/reactive0.3/data")
 LOW = 0.04  # m: grasp height (the cube's centre is at 2 cm)
@@ -29,19 +22,11 @@ NEAR = 0.02  # m: a descent this close to the cube in xy is aimed at it
 
 
 def main(n: int, runs: list[str]) -> None:
-  src = dataset.load_meta(DATA)
-  env = eval_lib.get_env(src.suite, src.dynamic, src.image_size)
-  task = [t.name for t in env.tasks].index(src.tasks[0]["name"])
-  obj = int(env.tables["obj_qadr"][env.tables["stage_obj"][task][0]])  # the first stage's object
   h_exec = os.environ.get("H_EXEC")
-  ids = np.full((n,), task, np.int32)
   for run in runs:
     workdir, which = run.rsplit(":", 1)
-    policy = eval_lib.get_policy(workdir, which, "staircase", **({"h_exec": int(h_exec)} if h_exec else {}))
-    tokens = policy.tokenize([t.instruction for t in env.tasks])[ids]
-    success, tr = dagger.collect(env, policy, eval_lib.get_restored(workdir, which).params, ids,
-                                 dagger_cli.episode_keys(0, n), tokens=tokens, beta=0.0,
-                                 expert=dagger.labeller(env, "reactive"))
+    env, task, success, tr, _ = label_check.policy_episodes(DATA, workdir, which, n, "reactive")
+    obj = int(env.tables["obj_qadr"][env.tables["stage_obj"][task][0]])  # the first stage's object
     errs = []
     for e in range(n):
       low = np.flatnonzero(tr["states"][e, :, 2] < LOW)

@@ -28,11 +28,14 @@ from sjax import dagger  # noqa: E402  pylint: disable=g-import-not-at-top,wrong
 DATA = os.environ.get("DATA", "runs/placement/dart0.3/data")  # DATA=runs/placement/reactive0.3/data: chain10.sh
 
 
-def main(workdir: str, name: str, n: int, which: str) -> None:
-  src = dataset.load_meta(DATA)
+def policy_episodes(data: str, workdir: str, which: str, n: int, name: str):
+  """WORKDIR's staircase alone on n episodes of dataset `data`'s task (experiments.dagger's keys,
+  seed 0), labeller `name` labelling every step; H_EXEC=h (environment) replans after h actions
+  (sweep's staircase_h10). Returns (env, task index, success (n,), dagger.collect's traj, length (n,))."""
+  src = dataset.load_meta(data)
   restored = eval_lib.get_restored(workdir, which)
   env = eval_lib.get_env(src.suite, src.dynamic, src.image_size)
-  h_exec = os.environ.get("H_EXEC")  # H_EXEC=10: its first sub-chunk replanned (sweep's staircase_h10)
+  h_exec = os.environ.get("H_EXEC")
   policy = eval_lib.get_policy(workdir, which, "staircase", **({"h_exec": int(h_exec)} if h_exec else {}))
   task = [t.name for t in env.tasks].index(src.tasks[0]["name"])
   ids = np.full((n,), task, np.int32)
@@ -40,6 +43,11 @@ def main(workdir: str, name: str, n: int, which: str) -> None:
   success, tr = dagger.collect(env, policy, restored.params, ids, dagger_cli.episode_keys(0, n),
                                tokens=tokens, beta=0.0, expert=dagger.labeller(env, name))
   length = dataset.pack_episodes(tr, success, 0, env.max_steps, int(env.model.nq))["length"]
+  return env, task, success, tr, length
+
+
+def main(workdir: str, name: str, n: int, which: str) -> None:
+  _, _, success, tr, length = policy_episodes(DATA, workdir, which, n, name)
   print(f"{workdir} ({which}), labeller {name}: {int(success.sum())} of {n} solved, "
         f"{int((success & tr['expert_finished']).sum())} followed by the labeller")
   for e_set, what in ((np.nonzero(success)[0], "successes"), (np.arange(n), "all episodes")):
