@@ -12,18 +12,23 @@
 # chain10.sh's, rebuilt where missing. ARMS="name:steps ..." runs other arms on the same base
 # (twenty-seventh session: ARMS="early:10,20,30,40 late:50,60,70,80"); COLLECT_SEED=s collects on
 # other episode keys (experiments.dagger --seed). Into results/placement_cpu/reactive/dartN[/seedS].
+# INIT=L (twenty-eighth session): the demonstrations start from robot_init perturbations at level L
+# (up to 8 / 6 / 5 cm and 0.6 rad at 3), a recipe of its own (dartN_initL); tests stay at home.
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
 NOISE=${NOISE:-0.3} SEED=${SEED:-2026} STEPS=${STEPS:-500} EPISODES=${EPISODES:-32}
 TAKEOVER=${TAKEOVER:-10,20,30,40,50,60,70,80}
-D=runs/placement/reactive$NOISE O=results/placement_cpu/reactive/dart$NOISE R=$D
+INIT=${INIT:-} init_flags=
+D=runs/placement/reactive$NOISE O=results/placement_cpu/reactive/dart$NOISE
+[ -n "$INIT" ] && { D=${D}_init$INIT O=${O}_init$INIT init_flags="--perturbation=robot_init --level=$INIT"; }
+R=$D
 [ "$SEED" = 2026 ] || { R=$D/seed$SEED O=$O/seed$SEED; }
 mkdir -p $R $O
 common="--preset=small --batch_size=16 --eval_every=100 --save_every=100 --seed=$SEED"
 train() { grep -q "final:" $R/$1.log 2>/dev/null || $PY -m experiments.train $common "${@:2}" --workdir=$R/$1 > $R/$1.log 2>&1; }
 [ -e $D/data/meta.json ] || $PY -m experiments.gen_data --suite=spatial --tasks=left_cube_to_bowl \
-  --episodes_per_task=32 --exec_noise=$NOISE --expert=reactive --out=$D/data > $D/gen_data.log 2>&1
+  --episodes_per_task=32 --exec_noise=$NOISE --expert=reactive $init_flags --out=$D/data > $D/gen_data.log 2>&1
 [ -e $D/pretrain.done ] || { $PY -m experiments.pretrain --preset=small --steps=300 --data=$D/data \
   --workdir=$D/pretrain > $D/pretrain.log 2>&1 && touch $D/pretrain.done; }
 train train-vanilla --data=$D/data --pretrained=$D/pretrain --schedule=vanilla --steps=3000
