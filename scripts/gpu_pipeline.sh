@@ -124,10 +124,19 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
     --steps=$FT_STEPS
   run train_vanilla_ft 330 $PY -m experiments.train $ft --schedule=vanilla --workdir=$root/ft-vanilla \
     --steps=$(( FT_STEPS * 19 / 10 ))
-  [ -e "$root/logs/train_staircase_ft.ok" ] && [ -e "$root/logs/train_vanilla_ft.ok" ] \
-    && run "static_${first_suite}_ft" 600 $PY -m experiments.sweep --workdir=$root/ft-staircase \
-      --vanilla_workdir=$root/ft-vanilla $ev --groups=$FT_GROUPS --vanilla_h_exec=10,50 \
-      --staircase_h_exec=$STAIRCASE_H --suite=$first_suite --out=$root/static_ft/$first_suite --nobench
+  # the first suite with FT_GROUPS, the others (SUITE=all) with vanilla and staircase only
+  for s in $EVAL_SUITES; do
+    if [ "$s" = "$first_suite" ]; then groups=$FT_GROUPS sh=$STAIRCASE_H; else groups=vanilla,staircase sh=; fi
+    [ -e "$root/logs/train_staircase_ft.ok" ] && [ -e "$root/logs/train_vanilla_ft.ok" ] \
+      && run "static_${s}_ft" 600 $PY -m experiments.sweep --workdir=$root/ft-staircase \
+        --vanilla_workdir=$root/ft-vanilla $ev --groups=$groups --vanilla_h_exec=10,50 \
+        --staircase_h_exec=$sh --suite=$s --out=$root/static_ft/$s --nobench
+  done
+  # FT_ONE_STEP=1: the fine-tuned vanilla with one Euler step (the staircase's first sub-chunk from
+  # the shared start scored 86.2 against 5-step vanilla(10)'s 76.0, twenty-eighth session)
+  [ "${FT_ONE_STEP:-1}" = 1 ] && [ -e "$root/logs/train_vanilla_ft.ok" ] && run "static_${first_suite}_ft_1step" 300 \
+    $PY -m experiments.sweep --workdir=$root/ft-vanilla --vanilla_workdir=$root/ft-vanilla $ev --groups=vanilla \
+    --vanilla_h_exec=10,50 --n_steps=1 --suite=$first_suite --out=$root/static_ft_1step/$first_suite --nobench
 fi
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
   --suite=$first_suite --out=$root/static/$first_suite --nobench
