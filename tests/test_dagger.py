@@ -159,7 +159,7 @@ def test_feedback_labeller_reads_the_grasp_phase_off_the_state(setup):
   env = setup[2]
   kinds = np.asarray(env.tables["stage_kind"])
   task = int(np.nonzero(kinds[:, 0] == envs.tasks.KINDS.index("place"))[0][0])
-  state = env.reset(jax.random.PRNGKey(1), jnp.int32(task))
+  state = jax.jit(env.reset)(jax.random.PRNGKey(1), jnp.int32(task))  # eager MJX: ~50 s of op compiles
   tb = env.tables
   obj_pos = state.data.xpos[int(tb["obj_body"][int(tb["stage_obj"][task, 0])])]
   hand = np.asarray(tb["hand_qadr"][:3])

@@ -41,7 +41,7 @@ def test_reactive_label_is_a_function_of_the_state(spatial):
   env, ex = spatial
   quiet = reactive.make(env, noise=0.0)
   task = _place_task(env)
-  state = env.reset(jax.random.PRNGKey(1), jnp.int32(task))
+  state = jax.jit(env.reset)(jax.random.PRNGKey(1), jnp.int32(task))  # eager MJX: ~50 s of op compiles
   tb = env.tables
   obj = int(tb["stage_obj"][task, 0])
   obj_pos = state.data.xpos[int(tb["obj_body"][obj])]
@@ -62,8 +62,8 @@ def test_reactive_label_is_a_function_of_the_state(spatial):
   st = at(obj_pos.at[2].set(grasp_z + 0.05) + jnp.array([0.02, 0.0, 0.0]))
   later = dict(es0, phase=jnp.int32(4), count=jnp.int32(7), stage=jnp.int32(0))
   np.testing.assert_array_equal(act(es0, st)[1], act(later, st)[1])
-  script = expert.make(env, noise=0.0)
-  assert not np.array_equal(script.act(es0, st)[1], script.act(later, st)[1])
+  script = jax.jit(expert.make(env, noise=0.0).act)
+  assert not np.array_equal(script(es0, st)[1], script(later, st)[1])
 
   # at the grasp pose with the fingers open: close, in place
   _, a = act(es0, at(obj_pos.at[2].set(grasp_z)))
