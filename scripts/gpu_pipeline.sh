@@ -137,6 +137,12 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
   [ "${FT_ONE_STEP:-1}" = 1 ] && [ -e "$root/logs/train_vanilla_ft.ok" ] && run "static_${first_suite}_ft_1step" 300 \
     $PY -m experiments.sweep --workdir=$root/ft-vanilla --vanilla_workdir=$root/ft-vanilla $ev --groups=vanilla \
     --vanilla_h_exec=10,50 --n_steps=1 --suite=$first_suite --out=$root/static_ft_1step/$first_suite --nobench
+  # FT_PROBE=1: the refresh probe of the fine-tuned pair (offline readout error per sub-chunk, refresh
+  # against held), to set beside the CPU recipes' probes: at base holding the refresh cost 12.8 points,
+  # on every CPU recipe nothing
+  [ "${FT_PROBE:-1}" = 1 ] && [ -e "$root/logs/train_staircase_ft.ok" ] && [ -e "$root/logs/train_vanilla_ft.ok" ] \
+    && run refresh_probe_ft 200 $PY -m experiments.refresh_probe \
+      --workdirs=staircase=$root/ft-staircase,vanilla=$root/ft-vanilla --which=latest --out=$root/static_ft/refresh_probe.json
 fi
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
   --suite=$first_suite --out=$root/static/$first_suite --nobench
