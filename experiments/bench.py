@@ -2,7 +2,7 @@
 
   python -m experiments.bench --preset=lawam-2.3b --schedules=vanilla10,vanilla50,staircase,gated \
       --out=bench.json [--warmup=20 --iters=200 --rungs=eager,fused,cached,split] [--stages] [--profile]
-      [--override=attention=cudnn] [--nodonate]
+      [--override=attention=cudnn] [--nodonate] [--compiler_variant=NAME:xla_OPTION=VALUE ...]
 
 Writes {preset, params, dtype, device, schedules: {spec: {latency_ms_p50, actions_per_second,
 ttfa_ms, device, rungs: {rung: {...}}}}}; the top-level numbers of a schedule are its last rung's.
@@ -40,6 +40,10 @@ flags.DEFINE_string("out", None, "Output JSON file.", required=True)
 flags.DEFINE_bool("donate", True, "Donate the carry to the jitted steps and move each call's actions "
                   "to the host before the next call, as a controller does (--nodonate: fresh buffers "
                   "every call, the protocol before the eighth session).")
+flags.DEFINE_multi_string("compiler_variant", [], "NAME:xla_OPTION=VALUE[+xla_OPTION=VALUE...] "
+                          "(repeatable): also time every stage compiled with these XLA options, against "
+                          "the defaults, in this process (e.g. cublaslt:xla_gpu_enable_cublaslt=true); "
+                          "written under stage_variants.")
 flags.DEFINE_multi_string("override", [], "ModelConfig override FIELD=VALUE (repeatable), e.g. "
                           "attention=cudnn (fused attention kernels on an NVIDIA GPU).")
 
@@ -52,6 +56,18 @@ def _valid_specs(specs):
 
 flags.register_validator("schedules", _valid_specs,
                          "each entry: vanillaN, vanillaNxS (S Euler steps), staircase or gated")
+def _valid_variants(specs):
+  try:
+    names = [bench.parse_compiler_options(s)[0] for s in specs]
+  except ValueError as err:
+    raise flags.ValidationError(str(err)) from None
+  if "defaults" in names or len(set(names)) != len(names):
+    raise flags.ValidationError("--compiler_variant names must be unique and not 'defaults'")
+  return True
+
+
+flags.register_validator("compiler_variant", _valid_variants,
+                         "each entry: NAME:xla_OPTION=VALUE[+xla_OPTION=VALUE...]")
 flags.register_validator("rungs", lambda r: bool(r) and set(r) <= set(bench.RUNGS),
                          f"rungs must be a non-empty subset of {bench.RUNGS}")
 
@@ -71,7 +87,8 @@ def main(argv):
   save = lambda r: write_json(FLAGS.out, dict(r, xla_flags=xla_flags))  # atomic; after every rung
   result = bench.run_bench(cfg, FLAGS.schedules, tuple(FLAGS.rungs), FLAGS.warmup, FLAGS.iters,
                            FLAGS.seed, stages=FLAGS.stages, profile=FLAGS.profile, on_update=save,
-                           donate=FLAGS.donate)
+                           donate=FLAGS.donate,
+                           variants=dict(map(bench.parse_compiler_options, FLAGS.compiler_variant)))
   save(result)
   for spec, r in result["schedules"].items():
     logging.info("%s: p50 %.3f ms, %.0f act/s, TTFA %.3f ms (%s)", spec, r["latency_ms_p50"],

@@ -14,6 +14,9 @@
 #           default flags and --stages (begin and proceed timed alone and their kernel counts: is a
 #           proceed call's 6 ms the program or the sequence?), the same with cuDNN fused attention
 #           (--override=attention=cudnn), the shipped export under jit, and flower-1.0b's stages
+#   speed13 XLA compiler options (cuBLASLt epilogues, cuBLAS only, Triton for any GEMM, cuDNN layer
+#           norm, exhaustive tiling) against lawam-2.3b's stages in one process, then the staircase's
+#           rungs under the best if it wins by 3% (~10 min)
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
 #           and flower-1.0b (ran in the ninth session)
 #   speed9  for one lease (~25 min), one process per preset under limits that hold a cold 3.5B
@@ -126,6 +129,29 @@ case $stage in
         --schedules=vanilla10,vanilla50,staircase --rungs="${RUNGS:-fused}" \
         --out="$out/bench_${p%%-*}_vs_paper_vanilla.json"
     done
+    ;;
+  speed13)  # XLA compiler options against lawam-2.3b's batch-1 stages, in one process (~6 min), then
+    # the staircase's split and fused rungs under the variant with the fastest plan + begin (TTFA's
+    # programs), if it beats the defaults by 3% (~4 min); issue 3's goals: 3000 act/s, TTFA 6 ms
+    v="--compiler_variant=cublaslt:xla_gpu_enable_cublaslt=true"
+    v="$v --compiler_variant=cublas_only:xla_gpu_enable_triton_gemm=false"
+    v="$v --compiler_variant=triton_any:xla_gpu_triton_gemm_any=true"
+    v="$v --compiler_variant=cudnn_ln:xla_gpu_enable_cudnn_layer_norm=true"
+    v="$v --compiler_variant=cublaslt_cudnn_ln:xla_gpu_enable_cublaslt=true+xla_gpu_enable_cudnn_layer_norm=true"
+    v="$v --compiler_variant=exhaustive:xla_gpu_exhaustive_tiling_search=true"
+    run lawam_variants 420 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
+      --rungs=split --iters=100 $v --out="$out/bench_lawam_variants.json"
+    best=$(python3 -c "
+import json, sys
+d = json.load(open('$out/bench_lawam_variants.json'))['stage_variants']
+t = {k: v['stages_ms']['plan_cached'] + v['stages_ms']['begin'] for k, v in d.items() if 'stages_ms' in v}
+k = min(t, key=t.get)
+ok = k != 'defaults' and t[k] < 0.97 * t['defaults']
+print(' '.join('--%s=%s' % (o, str(x).lower() if isinstance(x, bool) else x)
+               for o, x in d[k]['options'].items()) if ok else '')" 2>/dev/null)
+    echo "== best variant's XLA_FLAGS: '${best}'"
+    [ -n "$best" ] && [ "${VARIANTS_ONLY:-0}" != 1 ] && XLA_FLAGS="$best" run lawam_best_variant 300 python3 -m experiments.bench \
+      --preset=lawam-2.3b --stages --schedules=staircase --rungs=split,fused --out="$out/bench_lawam_best_variant.json"
     ;;
   speed8)
     for p in pi05-3.5b flower-1.0b; do

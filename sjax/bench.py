@@ -183,7 +183,8 @@ def _stage_calls(host: Host, params, obs, tokens, schedule: str = "staircase") -
 
 
 def stage_times(host: Host, params, obs, tokens, iters: int = 50, schedule: str = "staircase",
-                calls: dict | None = None) -> tuple[dict[str, float], dict[str, int]]:
+                calls: dict | None = None, compiler_options: dict | None = None,
+                outputs: dict | None = None) -> tuple[dict[str, float], dict[str, int]]:
   """p50 ms and kernel counts of each host function alone, jitted, at the inputs' batch.
 
   The backbone is timed as plan_cached (the prompt-cached plan the split rung calls). Also the split
@@ -191,14 +192,75 @@ def stage_times(host: Host, params, obs, tokens, iters: int = 50, schedule: str 
   later boundary) on fixed inputs, so that a chunk's time can be split into the programs' own cost
   and what calling them in sequence adds. Returns (ms, kernels) keyed alike. `calls`: _stage_calls'
   output to reuse (its begin / proceed are compiled once for this and stage_profiles).
+  `compiler_options`: XLA options ({"xla_gpu_enable_cublaslt": True}) for these compiles only, so
+  that variants can be compared in one process on one set of weights (XLA_FLAGS is read once, at
+  start-up). `outputs`, if given, receives each stage's outputs (to check that a variant computes
+  the same thing).
   """
   ms, kernels = {}, {}
   for name, (f, args) in (calls or _stage_calls(host, params, obs, tokens, schedule)).items():
-    kernels[name] = kernel_count(f.lower(*args).compile().as_text())
+    compiled = f.lower(*args).compile(compiler_options=compiler_options)
+    kernels[name] = kernel_count(compiled.as_text())
+    fn = f if compiler_options is None else compiled  # None: the jit's own cached executable
     for _ in range(3):
-      _timed(f, *args)
-    ms[name] = 1e3 * float(np.median([_timed(f, *args)[1] for _ in range(iters)]))
+      out = _timed(fn, *args)[0]
+    if outputs is not None:
+      outputs[name] = out
+    ms[name] = 1e3 * float(np.median([_timed(fn, *args)[1] for _ in range(iters)]))
   return ms, kernels
+
+
+def parse_compiler_options(spec: str) -> tuple[str, dict[str, Any]]:
+  """'cublaslt:xla_gpu_enable_cublaslt=true+xla_gpu_triton_gemm_any=true' -> (name, {option: value}).
+
+  Values "true" / "false" become bools and integers ints; anything else stays a string (an empty
+  value is the empty string, which turns a list-valued option such as command buffers off).
+  """
+  name, sep, body = spec.partition(":")
+  if not sep or not name or not body:
+    raise ValueError(f"bad compiler-options variant {spec!r}: use NAME:OPTION=VALUE[+OPTION=VALUE...]")
+  opts = {}
+  for item in body.split("+"):
+    key, eq, val = item.partition("=")
+    if not eq or not key.startswith("xla_"):
+      raise ValueError(f"bad option {item!r} in variant {spec!r}: use xla_OPTION=VALUE")
+    low = val.lower()
+    opts[key] = (low == "true") if low in ("true", "false") else int(val) if re.fullmatch(r"-?\d+", val) else val
+  return name, opts
+
+
+def stage_variants(host: Host, params, obs, tokens, variants: dict[str, dict], iters: int = 50,
+                   calls: dict | None = None, on_update: Callable[[dict], None] | None = None) -> dict:
+  """stage_times under each set of XLA compiler options, against the defaults, in one process.
+
+  Returns {variant: {stages_ms, stages_kernels, max_abs_diff (per stage, against the defaults'
+  outputs), speedup_plan (defaults' plan_cached ms / the variant's)}} with "defaults" first. Every
+  variant, the defaults included, is compiled and called the same way (Lowered.compile with its
+  options). A variant whose options this XLA does not know records its `error` and the rest go on.
+  """
+  calls = calls or _stage_calls(host, params, obs, tokens)
+  ref_out: dict = {}
+  out: dict = {}
+  for name, opts in {"defaults": {}, **variants}.items():
+    got: dict = {}
+    try:
+      ms, kernels = stage_times(host, params, obs, tokens, iters, calls=calls, compiler_options=opts,
+                                outputs=ref_out if name == "defaults" else got)
+    except Exception as err:  # pylint: disable=broad-except  (an unknown option is data, not a crash)
+      out[name] = {"options": opts, "error": f"{type(err).__name__}: {str(err)[:300]}"}
+      logging.warning("compiler options %s failed: %s", name, out[name]["error"])
+    else:
+      diff = {k: max((float(jnp.max(jnp.abs(jnp.asarray(a, jnp.float32) - jnp.asarray(b, jnp.float32))))
+                      for a, b in zip(jax.tree.leaves(got[k]), jax.tree.leaves(ref_out[k]))), default=0.0)
+              for k in got}
+      out[name] = {"options": opts, "stages_ms": ms, "stages_kernels": kernels, "max_abs_diff": diff,
+                   "speedup_plan": out["defaults"]["stages_ms"]["plan_cached"] / ms["plan_cached"]
+                   if name != "defaults" else 1.0}
+      logging.info("compiler options %s: %s", name,
+                   {k: (round(v, 3), kernels[k]) for k, v in ms.items()})
+    if on_update is not None:
+      on_update(out)
+  return out
 
 
 # Host-side bookkeeping events of the CPU client's threads, not work.
@@ -355,13 +417,16 @@ def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | N
 
 def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS, warmup: int = 20,
               iters: int = 200, seed: int = 0, params: Any = None, stages: bool = False,
-              profile: bool = False, on_update: Callable[[dict], None] | None = None, donate: bool = True) -> dict:
+              profile: bool = False, on_update: Callable[[dict], None] | None = None, donate: bool = True,
+              variants: dict[str, dict] | None = None) -> dict:
   """Benchmarks each schedule spec on every rung; top-level numbers are from the last rung.
 
   With `stages`, also `stages_ms` and `stages_kernels`: the p50 and kernel count of each host
   function alone and of the split rung's begin and proceed programs (see stage_times); with
   `profile`, `stages_profile`: their device busy time and top ops (see stage_profiles). `donate`
-  is make_chunk_runner's (the carry donated and each call's actions moved to the host).
+  is make_chunk_runner's (the carry donated and each call's actions moved to the host). With
+  `variants` ({name: XLA compiler options}), also `stage_variants`: the stages under each (see
+  stage_variants), before any rung.
   `on_update(result)` is called after every measured rung (a launcher saves partial results with it,
   since a 2.3B-parameter rung spends minutes compiling and a lease may end in between).
 
@@ -380,13 +445,19 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
          "attention": cfg.attention, "device": device, "warmup": warmup, "iters": iters,
          "donate": donate,
          "H": cfg.H, "K": cfg.K, "G": cfg.G, "schedules": {}}
-  calls = _stage_calls(host, params, obs, tokens) if stages or profile else None
+  calls = _stage_calls(host, params, obs, tokens) if stages or profile or variants else None
   if stages:
     out["stages_ms"], out["stages_kernels"] = stage_times(host, params, obs, tokens, calls=calls)
     logging.info("stages (p50 ms): %s", {k: round(v, 3) for k, v in out["stages_ms"].items()})
     logging.info("stages (kernels): %s", out["stages_kernels"])
     if on_update is not None:
       on_update(out)
+  if variants:
+    def partial(v):
+      out["stage_variants"] = v
+      if on_update is not None:
+        on_update(out)
+    stage_variants(host, params, obs, tokens, variants, calls=calls, on_update=partial)
   if profile:
     out["stages_profile"] = stage_profiles(host, params, obs, tokens, calls=calls)
     _check_trace_coverage(out["stages_profile"], out.get("stages_kernels"))
