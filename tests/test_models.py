@@ -135,6 +135,35 @@ def test_stage_times_cover_every_host_function_and_the_split_programs(tiny_lawam
   assert kernels["proceed"] >= kernels["velocity"] and kernels["begin"] >= kernels["velocity"]
 
 
+def test_parse_compiler_options_types_values_and_names_bad_specs():
+  assert bench.parse_compiler_options("lt:xla_gpu_enable_cublaslt=true+xla_gpu_autotune_level=0") == (
+      "lt", {"xla_gpu_enable_cublaslt": True, "xla_gpu_autotune_level": 0})
+  assert bench.parse_compiler_options("nocb:xla_gpu_enable_command_buffer=") == (
+      "nocb", {"xla_gpu_enable_command_buffer": ""})
+  for bad in ("novalue", "x:", "x:gpu_enable=1", "x:xla_flag"):
+    with pytest.raises(ValueError, match="variant|option"):
+      bench.parse_compiler_options(bad)
+
+
+def test_stage_variants_apply_their_options_and_record_unknown_ones(tiny_lawam):
+  cfg, host, params = tiny_lawam
+  obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(0), 1)
+  calls = bench._stage_calls(host, params, obs, tokens)  # pylint: disable=protected-access
+  calls = {k: calls[k] for k in ("plan_cached", "predict")}  # two stages keep the compiles few
+  out = bench.stage_variants(host, params, obs, tokens, {
+      "noalgsimp": {"xla_disable_hlo_passes": "algsimp"}, "bogus": {"xla_no_such_option": 1}},
+      iters=2, calls=calls)
+  assert list(out) == ["defaults", "noalgsimp", "bogus"]
+  assert "No such compile option" in out["bogus"]["error"]
+  ref, var = out["defaults"], out["noalgsimp"]
+  # The options reach the compiler: without algebraic simplification the stages launch more
+  # kernels, and compute the same thing (the diff is what exposes an option that miscompiles:
+  # xla_disable_hlo_passes=fusion changes XLA:CPU's results here).
+  assert sum(var["stages_kernels"].values()) > sum(ref["stages_kernels"].values())
+  assert set(var["max_abs_diff"]) == set(calls) and all(d < 1e-4 for d in var["max_abs_diff"].values())
+  assert var["speedup_plan"] > 0 and ref["speedup_plan"] == 1.0
+
+
 def test_stage_profiles_see_each_stage_ops_in_the_trace(tiny_lawam):
   cfg, host, params = tiny_lawam
   obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(0), 1)
