@@ -19,7 +19,8 @@ episode's end too (its last action repeated), which is trivially predictable and
 later sub-chunks look solved; `valid[K]` is the fraction of each sub-chunk's steps that count.
 `--noise_scale=X` starts both samplers from X N(0, I) (make_schedule's temperature diagnostic).
 Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K], mse_vanilla{n: [K]},
-valid[K]}}.
+valid[K], per_task: {task: {windows, mse_fresh[K], mse_held[K], gain[K]}}}} (per_task: the same
+errors over each task's validation windows: where the expert reads the refreshed frame).
 """
 
 from __future__ import annotations
@@ -67,32 +68,45 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
   def errors(params, batch, key):
     x0 = noise_scale * jax.random.normal(key, batch["actions"].shape, jnp.float32)
     w = own[:, None, :] * batch["mask"][None]  # (K, B, H): in-episode steps of sub-chunk j
-    pooled = lambda sq: jnp.stack([jnp.sum(w * sq, axis=(1, 2)), cfg.action_dim * jnp.sum(w, (1, 2))])
+    # per window: (sq error, weight) of each sub-chunk, (2, K, B); pooled over windows in numpy
+    pooled = lambda sq: jnp.stack([jnp.sum(w * sq, axis=2), cfg.action_dim * jnp.sum(w, 2)])
     out = [pooled(losses.streaming_terms(host, params, batch, x0, K=cfg.K, refresh=r).sq)  # (K, B, H)
            for r in (True, False)]
     for n in vanilla_steps:
       x = losses.vanilla_chunk(host, params, batch, x0, n_steps=n)
       out.append(pooled(jnp.sum(jnp.square(x - batch["actions"]), -1)[None]))
-    return jnp.stack(out)  # (2 + len(vanilla_steps), 2, K): (fresh, held, vanilla n...) x (sq error, weight)
+    return jnp.stack(out)  # (2 + len(vanilla_steps), 2, K, B): (fresh, held, vanilla n...) x (sq error, weight)
 
   steps = np.arange(cfg.H)[None, :]
-  per, valid = [], []
+  per, valid, task = [], [], []
   for i in range(batches):
     ep, start = loaded.val.indices(i)
     inside = (start[:, None] + steps < loaded.dataset.length[ep][:, None]).astype(np.float32)  # (B, H)
     batch = dict(loaded.val.gather(ep, start), mask=inside)  # = val.batch(i), indices drawn once
     per.append(np.asarray(errors(restored.params, jax.tree.map(jnp.asarray, batch), jax.random.key(i))))
     valid.append(inside.reshape(len(ep), cfg.K, cfg.G).mean((0, 2)))
-  sums = np.stack(per).sum(0)  # pooled over batches: a sub-chunk past most episodes' ends still counts
-  with np.errstate(invalid="ignore", divide="ignore"):  # NaN where no step of a sub-chunk counts
-    mse = sums[:, 0] / sums[:, 1]
-    gain = 1.0 - mse[0] / mse[1]
+    task.append(np.asarray(loaded.dataset.task_id)[ep])
+  per, task = np.concatenate(per, -1), np.concatenate(task)  # (..., K, windows), (windows,)
   as_list = lambda a: [None if np.isnan(v) else float(v) for v in a]  # JSON has no NaN
+
+  def rows(sums):  # (2 + len(vanilla_steps), 2, K) -> mse and gain per sub-chunk
+    with np.errstate(invalid="ignore", divide="ignore"):  # NaN where no step of a sub-chunk counts
+      mse = sums[:, 0] / sums[:, 1]
+      return mse, 1.0 - mse[0] / mse[1]
+
+  # pooled over windows: a sub-chunk past most episodes' ends still counts
+  mse, gain = rows(per.sum(-1))
+  names = [t["name"] for t in loaded.dataset.meta.tasks]
+  per_task = {}
+  for t in np.unique(task):
+    m, g = rows(per[..., task == t].sum(-1))
+    per_task[names[t]] = {"windows": int((task == t).sum()), "mse_fresh": as_list(m[0]),
+                          "mse_held": as_list(m[1]), "gain": as_list(g)}
   return {"workdir": workdir, "objective": restored.objective, "step": restored.step,
           "train_seed": restored.train_seed, "windows": batches * batch_size, "noise_scale": noise_scale,
           "mse_fresh": as_list(mse[0]), "mse_held": as_list(mse[1]), "gain": as_list(gain),
           "mse_vanilla": {str(n): as_list(m) for n, m in zip(vanilla_steps, mse[2:])},
-          "valid": np.stack(valid).mean(0).tolist()}
+          "valid": np.stack(valid).mean(0).tolist(), "per_task": per_task}
 
 
 def main(argv):
