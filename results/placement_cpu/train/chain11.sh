@@ -14,20 +14,26 @@
 # other episode keys (experiments.dagger --seed). Into results/placement_cpu/reactive/dartN[/seedS].
 # INIT=L (twenty-eighth session): the demonstrations start from robot_init perturbations at level L
 # (up to 8 / 6 / 5 cm and 0.6 rad at 3), a recipe of its own (dartN_initL); tests stay at home.
+# TASK=t (twenty-ninth session): the recipe on another spatial task (runs/placement/<t>/reactiveN,
+# results/placement_cpu/<t>/dartN), with vanilla(10) and vanilla(50) of train-vanilla in base11;
+# ARMS=none stops after base11 (at base holding the refresh cost the middle-cube placements 54
+# points and the other eight tasks 2.5).
 set -e
 cd "$(dirname "$0")/../../.."
 PY=${PY:-.venv/bin/python}
 NOISE=${NOISE:-0.3} SEED=${SEED:-2026} STEPS=${STEPS:-500} EPISODES=${EPISODES:-32}
 TAKEOVER=${TAKEOVER:-10,20,30,40,50,60,70,80}
 INIT=${INIT:-} init_flags=
+TASK=${TASK:-left_cube_to_bowl}
 D=runs/placement/reactive$NOISE O=results/placement_cpu/reactive/dart$NOISE
+[ "$TASK" = left_cube_to_bowl ] || { D=runs/placement/$TASK/reactive$NOISE O=results/placement_cpu/$TASK/dart$NOISE; }
 [ -n "$INIT" ] && { D=${D}_init$INIT O=${O}_init$INIT init_flags="--perturbation=robot_init --level=$INIT"; }
 R=$D
 [ "$SEED" = 2026 ] || { R=$D/seed$SEED O=$O/seed$SEED; }
 mkdir -p $R $O
 common="--preset=small --batch_size=16 --eval_every=100 --save_every=100 --seed=$SEED"
 train() { grep -q "final:" $R/$1.log 2>/dev/null || $PY -m experiments.train $common "${@:2}" --workdir=$R/$1 > $R/$1.log 2>&1; }
-[ -e $D/data/meta.json ] || $PY -m experiments.gen_data --suite=spatial --tasks=left_cube_to_bowl \
+[ -e $D/data/meta.json ] || $PY -m experiments.gen_data --suite=spatial --tasks=$TASK \
   --episodes_per_task=32 --exec_noise=$NOISE --expert=reactive $init_flags --out=$D/data > $D/gen_data.log 2>&1
 [ -e $D/pretrain.done ] || { $PY -m experiments.pretrain --preset=small --steps=300 --data=$D/data \
   --workdir=$D/pretrain > $D/pretrain.log 2>&1 && touch $D/pretrain.done; }
@@ -38,6 +44,10 @@ sw="--groups=staircase,refresh --staircase_h_exec=10 --episodes_per_task=50 --no
 # ~1e-5 in the losses, not bit for bit, so the arms are compared with the checkpoint they continue)
 [ -e $O/base11/staircase.json ] || $PY -m experiments.sweep --workdir=$R/ft-staircase $sw --which=best \
   --out=$O/base11 > $R/base11.sweep.log 2>&1
+[ "$TASK" = left_cube_to_bowl ] || [ -e $O/base11/vanilla_h50.json ] || $PY -m experiments.sweep \
+  --workdir=$R/train-vanilla --vanilla_workdir=$R/train-vanilla --groups=vanilla --vanilla_h_exec=10,50 \
+  --episodes_per_task=50 --nobench --which=best --out=$O/base11 > $R/base11.vanilla.log 2>&1
+[ "${ARMS:-}" = none ] && { echo finished; exit 0; }
 for arm in ${ARMS:-takeover:$TAKEOVER expertown:0}; do
   A=${arm%%:*} T=${arm#*:}
   $PY -m experiments.dagger --workdir=$R/ft-staircase --data=$D/data --beta=0 --episodes_per_task=$EPISODES \
