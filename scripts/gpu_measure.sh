@@ -16,7 +16,8 @@
 #           (--override=attention=cudnn), the shipped export under jit, and flower-1.0b's stages
 #   speed13 XLA compiler options (cuBLASLt epilogues, cuBLAS only, Triton for any GEMM, cuDNN layer
 #           norm, exhaustive tiling) against lawam-2.3b's stages in one process, then the staircase's
-#           rungs under the best if it wins by 3% (~10 min)
+#           rungs under the best if it wins by 3% (~10 min; VARIANTS_ONLY=1: the variants but the
+#           slow-compiling exhaustive one, no rungs, ~5 min)
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
 #           and flower-1.0b (ran in the ninth session)
 #   speed9  for one lease (~25 min), one process per preset under limits that hold a cold 3.5B
@@ -138,7 +139,7 @@ case $stage in
     v="$v --compiler_variant=triton_any:xla_gpu_triton_gemm_any=true"
     v="$v --compiler_variant=cudnn_ln:xla_gpu_enable_cudnn_layer_norm=true"
     v="$v --compiler_variant=cublaslt_cudnn_ln:xla_gpu_enable_cublaslt=true+xla_gpu_enable_cudnn_layer_norm=true"
-    v="$v --compiler_variant=exhaustive:xla_gpu_exhaustive_tiling_search=true"
+    [ "${VARIANTS_ONLY:-0}" = 1 ] || v="$v --compiler_variant=exhaustive:xla_gpu_exhaustive_tiling_search=true"
     run lawam_variants 420 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
       --rungs=split --iters=100 $v --out="$out/bench_lawam_variants.json"
     best=$(python3 -c "
