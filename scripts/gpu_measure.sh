@@ -140,6 +140,7 @@ case $stage in
     v="$v --compiler_variant=cudnn_ln:xla_gpu_enable_cudnn_layer_norm=true"
     v="$v --compiler_variant=cublaslt_cudnn_ln:xla_gpu_enable_cublaslt=true+xla_gpu_enable_cudnn_layer_norm=true"
     [ "${VARIANTS_ONLY:-0}" = 1 ] || v="$v --compiler_variant=exhaustive:xla_gpu_exhaustive_tiling_search=true"
+    [ -n "${VARIANTS:-}" ] && v=$(for x in $VARIANTS; do printf -- ' --compiler_variant=%s' "$x"; done)  # NAME:OPT=VAL ...
     run lawam_variants 420 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
       --rungs=split --iters=100 $v --out="$out/bench_lawam_variants.json"
     best=$(python3 -c "
