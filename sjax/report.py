@@ -169,21 +169,14 @@ def main_table(results: Results) -> str | None:
   average is the mean over the row's suites, as the paper's tables average, with the Wilson interval
   of the pooled episodes.
   """
-  rows_in = sorted((r for r in results.values() if _clean(r)), key=_sort_key)
-  if not rows_in:
+  groups = _policy_rows(results)
+  if not groups:
     return None
-  suites = [s for s in SUITE_ORDER if any(s in r["per_suite"] for r in rows_in)]
-  suites += sorted({s for r in rows_in for s in r["per_suite"]} - set(suites))
+  suites = [s for s in SUITE_ORDER if any(s in ps for _, _, ps, _ in groups)]
+  suites += sorted({s for _, _, ps, _ in groups for s in ps} - set(suites))
   header = ["Host", "Policy"] + [s.capitalize() for s in suites] + ["Avg. [95% CI]", "Act/s", "TTFA (ms)"]
-  merged: dict[tuple, list] = {}
-  for r in rows_in:
-    c = r["config"]
-    merged.setdefault((c.get("host", "-"), label(r), training_run(c), c.get("checkpoint_step")), []).append(r)
-  names = _run_names(rows_in)
   rows = []
-  for (host, _, _, _), group in merged.items():
-    name = names[id(group[0])]
-    per_suite, group = _pool_suites(group)
+  for host, name, per_suite, group in groups:
     successes, episodes = sum(r["successes"] for r in group), sum(r["episodes"] for r in group)
     avg = group[0]["mean_sr"] if len(group) == 1 else float(np.mean(list(per_suite.values())))
     lo, hi = group[0]["mean_sr_ci"] if len(group) == 1 else wilson_interval(successes, episodes)
@@ -191,6 +184,45 @@ def main_table(results: Results) -> str | None:
     rows.append([str(host), name] + [_pct(per_suite.get(s)) for s in suites] +
                 [f"{_pct(avg)} [{_pct(lo)}, {_pct(hi)}]", _num(first("actions_per_second")),
                  _num(first("ttfa_ms"))])
+  return _md(header, rows)
+
+
+def _policy_rows(results: Results) -> list[tuple[str, str, dict[str, float], list]]:
+  """The main table's rows: (host, row name, {suite: SR}, the result files pooled) for every
+  checkpoint and policy of the unperturbed static results (see _pool_suites)."""
+  rows_in = sorted((r for r in results.values() if _clean(r)), key=_sort_key)
+  merged: dict[tuple, list] = {}
+  for r in rows_in:
+    c = r["config"]
+    merged.setdefault((c.get("host", "-"), label(r), training_run(c), c.get("checkpoint_step")), []).append(r)
+  names = _run_names(rows_in)
+  return [(str(key[0]), names[id(group[0])], *_pool_suites(group)) for key, group in merged.items()]
+
+
+def task_table(results: Results) -> str | None:
+  """SR per task of every row of the main table (where a suite-level gap comes from: at base the
+  refresh's 12.8 points were two of ten tasks). Tasks are named suite/task when there are several
+  suites; one evaluation's episodes of a task pool with another seed's. None under two tasks."""
+  groups = _policy_rows(results)
+  cells: list[dict[tuple[str, str], list[float]]] = []
+  for _, _, _, group in groups:
+    pooled: dict[tuple[str, str], list[float]] = {}
+    for r in group:
+      suite = r["config"].get("suite") or next(iter(r["per_suite"]), "-")
+      for t, sr in r["per_task"].items():
+        n = r["per_task_episodes"].get(t, 0)  # an edited file without the count: shown as "-"
+        cell = pooled.setdefault((suite, t), [0.0, 0])
+        cell[0] += sr * n
+        cell[1] += n
+    cells.append(pooled)
+  tasks = sorted({k for c in cells for k in c},
+                 key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
+  if len(tasks) < 2:
+    return None
+  several = len({s for s, _ in tasks}) > 1
+  header = ["Host", "Policy"] + [f"{s}/{t}" if several else t for s, t in tasks]
+  rows = [[host, name] + [_pct(c[k][0] / c[k][1]) if k in c and c[k][1] else "-" for k in tasks]
+          for (host, name, _, _), c in zip(groups, cells)]
   return _md(header, rows)
 
 
@@ -558,7 +590,8 @@ def plot_sr_by_seed(results: Results, path: str) -> bool:
   return True
 
 
-TABLES = (("Main comparison", main_table), ("Hosts", hosts_table),
+TABLES = (("Main comparison", main_table), ("Per task (the main comparison's rows)", task_table),
+          ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),
           ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table),
           ("Latency (the world moves while the policy computes)", latency_table),

@@ -365,3 +365,24 @@ def test_one_training_at_several_steps_and_two_workdirs_of_one_name_are_named_ap
       "Vanilla, H_exec=10, y/vanilla-b4"]
   assert [report._run_names(rs[:2])[id(r)] for r in rs[:2]] == [  # one training: its steps only
       "Vanilla, H_exec=10, step 1000", "Vanilla, H_exec=10, step 2000"]
+
+
+def test_task_table_pools_evaluation_seeds_per_task_and_names_tasks_by_suite_when_several():
+  a = _result("staircase", 0.5, h_exec=50, seed=1, n=20)
+  b = _result("staircase", 0.5, h_exec=50, seed=2, n=40)  # another evaluation seed: pooled
+  b["config"]["seed"] = 2
+  for r in (a, b):
+    r["config"]["workdir"] = "/runs/st"
+  table = report.task_table({"a": a, "b": b})
+  row = [line for line in table.splitlines() if "Staircase" in line]
+  assert len(row) == 1  # one checkpoint and policy: one row
+  for t in ("a", "b"):
+    n = a["per_task_episodes"][t] + b["per_task_episodes"][t]
+    pooled = (a["per_task"][t] * a["per_task_episodes"][t] + b["per_task"][t] * b["per_task_episodes"][t]) / n
+    assert f" {100 * pooled:.1f} " in row[0]
+  assert "| a | b |" in table.splitlines()[0]
+  goal = _result("vanilla", 0.5, suite="goal")
+  assert "spatial/a" in report.task_table({"a": a, "g": goal}) and "goal/b" in report.task_table({"a": a, "g": goal})
+  one = _result("vanilla", 0.5)
+  one["per_task"], one["per_task_episodes"] = {"a": 0.5}, {"a": 20}
+  assert report.task_table({"one": one}) is None  # one task: the main table says it all
