@@ -208,7 +208,7 @@ def task_table(results: Results) -> str | None:
   for _, _, _, group in groups:
     pooled: dict[tuple[str, str], list[float]] = {}
     for r in group:
-      suite = r["config"].get("suite") or next(iter(r["per_suite"]), "-")
+      suite = next(iter(r["per_suite"])) if len(r["per_suite"]) == 1 else str(r["config"].get("suite", "-"))
       for t, sr in r["per_task"].items():
         n = r["per_task_episodes"].get(t, 0)  # an edited file without the count: shown as "-"
         cell = pooled.setdefault((suite, t), [0.0, 0])
