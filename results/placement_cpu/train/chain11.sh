@@ -14,8 +14,8 @@
 # other episode keys (experiments.dagger --seed). Into results/placement_cpu/reactive/dartN[/seedS].
 # INIT=L (twenty-eighth session): the demonstrations start from robot_init perturbations at level L
 # (up to 8 / 6 / 5 cm and 0.6 rad at 3), a recipe of its own (dartN_initL); tests stay at home.
-# TASK=t (twenty-ninth session): the recipe on another spatial task (runs/placement/<t>/reactiveN,
-# results/placement_cpu/<t>/dartN), with vanilla(10) and vanilla(50) of train-vanilla in base11;
+# TASK=t[,t2...] (twenty-ninth session): the recipe on other spatial tasks, jointly (runs/placement/
+# <t+t2>/reactiveN, results/placement_cpu/<t+t2>/dartN), with vanilla(10) and (50) of train-vanilla in base11;
 # ARMS=none stops after base11 (at base holding the refresh cost the middle-cube placements 54
 # points and the other eight tasks 2.5).
 set -e
@@ -26,7 +26,7 @@ TAKEOVER=${TAKEOVER:-10,20,30,40,50,60,70,80}
 INIT=${INIT:-} init_flags=
 TASK=${TASK:-left_cube_to_bowl}
 D=runs/placement/reactive$NOISE O=results/placement_cpu/reactive/dart$NOISE
-[ "$TASK" = left_cube_to_bowl ] || { D=runs/placement/$TASK/reactive$NOISE O=results/placement_cpu/$TASK/dart$NOISE; }
+[ "$TASK" = left_cube_to_bowl ] || { D=runs/placement/${TASK//,/+}/reactive$NOISE O=results/placement_cpu/${TASK//,/+}/dart$NOISE; }
 [ -n "$INIT" ] && { D=${D}_init$INIT O=${O}_init$INIT init_flags="--perturbation=robot_init --level=$INIT"; }
 R=$D
 [ "$SEED" = 2026 ] || { R=$D/seed$SEED O=$O/seed$SEED; }
