@@ -3,7 +3,7 @@ and against what the vanilla sampler emits from the same noise.
 
   python -m experiments.refresh_probe --workdirs=lawam-2026=W1,flower-2026=W2 --out=probe.json \
       [--data=DIR (default: each workdir's training data)] [--batches=8 --batch_size=64] \
-      [--vanilla_steps=1,10] [--noise_scale=1]
+      [--vanilla_steps=1,10] [--noise_scale=1] [--split=val|train]
 
 On the validation windows of the training data (demonstration frames at every boundary, as in
 training), runs Algorithm 1's K-boundary readout (sjax.train.losses.streaming_terms) twice from the
@@ -37,6 +37,10 @@ def define_flags() -> None:
   flags.DEFINE_integer("batch_size", 64, "windows per batch", lower_bound=1)
   flags.DEFINE_list("vanilla_steps", ["1", "10"], "Euler step counts of the vanilla rows")
   flags.DEFINE_enum("which", "best", ["best", "latest"], "which checkpoint")
+  flags.DEFINE_enum("split", "val", ["val", "train"], "whose windows: the validation episodes (1%, "
+                    "the dataset's last: one task's on a multi-task set) or the training episodes "
+                    "(every task's; what the expert was fit to, which is enough to ask whether it "
+                    "reads the refreshed frame)")
   flags.DEFINE_float("noise_scale", 1.0, "the samplers start from noise_scale * N(0, I)")
   flags.register_validator("noise_scale", lambda v: 0 <= v < float("inf"), "--noise_scale must be finite and >= 0")
   flags.DEFINE_string("out", None, "output JSON", required=True)
@@ -46,7 +50,7 @@ def define_flags() -> None:
 
 def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size: int = 64,
           which: str = "best", seed: int = 0, vanilla_steps: tuple[int, ...] = (1, 10),
-          noise_scale: float = 1.0) -> dict:
+          noise_scale: float = 1.0, split: str = "val") -> dict:
   """Per-sub-chunk readout MSE of one checkpoint with the refresh and with it held (module doc)."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -79,10 +83,11 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
 
   steps = np.arange(cfg.H)[None, :]
   per, valid, task = [], [], []
+  sampler = {"val": loaded.val, "train": loaded.train}[split]
   for i in range(batches):
-    ep, start = loaded.val.indices(i)
+    ep, start = sampler.indices(i)
     inside = (start[:, None] + steps < loaded.dataset.length[ep][:, None]).astype(np.float32)  # (B, H)
-    batch = dict(loaded.val.gather(ep, start), mask=inside)  # = val.batch(i), indices drawn once
+    batch = dict(sampler.gather(ep, start), mask=inside)  # = sampler.batch(i), indices drawn once
     per.append(np.asarray(errors(restored.params, jax.tree.map(jnp.asarray, batch), jax.random.key(i))))
     valid.append(inside.reshape(len(ep), cfg.K, cfg.G).mean((0, 2)))
     task.append(np.asarray(loaded.dataset.task_id)[ep])
@@ -103,7 +108,8 @@ def probe(workdir: str, *, data: str | None = None, batches: int = 8, batch_size
     per_task[names[t]] = {"windows": int((task == t).sum()), "mse_fresh": as_list(m[0]),
                           "mse_held": as_list(m[1]), "gain": as_list(g)}
   return {"workdir": workdir, "objective": restored.objective, "step": restored.step,
-          "train_seed": restored.train_seed, "windows": batches * batch_size, "noise_scale": noise_scale,
+          "train_seed": restored.train_seed, "windows": batches * batch_size, "split": split,
+          "noise_scale": noise_scale,
           "mse_fresh": as_list(mse[0]), "mse_held": as_list(mse[1]), "gain": as_list(gain),
           "mse_vanilla": {str(n): as_list(m) for n, m in zip(vanilla_steps, mse[2:])},
           "valid": np.stack(valid).mean(0).tolist(), "per_task": per_task}
@@ -120,7 +126,8 @@ def main(argv):
       raise app.UsageError(f"--workdirs: {entry!r} is not NAME=WORKDIR")
     try:
       out[name] = probe(workdir, data=FLAGS.data, batches=FLAGS.batches, batch_size=FLAGS.batch_size,
-                        which=FLAGS.which, vanilla_steps=vanilla_steps, noise_scale=FLAGS.noise_scale)
+                        which=FLAGS.which, vanilla_steps=vanilla_steps, noise_scale=FLAGS.noise_scale,
+                        split=FLAGS.split)
     except (ValueError, OSError) as err:  # CheckpointError, DatasetError, a missing dir: one line
       raise SystemExit(f"refresh_probe: {name}: {err}") from None
     r3 = lambda xs, d: [None if x is None else round(x, d) for x in xs]

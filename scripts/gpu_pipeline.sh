@@ -142,7 +142,8 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
   # on every CPU recipe nothing
   [ "${FT_PROBE:-1}" = 1 ] && [ -e "$root/logs/train_staircase_ft.ok" ] && [ -e "$root/logs/train_vanilla_ft.ok" ] \
     && run refresh_probe_ft 200 $PY -m experiments.refresh_probe \
-      --workdirs=staircase=$root/ft-staircase,vanilla=$root/ft-vanilla --which=latest --out=$root/static_ft/refresh_probe.json
+      --workdirs=staircase=$root/ft-staircase,vanilla=$root/ft-vanilla --which=latest --split=train \
+      --out=$root/static_ft/refresh_probe.json  # train: every task's windows (val is the last task's)
 fi
 [ -n "$LAST_GROUPS" ] && trained && run "static_${first_suite}_last" 600 $sweep --groups=$LAST_GROUPS \
   --suite=$first_suite --out=$root/static/$first_suite --nobench
