@@ -5,9 +5,9 @@ and against what the vanilla sampler emits from the same noise.
       [--data=DIR (default: each workdir's training data)] [--batches=8 --batch_size=64] \
       [--vanilla_steps=1,10] [--noise_scale=1] [--split=val|train]
 
-On the validation windows of the training data (demonstration frames at every boundary, as in
-training), runs Algorithm 1's K-boundary readout (sjax.train.losses.streaming_terms) twice from the
-same noise: with h_j = E(o_j) at boundary j (the refresh) and with h_0 at every boundary (the
+On the validation windows of the training data (`--split=train`: its training windows, every
+task's; demonstration frames at every boundary, as in training), runs Algorithm 1's K-boundary
+readout (sjax.train.losses.streaming_terms) twice from the same noise: with h_j = E(o_j) at boundary j (the refresh) and with h_0 at every boundary (the
 refresh held, as make_schedule(refresh=False) deploys it). Per sub-chunk j it writes the executed
 readout's MSE (normalised action units) of both and `gain_j` = 1 - fresh / held: ~0 means the expert
 reads nothing from o_j that o_0 did not already give it; sub-chunk 0 is the same in both by
@@ -20,7 +20,7 @@ later sub-chunks look solved; `valid[K]` is the fraction of each sub-chunk's ste
 `--noise_scale=X` starts both samplers from X N(0, I) (make_schedule's temperature diagnostic).
 Writes {workdir name: {objective, step, mse_fresh[K], mse_held[K], gain[K], mse_vanilla{n: [K]},
 valid[K], per_task: {task: {windows, mse_fresh[K], mse_held[K], gain[K]}}}} (per_task: the same
-errors over each task's validation windows: where the expert reads the refreshed frame).
+errors over each task's windows of the split: where the expert reads the refreshed frame).
 """
 
 from __future__ import annotations

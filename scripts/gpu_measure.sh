@@ -144,7 +144,7 @@ case $stage in
     run lawam_variants 420 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
       --rungs=split --iters=100 $v --out="$out/bench_lawam_variants.json"
     best=$(python3 -c "
-import json, sys
+import json
 d = json.load(open('$out/bench_lawam_variants.json'))['stage_variants']
 t = {k: v['stages_ms']['plan_cached'] + v['stages_ms']['begin'] for k, v in d.items() if 'stages_ms' in v}
 k = min(t, key=t.get)
