@@ -7,8 +7,9 @@ and against what the vanilla sampler emits from the same noise.
 
 On the validation windows of the training data (`--split=train`: its training windows, every
 task's; demonstration frames at every boundary, as in training), runs Algorithm 1's K-boundary
-readout (sjax.train.losses.streaming_terms) twice from the same noise: with h_j = E(o_j) at boundary j (the refresh) and with h_0 at every boundary (the
-refresh held, as make_schedule(refresh=False) deploys it). Per sub-chunk j it writes the executed
+readout (sjax.train.losses.streaming_terms) twice from the same noise: with h_j = E(o_j) at
+boundary j (the refresh) and with h_0 at every boundary (the refresh held, as
+make_schedule(refresh=False) deploys it). Per sub-chunk j it writes the executed
 readout's MSE (normalised action units) of both and `gain_j` = 1 - fresh / held: ~0 means the expert
 reads nothing from o_j that o_0 did not already give it; sub-chunk 0 is the same in both by
 construction. `mse_vanilla[n]` is the same per-sub-chunk error of the chunk after n Euler steps
