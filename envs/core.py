@@ -55,7 +55,9 @@ class State:
   task_id: jax.Array  # int32 []
   rng: jax.Array  # key
   metrics: dict[str, jax.Array]
-  info: dict[str, Any]  # stage_done bool (2,), perturb Perturb
+  # stage_done bool (2,); perturb Perturb; progress {lifted, over_goal} bool []: whether stage 0's
+  # object has been off the table / over its target at any step (where a failure stopped)
+  info: dict[str, Any]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -109,7 +111,8 @@ class Env:
     return State(data=data, proprio=self._proprio(data), reward=zero, done=jnp.bool_(False),
                  success=jnp.bool_(False), unstable=jnp.bool_(False), t=jnp.int32(0), task_id=task_id,
                  rng=k_rng, metrics={"success": zero, "unstable": zero, "stages_done": zero},
-                 info={"stage_done": jnp.zeros(2, bool), "perturb": p})
+                 info={"stage_done": jnp.zeros(2, bool), "perturb": p,
+                       "progress": {"lifted": jnp.bool_(False), "over_goal": jnp.bool_(False)}})
 
   def _place_distractors(self, p: perturb_lib.Perturb, obj_xy: jax.Array, pos0: jax.Array,
                          quat0: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -185,6 +188,7 @@ class Env:
     unstable = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
     d = jax.tree.map(lambda new, old: jnp.where(unstable, old, new), d, state.data)
     stage_done = state.info["stage_done"] | self.stage_success(d, state.task_id)
+    progress = jax.tree.map(jnp.logical_or, state.info["progress"], self.progress(d, state.task_id))
     success = jnp.all(stage_done) & ~unstable
     t = state.t + 1
     done = success | unstable | (t >= self.max_steps)
@@ -193,7 +197,7 @@ class Env:
         success=success, unstable=unstable, t=t,
         metrics={"success": success.astype(jnp.float32), "unstable": unstable.astype(jnp.float32),
                  "stages_done": jnp.sum(stage_done).astype(jnp.float32)},
-        info={**state.info, "stage_done": stage_done})
+        info={**state.info, "stage_done": stage_done, "progress": progress})
     return jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
 
   def _displace(self, state: State) -> mjx.Data:
@@ -216,6 +220,20 @@ class Env:
     objs = jnp.asarray(tb["stage_obj"])[task_id]
     tgts = jnp.asarray(tb["stage_target"])[task_id]
     return jax.vmap(lambda k, o, g: self._predicate(data, k, o, g))(kinds, objs, tgts)
+
+  def progress(self, data: mjx.Data, task_id) -> dict[str, jax.Array]:
+    """How far stage 0 has got on `data`, for telling failures apart: {lifted: its object is 3 cm
+    above its rest height (grasped and carried), over_goal: a place or push stage's object is within
+    its success radius of the target in xy (carried there, whatever its height)}."""
+    tb = self.tables
+    kind = jnp.asarray(tb["stage_kind"])[task_id][0]
+    obj, target = jnp.asarray(tb["stage_obj"])[task_id][0], jnp.asarray(tb["stage_target"])[task_id][0]
+    pos = data.xpos[jnp.asarray(tb["obj_body"])[obj]]
+    dxy = jnp.linalg.norm(pos[:2] - data.xpos[jnp.asarray(tb["fix_body"])[target]][:2])
+    radius = jnp.where(kind == _KIND["push"], 0.035, 0.8 * jnp.asarray(tb["fix_radius"])[target])
+    movable = (kind == _KIND["place"]) | (kind == _KIND["push"]) | (kind == _KIND["lift"])
+    return {"lifted": movable & (pos[2] > jnp.asarray(tb["obj_rest"])[obj] + 0.03),
+            "over_goal": ((kind == _KIND["place"]) | (kind == _KIND["push"])) & (dxy < radius)}
 
   def _predicate(self, data, kind, obj, target):
     tb = self.tables

@@ -263,7 +263,15 @@ def summarize_episodes(env, suite: str, out, *, config, throughput, speed=None,
   return results.summarize(
       [t.name for t in env.tasks], [suite] * len(env.tasks), out["task_id"], out["success"], out["steps"],
       out["backbone_calls"], out["expert_calls"], out["unstable"], out["delta"], config=config,
-      speed=speed, throughput=throughput, perturbation=(perturbation, level) if perturbation else None)
+      speed=speed, throughput=throughput, perturbation=(perturbation, level) if perturbation else None,
+      progress=_progress(out))
+
+
+def _progress(out) -> dict[str, Any] | None:
+  """run_episodes' {progress_lifted, progress_over_goal} as summarize's progress, or None."""
+  from sjax import results  # pylint: disable=g-import-not-at-top
+  keys = [f"progress_{f}" for f in results.PROGRESS_FIELDS]
+  return {k[len("progress_"):]: out[k] for k in keys} if all(k in out for k in keys) else None
 
 
 def _cat_keys(keys, pad, repeat: int = 1):

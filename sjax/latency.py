@@ -285,6 +285,7 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
             "unstable": state.unstable, "backbone_calls": counts["backbone"],
             "expert_calls": counts["experts"], "delta": trace, "task_id": task_ids,
             "delay_steps": counts["delay"], "held_steps": counts["held"], "t_obs": t_obs,
+            **rollout_lib.progress_of(state),
             **({"state": state} if with_state else {})}
 
   return run

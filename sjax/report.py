@@ -199,31 +199,60 @@ def _policy_rows(results: Results) -> list[tuple[str, str, dict[str, float], lis
   return [(str(key[0]), names[id(group[0])], *_pool_suites(group)) for key, group in merged.items()]
 
 
+def _by_task(groups) -> tuple[list[dict[tuple[str, str], dict[str, float]]], list[tuple[str, str]]]:
+  """Per main-table row, {(suite, task): pooled counts}: episodes, successes and, where every file of
+  the row has them, the per_task_progress counts; and the (suite, task) cells in suite order."""
+  cells = []
+  for _, _, _, group in groups:
+    pooled: dict[tuple[str, str], dict[str, float]] = {}
+    for r in group:
+      suite = next(iter(r["per_suite"])) if len(r["per_suite"]) == 1 else str(r["config"].get("suite", "-"))
+      for t, sr in r["per_task"].items():
+        n = r["per_task_episodes"].get(t, 0)  # an edited file without the count: shown as "-"
+        cell = pooled.setdefault((suite, t), collections.Counter())
+        cell.update({"successes": sr * n, "episodes": n})
+        progress = (r.get("per_task_progress") or {}).get(t)
+        cell.update(progress or {"no_progress": 1})
+    cells.append(pooled)
+  tasks = sorted({k for c in cells for k in c},
+                 key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
+  return cells, tasks
+
+
+def _task_header(tasks) -> list[str]:
+  several = len({s for s, _ in tasks}) > 1
+  return ["Host", "Policy"] + [f"{s}/{t}" if several else t for s, t in tasks]
+
+
 def task_table(results: Results) -> str | None:
   """SR per task of every row of the main table (where a suite-level gap comes from: at base the
   refresh's 12.8 points were two of ten tasks). Tasks are named suite/task when there are several
   suites; one evaluation's episodes of a task pool with another seed's. None under two tasks."""
   groups = _policy_rows(results)
-  cells: list[dict[tuple[str, str], list[float]]] = []
-  for _, _, _, group in groups:
-    pooled: dict[tuple[str, str], list[float]] = {}
-    for r in group:
-      suite = next(iter(r["per_suite"])) if len(r["per_suite"]) == 1 else str(r["config"].get("suite", "-"))
-      for t, sr in r["per_task"].items():
-        n = r["per_task_episodes"].get(t, 0)  # an edited file without the count: shown as "-"
-        cell = pooled.setdefault((suite, t), [0.0, 0])
-        cell[0] += sr * n
-        cell[1] += n
-    cells.append(pooled)
-  tasks = sorted({k for c in cells for k in c},
-                 key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
+  cells, tasks = _by_task(groups)
   if len(tasks) < 2:
     return None
-  several = len({s for s, _ in tasks}) > 1
-  header = ["Host", "Policy"] + [f"{s}/{t}" if several else t for s, t in tasks]
-  rows = [[host, name] + [_pct(c[k][0] / c[k][1]) if k in c and c[k][1] else "-" for k in tasks]
-          for (host, name, _, _), c in zip(groups, cells)]
-  return _md(header, rows)
+  rows = [[host, name] + [_pct(c[k]["successes"] / c[k]["episodes"]) if k in c and c[k]["episodes"] else "-"
+                          for k in tasks] for (host, name, _, _), c in zip(groups, cells)]
+  return _md(_task_header(tasks), rows)
+
+
+def progress_table(results: Results) -> str | None:
+  """Where each row's failures stop, per task: "failures (lifted, over the goal)", the failed
+  episodes whose stage-0 object was ever off the table and ever over its target (per_task_progress).
+  A grasp that never happened, a drop on the way and a release beside the goal read apart: 10 (9, 8)
+  is ten failures that carried the object to the goal and still failed. Rows or tasks without the
+  counts (older files) show "-"; None when no row has them."""
+  groups = _policy_rows(results)
+  cells, tasks = _by_task(groups)
+  def cell(c):
+    if c is None or c.get("no_progress"):
+      return "-"
+    return f"{c['failures']:.0f} ({c['failed_lifted']:.0f}, {c['failed_over_goal']:.0f})"
+  rows = [[host, name] + [cell(c.get(k)) for k in tasks] for (host, name, _, _), c in zip(groups, cells)]
+  if all(x == "-" for row in rows for x in row[2:]):
+    return None
+  return _md(_task_header(tasks), rows)
 
 
 def hosts_table(results: Results) -> str | None:
@@ -591,6 +620,7 @@ def plot_sr_by_seed(results: Results, path: str) -> bool:
 
 
 TABLES = (("Main comparison", main_table), ("Per task (the main comparison's rows)", task_table),
+          ("Where failures stop (per task: failures (lifted, over the goal))", progress_table),
           ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),
           ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table),

@@ -20,6 +20,11 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       by_outcome {success, failure}: the p50 of each one's delta_j (is delta a
                       failure signal the gate can use?)
   throughput          closed-loop evaluation speed: env_steps_per_second, episodes_per_second, wall_s
+  per_task_progress   {task name: {episodes, lifted, over_goal, failures, failed_lifted,
+                      failed_over_goal}}: counts of episodes whose stage-0 object was ever off the
+                      table / over its target (envs.core.Env.progress), over all and over the
+                      failures: where failures stop (a miss, a drop on the way, a release beside
+                      the goal). Absent from results of envs without it and from older files.
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
@@ -81,7 +86,8 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
               expert_calls: np.ndarray, unstable: np.ndarray, delta: np.ndarray | None,
               *, config: Mapping[str, Any], speed: Mapping[str, Any] | None = None,
               throughput: Mapping[str, Any] | None = None,
-              perturbation: tuple[str, float] | None = None) -> dict[str, Any]:
+              perturbation: tuple[str, float] | None = None,
+              progress: Mapping[str, np.ndarray] | None = None) -> dict[str, Any]:
   """Builds a result dict (the schema above) from per-episode arrays of one evaluation.
 
   Args:
@@ -94,6 +100,7 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     speed: the bench's {actions_per_second, ttfa_ms, latency_ms_p50} or None.
     throughput: {env_steps_per_second, episodes_per_second, wall_s} or None.
     perturbation: (family, level) or None.
+    progress: {lifted, over_goal}: bool (N,) each, or None (no per_task_progress field).
   Returns:
     A JSON-serialisable dict with every field of REQUIRED_FIELDS.
   """
@@ -151,6 +158,8 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     per_perturbation[family] = {"level": float(level), "sr": mean_sr,
                                 "ci": list(wilson_interval(k_all, n))}
   speed = dict(speed or {})
+  extra = {} if progress is None else {"per_task_progress": _progress_counts(
+      task_names, task_id, success, progress)}
   return {
       "format": FORMAT,
       "per_task": per_task, "per_task_ci": per_task_ci, "per_task_episodes": per_task_n,
@@ -166,7 +175,35 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
       "throughput": dict(throughput or {}),
       "delta": delta_stats,
       "config": dict(config),
+      **extra,
   }
+
+
+PROGRESS_FIELDS = ("lifted", "over_goal")
+
+
+def _progress_counts(task_names, task_id, success, progress) -> dict[str, dict[str, int]]:
+  """summarize's per_task_progress: per task, episodes and failures, and how many of each got
+  their stage-0 object off the table (lifted) and over its target (over_goal)."""
+  n = task_id.shape[0]
+  flags = {}
+  for f in PROGRESS_FIELDS:
+    if f not in progress:
+      raise ValueError(f"summarize: progress lacks '{f}' (has {sorted(progress)})")
+    flags[f] = np.asarray(progress[f], bool)
+    if flags[f].shape != (n,):
+      raise ValueError(f"summarize: progress '{f}' has shape {flags[f].shape}, expected ({n},) like task_id")
+  out = {}
+  for t, name in enumerate(task_names):
+    mask = task_id == t
+    if not mask.any():
+      continue
+    fail = mask & ~success
+    row = {"episodes": int(mask.sum()), "failures": int(fail.sum())}
+    for f, a in flags.items():
+      row[f], row[f"failed_{f}"] = int((a & mask).sum()), int((a & fail).sum())
+    out[name] = row
+  return out
 
 
 def latency_spec(result: Mapping[str, Any]) -> str:

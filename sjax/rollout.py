@@ -123,9 +123,17 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
         cond, body, (jnp.int32(0), state, carry, backbone, zeros, trace))
     return {"success": state.success & ~state.unstable, "steps": jnp.minimum(state.t, max_steps),
             "unstable": state.unstable, "backbone_calls": backbone, "expert_calls": experts,
-            "delta": trace, "task_id": task_ids}
+            "delta": trace, "task_id": task_ids, **progress_of(state)}
 
   return run, calls
+
+
+def progress_of(state) -> dict[str, jax.Array]:
+  """{lifted, over_goal}: bool (B,) from an MJX env's state (envs.core.Env.progress, latched over
+  the episode); {} for an env without them (the fakes of the tests)."""
+  info = getattr(state, "info", None)
+  progress = info.get("progress") if isinstance(info, dict) else None
+  return {} if progress is None else {f"progress_{k}": v for k, v in progress.items()}
 
 
 _CACHE: dict[tuple, Any] = {}  # (id(env), id(policy), settings) -> (env, policy, jitted fn, {shapes: compiled})
@@ -212,8 +220,9 @@ def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_ste
   Returns:
     numpy dict: success bool (N,), steps int32 (N,), unstable bool (N,), backbone_calls int32 (N,),
     expert_calls int32 (N,), delta f32 (N, calls) (delta_j of each call; NaN on planning calls, after
-    the episode ended, and for policies without a gate signal), task_id int32 (N,), plus "wall_s" (seconds of the compiled run, excluding
-    compilation) and "compile_s".
+    the episode ended, and for policies without a gate signal), task_id int32 (N,), on an MJX env
+    progress_lifted and progress_over_goal bool (N,) (progress_of), plus "wall_s" (seconds of the
+    compiled run, excluding compilation) and "compile_s".
   """
   task_ids, keys, tokens, max_steps, n, knobs = prepare_episodes(
       "rollout", env, task_ids, keys, tokens, max_steps, knobs, policy.knobs)

@@ -125,11 +125,17 @@ def test_success_predicate_on_constructed_positive_and_negative_states(suite_env
     assert holds[j], f"stage {j} {spec.stages[j]} not satisfied by its constructed state"
   both = lambda m, d: [e(m, d) for e in edits]
   assert np.asarray(env.stage_success(_native_data(env, both), tid)).all()
-  if spec.stages[0][0] == "place":  # hovering above the target is not placed
+  progress = lambda edit=None: {k: bool(v) for k, v in env.progress(_native_data(env, edit), tid).items()}
+  assert progress() == {"lifted": False, "over_goal": False}, "progress in the initial layout"
+  kind = spec.stages[0][0]
+  # Stage 0 done: a placed or pushed object is over its goal and a lifted one off the table.
+  assert progress(edits[0]) == {"lifted": kind == "lift", "over_goal": kind in ("place", "push")}
+  if kind == "place":  # hovering above the target is not placed, but it is lifted and over the goal
     def hover(m, d):
       edits[0](m, d)
       d.qpos[env.tables["obj_qadr"][[o.name for o in env.spec.objects].index(spec.stages[0][1])] + 2] += 0.1
     assert not np.asarray(env.stage_success(_native_data(env, hover), tid))[0]
+    assert progress(hover) == {"lifted": True, "over_goal": True}
 
 
 def test_every_suite_has_enough_tasks_with_instructions():

@@ -73,6 +73,33 @@ def test_summary_splits_replans_and_deltas_by_outcome():
   assert none_failed["counters"]["by_outcome"]["failure"] is None and none_failed["delta"] == {}
 
 
+def test_progress_counts_say_where_each_tasks_failures_stopped_and_pool_in_the_table():
+  # Task a: two successes, a drop on the way (lifted, never over the goal) and one carried over
+  # the goal and still failed (lifted and over); task b: a success and a miss (never lifted).
+  task_id = np.array([0, 0, 0, 0, 1, 1])
+  success = np.array([True, True, False, False, False, True])
+  lifted = np.array([True, True, True, True, False, True])
+  over = np.array([True, True, False, True, False, True])
+  args = (["a", "b"], ["s", "s"], task_id, success, np.full(6, 100), np.ones(6), np.ones(6),
+          np.zeros(6, bool), None)
+  r = results.summarize(*args, config={"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "H": 50,
+                                       "host": "lawam", "suite": "s"},
+                        progress={"lifted": lifted, "over_goal": over})
+  assert r["per_task_progress"] == {
+      "a": {"episodes": 4, "failures": 2, "lifted": 4, "failed_lifted": 2, "over_goal": 3, "failed_over_goal": 1},
+      "b": {"episodes": 2, "failures": 1, "lifted": 1, "failed_lifted": 0, "over_goal": 1, "failed_over_goal": 0}}
+  assert "per_task_progress" not in results.summarize(*args, config={})  # an env without the flags
+  with pytest.raises(ValueError, match="progress 'over_goal' has shape"):
+    results.summarize(*args, config={}, progress={"lifted": lifted, "over_goal": over[:3]})
+  other_seed = results.summarize(*args, config=dict(r["config"], seed=1), progress={"lifted": lifted,
+                                                                                  "over_goal": over})
+  table = report.progress_table({"x": r, "y": other_seed})  # two evaluation seeds pool
+  row = next(line for line in table.splitlines() if "Staircase" in line)
+  assert row.endswith("| 4 (4, 2) | 2 (0, 0) |"), row
+  old = _result("staircase", 0.5, h_exec=50)  # a file from before the flags: no table
+  assert report.progress_table({"old": old}) is None
+
+
 def test_hosts_table_needs_two_hosts_and_the_expert_is_none():
   expert = _result("expert", 1.0)
   del expert["config"]["host"]  # as experiments.eval writes the expert's result

@@ -27,4 +27,8 @@ def test_wrapped_expert_reaches_the_experts_own_success_on_the_same_seeds():
   np.testing.assert_array_equal(out["success"], np.asarray(ref.success))
   np.testing.assert_array_equal(out["steps"], np.asarray(ref.t))
   assert not out["unstable"].any()
+  # The expert's episodes are placements: every solved one carried its cube off the table and over
+  # its target (the latched progress flags that tell a failure's stage).
+  assert out["success"].any()
+  assert out["progress_lifted"][out["success"]].all() and out["progress_over_goal"][out["success"]].all()
   assert out["success"].mean() == np.asarray(ref.success).mean()
