@@ -211,8 +211,8 @@ def _by_task(groups) -> tuple[list[dict[tuple[str, str], dict[str, float]]], lis
         n = r["per_task_episodes"].get(t, 0)  # an edited file without the count: shown as "-"
         cell = pooled.setdefault((suite, t), collections.Counter())
         cell.update({"successes": sr * n, "episodes": n})
-        progress = (r.get("per_task_progress") or {}).get(t)
-        cell.update(progress or {"no_progress": 1})
+        progress = (r.get("per_task_progress") or {}).get(t)  # its own episodes and failures
+        cell.update({f"progress_{k}": v for k, v in progress.items()} if progress else {"no_progress": 1})
     cells.append(pooled)
   tasks = sorted({k for c in cells for k in c},
                  key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
@@ -248,7 +248,8 @@ def progress_table(results: Results) -> str | None:
   def cell(c):
     if c is None or c.get("no_progress"):
       return "-"
-    return f"{c['failures']:.0f} ({c['failed_lifted']:.0f}, {c['failed_over_goal']:.0f})"
+    return (f"{c['progress_failures']:.0f} ({c['progress_failed_lifted']:.0f}, "
+            f"{c['progress_failed_over_goal']:.0f})")
   rows = [[host, name] + [cell(c.get(k)) for k in tasks] for (host, name, _, _), c in zip(groups, cells)]
   if all(x == "-" for row in rows for x in row[2:]):
     return None

@@ -96,6 +96,9 @@ def test_progress_counts_say_where_each_tasks_failures_stopped_and_pool_in_the_t
   table = report.progress_table({"x": r, "y": other_seed})  # two evaluation seeds pool
   row = next(line for line in table.splitlines() if "Staircase" in line)
   assert row.endswith("| 4 (4, 2) | 2 (0, 0) |"), row
+  sr_row = next(line for line in report.task_table({"x": r, "y": other_seed}).splitlines()
+                if "Staircase" in line)
+  assert sr_row.endswith("| 50.0 | 50.0 |"), sr_row  # the progress counts leave the rates alone
   old = _result("staircase", 0.5, h_exec=50)  # a file from before the flags: no table
   assert report.progress_table({"old": old}) is None
 
