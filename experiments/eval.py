@@ -260,11 +260,22 @@ def summarize_episodes(env, suite: str, out, *, config, throughput, speed=None,
                        perturbation: str | None = None, level: int = 2) -> dict[str, Any]:
   """The result dict (sjax/results.py) of run_episodes' per-episode arrays `out` on env's tasks."""
   from sjax import results  # pylint: disable=g-import-not-at-top
+  progress = _progress(out)  # MJX envs only: the fakes of the tests have neither flags nor stages
   return results.summarize(
       [t.name for t in env.tasks], [suite] * len(env.tasks), out["task_id"], out["success"], out["steps"],
       out["backbone_calls"], out["expert_calls"], out["unstable"], out["delta"], config=config,
       speed=speed, throughput=throughput, perturbation=(perturbation, level) if perturbation else None,
-      progress=_progress(out))
+      progress=progress, progress_tasks=None if progress is None else [
+          t.name for t in env.tasks if _counts_progress(t)])
+
+
+PROGRESS_KINDS = ("place", "lift")  # where Env.progress's flags tell a miss from a drop from a release
+
+
+def _counts_progress(task) -> bool:
+  """One-stage place and lift tasks: a push's over_goal is its success, a drawer has no object,
+  and on a two-stage task a failure past stage 0 would read as stage 0's."""
+  return len(task.stages) == 1 and task.stages[0][0] in PROGRESS_KINDS
 
 
 def _progress(out) -> dict[str, Any] | None:

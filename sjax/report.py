@@ -242,7 +242,8 @@ def progress_table(results: Results) -> str | None:
   episodes whose stage-0 object was ever off the table and ever over its target (per_task_progress).
   A grasp that never happened, a drop on the way and a release beside the goal read apart: 10 (9, 8)
   is ten failures that carried the object to the goal and still failed. Rows or tasks without the
-  counts (older files) show "-"; None when no row has them."""
+  counts (older files; pushes, drawers and two-stage tasks, which have none) show "-"; None when no
+  row has them. One task is enough (unlike task_table): the one-task studies read it too."""
   groups = _policy_rows(results)
   cells, tasks = _by_task(groups)
   def cell(c):

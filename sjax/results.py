@@ -21,10 +21,12 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       failure signal the gate can use?)
   throughput          closed-loop evaluation speed: env_steps_per_second, episodes_per_second, wall_s
   per_task_progress   {task name: {episodes, lifted, over_goal, failures, failed_lifted,
-                      failed_over_goal}}: counts of episodes whose stage-0 object was ever off the
-                      table / over its target (envs.core.Env.progress), over all and over the
-                      failures: where failures stop (a miss, a drop on the way, a release beside
-                      the goal). Absent from results of envs without it and from older files.
+                      failed_over_goal}}: counts of episodes whose object was ever off the table /
+                      over its target (envs.core.Env.progress), over all and over the failures:
+                      where failures stop (a miss, a drop on the way, a release beside the goal).
+                      Only one-stage place and lift tasks (experiments.eval.PROGRESS_KINDS: on a
+                      push, a drawer or a second stage the two flags say nothing); absent from
+                      results of envs without it and from older files.
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
@@ -87,7 +89,8 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
               *, config: Mapping[str, Any], speed: Mapping[str, Any] | None = None,
               throughput: Mapping[str, Any] | None = None,
               perturbation: tuple[str, float] | None = None,
-              progress: Mapping[str, np.ndarray] | None = None) -> dict[str, Any]:
+              progress: Mapping[str, np.ndarray] | None = None,
+              progress_tasks: Sequence[str] | None = None) -> dict[str, Any]:
   """Builds a result dict (the schema above) from per-episode arrays of one evaluation.
 
   Args:
@@ -101,6 +104,7 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     throughput: {env_steps_per_second, episodes_per_second, wall_s} or None.
     perturbation: (family, level) or None.
     progress: {lifted, over_goal}: bool (N,) each, or None (no per_task_progress field).
+    progress_tasks: the task names whose progress is counted (default: every task).
   Returns:
     A JSON-serialisable dict with every field of REQUIRED_FIELDS.
   """
@@ -159,7 +163,7 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
                                 "ci": list(wilson_interval(k_all, n))}
   speed = dict(speed or {})
   extra = {} if progress is None else {"per_task_progress": _progress_counts(
-      task_names, task_id, success, progress)}
+      task_names, task_id, success, progress, task_names if progress_tasks is None else progress_tasks)}
   return {
       "format": FORMAT,
       "per_task": per_task, "per_task_ci": per_task_ci, "per_task_episodes": per_task_n,
@@ -182,7 +186,7 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
 PROGRESS_FIELDS = ("lifted", "over_goal")
 
 
-def _progress_counts(task_names, task_id, success, progress) -> dict[str, dict[str, int]]:
+def _progress_counts(task_names, task_id, success, progress, counted) -> dict[str, dict[str, int]]:
   """summarize's per_task_progress: per task, episodes and failures, and how many of each got
   their stage-0 object off the table (lifted) and over its target (over_goal)."""
   n = task_id.shape[0]
@@ -196,7 +200,7 @@ def _progress_counts(task_names, task_id, success, progress) -> dict[str, dict[s
   out = {}
   for t, name in enumerate(task_names):
     mask = task_id == t
-    if not mask.any():
+    if not mask.any() or name not in counted:
       continue
     fail = mask & ~success
     row = {"episodes": int(mask.sum()), "failures": int(fail.sum())}

@@ -75,6 +75,20 @@ def test_step_after_done_is_a_noop(goal_fns, goal_state):
   assert int(after.t) == int(done.t)
 
 
+def test_progress_latches_over_the_episode(goal_fns, goal_state, goal_env):
+  """Task 0 places red_cube in the bowl: a cube raised 10 cm is lifted, and stays counted as lifted
+  after it is back on the table; an untouched episode is neither."""
+  flags = lambda st: {k: bool(v) for k, v in st.info["progress"].items()}
+  assert flags(goal_fns["step"](goal_state, jnp.zeros(7))) == {"lifted": False, "over_goal": False}
+  adr = int(goal_env.tables["obj_qadr"][0])
+  raised = goal_state.replace(data=goal_state.data.replace(
+      qpos=goal_state.data.qpos.at[adr + 2].add(0.1)))
+  up = goal_fns["step"](raised, jnp.zeros(7))
+  assert flags(up) == {"lifted": True, "over_goal": False}
+  back = up.replace(data=up.data.replace(qpos=goal_state.data.qpos, qvel=goal_state.data.qvel))
+  assert flags(goal_fns["step"](back, jnp.zeros(7))) == {"lifted": True, "over_goal": False}
+
+
 def test_nan_physics_ends_episode_as_unstable_never_success(goal_fns, goal_state):
   bad = goal_state.replace(data=goal_state.data.replace(qvel=goal_state.data.qvel.at[0].set(jnp.nan)))
   after = goal_fns["step"](bad, jnp.zeros(7))

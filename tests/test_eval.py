@@ -197,3 +197,20 @@ def test_the_expert_is_scored_on_the_episodes_every_policy_is_scored_on(monkeypa
     eval_lib.evaluate_expert(suite=None)
   with pytest.raises(ValueError, match="did you mean 'layout'"):
     eval_lib.evaluate_expert(suite="fake", perturbation="layot")
+
+
+def test_progress_is_counted_on_one_stage_place_and_lift_tasks_only():
+  task = lambda name, *stages: types.SimpleNamespace(name=name, stages=stages)
+  env = types.SimpleNamespace(tasks=(task("place", ("place", "cube", "bowl")), task("lift", ("lift", "cube", None)),
+                                     task("push", ("push", "cube", "marker")),
+                                     task("two", ("place", "cube", "bowl"), ("place", "ball", "plate"))))
+  n = 8
+  out = {"task_id": np.arange(n) % 4, "success": np.zeros(n, bool), "steps": np.ones(n, int),
+         "backbone_calls": np.ones(n, int), "expert_calls": np.ones(n, int), "unstable": np.zeros(n, bool),
+         "delta": None, "progress_lifted": np.ones(n, bool), "progress_over_goal": np.zeros(n, bool)}
+  r = eval_lib.summarize_episodes(env, "s", out, config={}, throughput={})
+  assert sorted(r["per_task_progress"]) == ["lift", "place"]  # a push's over_goal is its success
+  assert r["per_task_progress"]["place"] == {"episodes": 2, "failures": 2, "lifted": 2, "failed_lifted": 2,
+                                             "over_goal": 0, "failed_over_goal": 0}
+  del out["progress_lifted"]  # an env without the flags: no field
+  assert "per_task_progress" not in eval_lib.summarize_episodes(env, "s", out, config={}, throughput={})

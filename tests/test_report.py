@@ -101,6 +101,12 @@ def test_progress_counts_say_where_each_tasks_failures_stopped_and_pool_in_the_t
   assert sr_row.endswith("| 50.0 | 50.0 |"), sr_row  # the progress counts leave the rates alone
   old = _result("staircase", 0.5, h_exec=50)  # a file from before the flags: no table
   assert report.progress_table({"old": old}) is None
+  old_b = results.summarize(*args, config=dict(r["config"], seed=2))  # one row, one file without them
+  # A partial count would pass for the whole row's: the row has none, so here there is no table.
+  assert report.progress_table({"x": r, "o": old_b}) is None
+  only_a = results.summarize(*args, config={}, progress={"lifted": lifted, "over_goal": over},
+                             progress_tasks=["a"])  # b is, say, a push: not counted
+  assert sorted(only_a["per_task_progress"]) == ["a"]
 
 
 def test_hosts_table_needs_two_hosts_and_the_expert_is_none():
