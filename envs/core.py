@@ -34,6 +34,7 @@ _KIND = {k: i for i, k in enumerate(tasks_lib.KINDS)}
 DISTRACTOR_AREA = ((-0.29, -0.2), (0.29, 0.33))
 PUSH_PATH_HALF_WIDTH = 0.035
 PUSH_PATH_BEHIND = 0.08
+PUSH_REACH = 0.035  # m: a push stage holds once its object is this close to its marker (xy)
 # Around a task object the keep-out is at least the open gripper's reach from its centre (the pads'
 # outer faces, 5.7 cm), so the descending pads never pass through a distractor.
 GRIPPER_REACH = 0.006 + scene_lib.FINGER_OPEN + 0.006
@@ -228,23 +229,28 @@ class Env:
     tb = self.tables
     kind = jnp.asarray(tb["stage_kind"])[task_id][0]
     obj, target = jnp.asarray(tb["stage_obj"])[task_id][0], jnp.asarray(tb["stage_target"])[task_id][0]
-    pos = data.xpos[jnp.asarray(tb["obj_body"])[obj]]
-    dxy = jnp.linalg.norm(pos[:2] - data.xpos[jnp.asarray(tb["fix_body"])[target]][:2])
-    radius = jnp.where(kind == _KIND["push"], 0.035, 0.8 * jnp.asarray(tb["fix_radius"])[target])
+    pos, rest, _, dxy = self._geometry(data, obj, target)
+    place_reach = scene_lib.PLACE_REACH * jnp.asarray(tb["fix_radius"])[target]
+    reach = jnp.where(kind == _KIND["push"], PUSH_REACH, place_reach)
     movable = (kind == _KIND["place"]) | (kind == _KIND["push"]) | (kind == _KIND["lift"])
-    return {"lifted": movable & (pos[2] > jnp.asarray(tb["obj_rest"])[obj] + 0.03),
-            "over_goal": ((kind == _KIND["place"]) | (kind == _KIND["push"])) & (dxy < radius)}
+    return {"lifted": movable & (pos[2] > rest + 0.03),
+            "over_goal": ((kind == _KIND["place"]) | (kind == _KIND["push"])) & (dxy < reach)}
+
+  def _geometry(self, data, obj, target):
+    """(object position, its rest height, target position, their xy distance) on `data`: what the
+    success predicate and the progress flags both read."""
+    tb = self.tables
+    pos = data.xpos[jnp.asarray(tb["obj_body"])[obj]]
+    goal = data.xpos[jnp.asarray(tb["fix_body"])[target]]
+    return pos, jnp.asarray(tb["obj_rest"])[obj], goal, jnp.linalg.norm(pos[:2] - goal[:2])
 
   def _predicate(self, data, kind, obj, target):
     tb = self.tables
-    pos = data.xpos[jnp.asarray(tb["obj_body"])[obj]]
-    rest = jnp.asarray(tb["obj_rest"])[obj]
-    goal = data.xpos[jnp.asarray(tb["fix_body"])[target]]
-    dxy = jnp.linalg.norm(pos[:2] - goal[:2])
+    pos, rest, goal, dxy = self._geometry(data, obj, target)
     radius = jnp.asarray(tb["fix_radius"])[target]
     resting = (pos[2] < goal[2] + rest + 0.015) & (pos[2] > goal[2] + rest - 0.02)
-    place = (dxy < 0.8 * radius) & resting
-    push = dxy < 0.035
+    place = (dxy < scene_lib.PLACE_REACH * radius) & resting
+    push = dxy < PUSH_REACH
     drawer = data.qpos[tb["drawer_qadr"]] > 0.1 if tb["drawer_qadr"] >= 0 else jnp.bool_(False)
     lift = pos[2] > rest + 0.08
     return jnp.select([kind == _KIND["place"], kind == _KIND["push"], kind == _KIND["drawer"],

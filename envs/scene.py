@@ -107,6 +107,7 @@ def _f(values) -> str:
 
 _VIS = 'contype="0" conaffinity="0" group="0"'
 CONTAINER_RADIUS = {"bowl": 0.055, "plate": 0.06, "basket": 0.06, "goal": 0.04}
+PLACE_REACH = 0.8  # a place stage holds within this fraction of its container's radius (xy)
 
 
 def _fixture_xml(fx: FixtureSpec, origin: tuple[float, float]) -> str:
@@ -181,7 +182,7 @@ def _distractor_xml(obj: ObjectSpec) -> str:
 def _check_on_support(fx: FixtureSpec, origin: tuple[float, float]) -> None:
   """A container on the turntable must sit on its support box's axis, so what is placed in it rests."""
   x, y = fx.xy[0] - origin[0], fx.xy[1] - origin[1]
-  reach = 0.8 * CONTAINER_RADIUS.get(fx.kind, 0.05)  # the place predicate's radius
+  reach = PLACE_REACH * CONTAINER_RADIUS.get(fx.kind, 0.05)  # the place predicate's radius
   if abs(y) > 0.005 or abs(x) + reach > TURNTABLE_SUPPORT[0] + 0.002:
     raise ValueError(f"fixture {fx.name!r} at {fx.xy} is off the turntable support (local x axis, "
                      f"|x| + {reach:.3g} <= {TURNTABLE_SUPPORT[0]}); move it or widen TURNTABLE_SUPPORT")
