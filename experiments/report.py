@@ -10,7 +10,9 @@ claim with our number, the paper's and whether it holds, and prints them as a ta
 come from --summary_results (directories in order of preference, default --results): each claim
 group is answered by the first directory that measured all of its policies. The convergence
 claims come from --summary_convergence (experiments.convergence's sr.json files), the speed claims
-from --summary_speed (experiments.bench JSON files).
+from --summary_speed (experiments.bench JSON files). An entry of --summary_results that joins
+directories with "+" (A+B+C) is one study of replicate trainings of one recipe (the same pipeline
+rerun on other leases): its cells pool one result per training run (sjax/summary.py, Replicates).
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ _SUMMARY_SPEED = flags.DEFINE_list(
     "summary_speed", [], "experiments.bench JSON files, preferred first: they answer summary.json's "
     "speed_<host> claims (staircase vs vanilla(10) with the paper's Euler steps, timed in one file)")
 _SUMMARY_RESULTS = flags.DEFINE_list("summary_results", None,
-                                     "result directories for --summary, preferred first (default: --results)")
+                                     "result directories for --summary, preferred first (default: --results); "
+                                     "A+B+C: one study of replicate trainings, pooled per cell")
 
 
 def _read_files(flag: str, paths: list[str]) -> list[tuple[str, object]]:
@@ -67,13 +70,19 @@ def main(argv):
     from envs.dataset import write_json  # pylint: disable=g-import-not-at-top
     from sjax import summary  # pylint: disable=g-import-not-at-top
     studies = []
-    for d in _SUMMARY_RESULTS.value or _RESULTS.value:
-      try:  # names carry their directory, so every "source" says which study answered
-        studies.append({os.path.join(d, n): r for n, r in (dirs[d] if d in dirs
+    for entry in _SUMMARY_RESULTS.value or _RESULTS.value:
+      study = {}
+      for d in entry.split("+"):
+        try:  # names carry their directory, so every "source" says which study answered
+          study.update({os.path.join(d, n): r for n, r in (dirs[d] if d in dirs
                                                            else results.load_dir(d)).items()})
-      except results.ResultError as err:
-        raise SystemExit(f"report: --summary_results: {err}") from None
-    claims = summary.build_summary(*studies)
+        except results.ResultError as err:
+          raise SystemExit(f"report: --summary_results: {err}") from None
+      studies.append(summary.Replicates(study) if "+" in entry else study)
+    try:
+      claims = summary.build_summary(*studies)
+    except ValueError as err:
+      raise SystemExit(f"report: --summary_results: {err}") from None
     srs = [sr for _, sr in _read_files("summary_convergence", _SUMMARY_CONVERGENCE.value)]
     try:
       claims.update(summary.convergence_claims(*srs))

@@ -54,6 +54,14 @@ experiments.bench JSON files (speed_claims):
                                           K Euler steps; holds when the ratio and the cut both reach
                                           the paper's, partly when both point its way, else false
 
+Replicates: a study wrapped in `Replicates` holds several trainings of one recipe (the same
+pipeline run again on other leases: same seed and data, different GPU nondeterminism). Each cell
+then pools one result per training run (config train_run_id), so a key's number is the mean over
+its suites of the mean over the runs, and its successes and episodes add up over them. Results
+pooled in a cell must agree on the recipe (RECIPE_FIELDS), else ValueError names the field. The
+runs are evaluated on the same test episodes, so the z-test over the pooled episodes counts the
+training noise fully but the episode sampling more than once: it overstates significance somewhat.
+
 A claim is an ordering the paper reports, tested with a two-sided two-proportion z-test at 5% on
 the pooled episodes: "holds" is true when every ordering the key's claim makes is significant in
 the paper's direction, "partly" when some are (or all point the paper's way without significance),
@@ -112,6 +120,17 @@ HOST_KEYS = tuple(PAPER_HOSTS)
 _MATCH = {(f"{p}_staircase50", f"{p}_vanilla10") for p in ("libero", "plus")}
 
 
+class Replicates(dict):
+  """A study (result name -> result) of replicate trainings of one recipe: its cells pool one
+  result per training run instead of taking one result (module docstring)."""
+
+
+# What replicate results of one cell must share: they differ only in the training run's noise.
+RECIPE_FIELDS = ("host", "preset", "objective", "checkpoint_step", "train_seed", "schedule", "h_exec",
+                 "n_steps", "K", "G", "H", "suite", "perturbation", "level", "dynamic", "seed", "split",
+                 "max_steps", "episodes_per_task")
+
+
 def _policy(r: Mapping[str, Any]) -> str | None:
   """vanilla10 / vanilla20 / vanilla50 / staircase50 for the plain schedules, else None (the refresh
   ablation and diagnostic, scaled starting noise, a schedule on the other objective's checkpoint,
@@ -167,40 +186,71 @@ def _latency_preferred(cands):
 PROTOCOL_LEVEL = 2  # the perturbation level of our LIBERO-Plus protocol (experiments.eval's default)
 
 
-def _one_per_cell(cands: list[tuple[str, Mapping]]) -> list[tuple[str, Mapping]]:
+def _rank(r):
+  c = r["config"]
+  at_level = not c.get("perturbation") or c.get("level") == PROTOCOL_LEVEL
+  return (at_level, paper_steps(c), r["episodes"])  # the paper's K Euler steps first
+
+
+def _one_per_cell(cands: list[tuple[str, Mapping]], pool: bool = False) -> list[tuple[str, Mapping]]:
   """One result per suite or family (a perturbation at the protocol's level first, then vanilla with
-  the paper's Euler steps, then the one with the most episodes), in cell order."""
-  def rank(r):
-    c = r["config"]
-    at_level = not c.get("perturbation") or c.get("level") == PROTOCOL_LEVEL
-    return (at_level, paper_steps(c), r["episodes"])  # the paper's K Euler steps first
-  by_cell: dict[str, tuple[str, Mapping]] = {}
+  the paper's Euler steps, then the one with the most episodes), in cell order. pool (a Replicates
+  study): one per cell and training run, the runs' results of the cell's best kind."""
+  by_cell: dict[Any, tuple[str, Mapping]] = {}
   for c in cands:
-    cell = _cell(c[1])
-    if cell not in by_cell or rank(c[1]) > rank(by_cell[cell][1]):
+    cell = (_cell(c[1]), training_run(c[1]["config"]) if pool else None)
+    if cell not in by_cell or _rank(c[1]) > _rank(by_cell[cell][1]):
       by_cell[cell] = c
-  return [by_cell[k] for k in sorted(by_cell)]
+  out = [v for k, v in sorted(by_cell.items(), key=lambda kv: (kv[0][0], kv[1][0]))]  # cell, name
+  if pool:
+    best = {}
+    for n, r in out:
+      best[_cell(r)] = max(best.get(_cell(r), _rank(r)[:2]), _rank(r)[:2])
+    out = [(n, r) for n, r in out if _rank(r)[:2] == best[_cell(r)]]
+    _check_recipe(out)
+  return out
 
 
-def _number(key: str, cands: list[tuple[str, Mapping]]) -> dict[str, Any] | None:
-  """Our number for a key: the mean over its suites (or families) of the per-suite SR, with the
-  successes and episodes pooled over the chosen results (one per suite or family)."""
+def _check_recipe(cands: list[tuple[str, Mapping]]) -> None:
+  """Replicates pooled in one cell must come from one recipe (RECIPE_FIELDS)."""
+  first: dict[str, tuple[str, Mapping]] = {}
+  for name, r in cands:
+    ref = first.setdefault(_cell(r), (name, r))
+    for f in RECIPE_FIELDS:
+      a, b = ref[1]["config"].get(f), r["config"].get(f)
+      if a != b:
+        raise ValueError(f"replicates differ in config[{f!r}]: {a!r} in {ref[0]}, {b!r} in {name}; "
+                         "pool only reruns of one recipe")
+
+
+def _number(key: str, cands: list[tuple[str, Mapping]], by_cell: bool = False) -> dict[str, Any] | None:
+  """Our number for a key: the mean over the chosen results of their per-suite SR, with their
+  successes and episodes pooled. by_cell (results chosen by _one_per_cell, one per suite or family,
+  or one per cell and run in a Replicates study): the mean over cells of the mean over each cell's
+  runs, the same as over the results when every cell has one."""
   if not cands:
     return None
   successes = sum(int(c[1]["successes"]) for c in cands)
   episodes = sum(int(c[1]["episodes"]) for c in cands)
-  # The mean over suites (then over families) of the per-suite SR, as the paper's tables average.
-  ours = 100.0 * sum(_suite_mean(c[1]) for c in cands) / len(cands)
+  # The mean over suites (then over families) of the per-suite SR, as the paper's tables average;
+  # in a cell with several replicate runs, first the mean over them.
+  cells: dict[Any, list[float]] = {}
+  for i, c in enumerate(cands):
+    cells.setdefault(_cell(c[1]) if by_cell else i, []).append(_suite_mean(c[1]))
+  ours = 100.0 * sum(sum(v) / len(v) for v in cells.values()) / len(cells)
   lo, hi = wilson_interval(successes, episodes)
   # Which weights answered (a verdict between a 2000-step and a 5000-step model should say so).
   steps = sorted({(c[1]["config"].get("preset"), c[1]["config"].get("objective"),
                    c[1]["config"].get("checkpoint_step")) for c in cands}, key=str)
+  runs = max(len(v) for v in cells.values())
   out = {"ours": round(ours, 2), "successes": successes, "n": episodes,
          "ci": [round(100 * lo, 2), round(100 * hi, 2)],
          "latency": latency_spec(cands[0][1]), "source": [c[0] for c in cands],
          "checkpoints": [{"preset": p, "objective": o, "step": st} for p, o, st in steps]}
   if all(c[1]["config"].get("schedule") == "vanilla" for c in cands):
     out["n_steps"] = sorted({euler_steps(c[1]["config"]) for c in cands})  # Euler steps a chunk
+  if runs > 1:
+    out["runs"] = runs  # replicate trainings pooled per cell
   return out
 
 
@@ -240,13 +290,17 @@ def _group(key: str) -> str:
   return key.split("_", 1)[0]
 
 
-def _answer(per_study: list[dict[str, list]], keys, prefer=lambda key, cands: cands) -> dict[str, list]:
+def _answer(per_study: list[dict[str, list]], keys, prefer=lambda key, cands: cands,
+            pools=None) -> dict[str, list]:
   """The candidates that answer one claim group: from the first study that measured all of its
-  keys (else the first that measured any), one result per suite or family (after `prefer`), and
-  only the suites or families that every key of the group was evaluated on."""
-  chosen = next((sel for sel in per_study if all(sel[k] for k in keys)),
-                next((sel for sel in per_study if any(sel[k] for k in keys)), per_study[0]))
-  picked = {k: _one_per_cell(prefer(k, chosen[k])) for k in keys}
+  keys (else the first that measured any), one result per suite or family (after `prefer`; per
+  training run too where pools[i], a Replicates study), and only the suites or families that every
+  key of the group was evaluated on."""
+  pools = pools or [False] * len(per_study)
+  i = next((i for i, sel in enumerate(per_study) if all(sel[k] for k in keys)),
+           next((i for i, sel in enumerate(per_study) if any(sel[k] for k in keys)), 0))
+  chosen = per_study[i]
+  picked = {k: _one_per_cell(prefer(k, chosen[k]), pools[i]) for k in keys}
   cells = [{_cell(r) for _, r in c} for c in picked.values() if c]
   common = set.intersection(*cells) if cells else set()
   return {k: [(n, r) for n, r in c if _cell(r) in common] for k, c in picked.items()}
@@ -257,11 +311,12 @@ def build_summary(*studies: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
   if not studies:
     raise ValueError("build_summary needs at least one study (a mapping of result names to results)")
   per_study = [_select(s) for s in studies]
+  pools = [isinstance(s, Replicates) for s in studies]
   prefer = lambda k, c: _latency_preferred(c) if k.startswith("dynamic_") else c
   selected: dict[str, list] = {}
   for group in dict.fromkeys(_group(k) for k in KEYS):
-    selected.update(_answer(per_study, [k for k in KEYS if _group(k) == group], prefer))
-  numbers = {k: _number(k, c) for k, c in selected.items()}
+    selected.update(_answer(per_study, [k for k in KEYS if _group(k) == group], prefer, pools))
+  numbers = {k: _number(k, c, by_cell=True) for k, c in selected.items()}
   summary = {}
   for key in KEYS:
     pairs, claim = CLAIMS[key]
@@ -294,7 +349,7 @@ def _refresh_claim(studies) -> dict[str, Any]:
       cell = (training_run(c), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
       cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))
     pairs = [(v[True], v[False]) for v in cells.values() if len(v) == 2]
-    if pairs:
+    if pairs:  # a Replicates study's runs are cells of their own: their pairs pool
       break
   claim = ("the per-boundary refresh is what keeps the staircase's later actions good: the staircase "
            "beats itself with the refresh held (ours: the gain in points)")
@@ -321,8 +376,9 @@ def _host_claims(studies) -> dict[str, Any]:
             and latency_spec(r) == "none"):
           sel[policy].append((name, r))
       per_study.append(sel)
-    chosen = _answer(per_study, ("vanilla10", "vanilla50", "staircase50"))
-    numbers = {p: _number(p, c) for p, c in chosen.items()}
+    chosen = _answer(per_study, ("vanilla10", "vanilla50", "staircase50"),
+                     pools=[isinstance(s, Replicates) for s in studies])
+    numbers = {p: _number(p, c, by_cell=True) for p, c in chosen.items()}
     have = all(numbers.values())
     out[key] = {"ours": round(numbers["staircase50"]["ours"] - numbers["vanilla50"]["ours"], 2) if have else None,
                 "paper": PAPER_HOSTS[key], "unit": "points",

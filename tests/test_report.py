@@ -422,3 +422,27 @@ def test_task_table_pools_evaluation_seeds_per_task_and_names_tasks_by_suite_whe
   one = _result("vanilla", 0.5)
   one["per_task"], one["per_task_episodes"] = {"a": 0.5}, {"a": 20}
   assert report.task_table({"one": one}) is None  # one task: the main table says it all
+
+
+def test_report_cli_pools_a_plus_joined_summary_study_and_names_a_mismatch(tmp_path):
+  import json  # pylint: disable=g-import-not-at-top
+  import subprocess  # pylint: disable=g-import-not-at-top
+  import sys  # pylint: disable=g-import-not-at-top
+  for run, step in (("a", 1000), ("b", 1000), ("c", 2000)):
+    for name, schedule, h in (("v10", "vanilla", 10), ("v50", "vanilla", 50), ("st", "staircase", 50)):
+      r = _result(schedule, 0.6, h_exec=h, seed=len(name))
+      r["config"].update(workdir="/tmp/p/root/ft", train_run_id=run, checkpoint_step=step)
+      results.write(str(tmp_path / run / f"{name}.json"), r)
+  a, b, c = (str(tmp_path / x) for x in "abc")
+
+  def cli(summary_results):
+    return subprocess.run([sys.executable, "-m", "experiments.report", f"--results={a}",
+                           f"--out={tmp_path / 'out'}", f"--summary={tmp_path / 's.json'}",
+                           f"--summary_results={summary_results}"], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  proc = cli(f"{a}+{b},{c}")
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  st = json.load(open(tmp_path / "s.json"))["libero_staircase50"]
+  assert st["n"] == 40 and st["runs"] == 2 and st["source"] == [f"{a}/st.json", f"{b}/st.json"]
+  proc = cli(f"{a}+{c}")  # another checkpoint step: not a replicate
+  assert proc.returncode != 0 and "report: --summary_results: replicates differ in config['checkpoint_step']" in proc.stderr

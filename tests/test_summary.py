@@ -149,6 +149,52 @@ def test_refresh_claim_pairs_each_checkpoint_with_its_held_twin_and_never_counts
   assert "| refresh_staircase50 | +" in summary.summary_table(summary.build_summary(files))
 
 
+def _replicate(schedule, successes, run, *, refresh=True, **kw):
+  r = _result(schedule, successes, **kw)
+  r["config"].update(workdir=f"/tmp/p/root/ft-{schedule}", train_run_id=run, checkpoint_step=1000,
+                     refresh=refresh, seed=0, split="test")
+  return r
+
+
+def test_replicate_runs_of_one_recipe_pool_per_cell_and_a_plain_study_keeps_one():
+  files = {}
+  for d, run, (a, b, c, held) in (("s28", "r1", (76, 68, 75, 62)), ("s30", "r2", (78, 72, 78, 73)),
+                                  ("s31", "r3", (74, 70, 80, 71))):
+    files[f"{d}/v10.json"] = _replicate("vanilla", a, run, h_exec=10)
+    files[f"{d}/v50.json"] = _replicate("vanilla", b, run)
+    files[f"{d}/st.json"] = _replicate("staircase", c, run)
+    files[f"{d}/st_held.json"] = _replicate("staircase", held, run, refresh=False)
+  s = summary.build_summary(summary.Replicates(files))
+  st, v50 = s["libero_staircase50"], s["libero_vanilla50"]
+  assert st["n"] == 300 and st["successes"] == 233 and st["runs"] == 3
+  assert st["ours"] == pytest.approx(233 / 3, abs=0.01) and v50["ours"] == pytest.approx(210 / 3, abs=0.01)
+  assert st["source"] == ["s28/st.json", "s30/st.json", "s31/st.json"]
+  # The verdict reads the pooled episodes: 233/300 vs 210/300 is significant (z = 2.1), each run alone is not.
+  assert st["holds"] is True and s["hosts_lawam"]["staircase50"]["n"] == 300
+  for d in ("s28", "s30", "s31"):
+    one = {k: v for k, v in files.items() if k.startswith(d)}
+    assert summary.build_summary(summary.Replicates(one))["libero_staircase50"]["holds"] == "partly"
+  e = s[summary.REFRESH_KEY]  # every run's pair pools
+  assert e["pairs"] == 3 and e["held"]["n"] == 300 and e["ours"] == pytest.approx((233 - 206) / 3, abs=0.01)
+  plain = summary.build_summary(files)  # not declared replicates: one result per cell, as before
+  assert plain["libero_staircase50"]["n"] == 100 and "runs" not in plain["libero_staircase50"]
+
+
+def test_replicates_of_different_recipes_name_the_field_that_differs():
+  files = {"a/st.json": _replicate("staircase", 80, "r1"), "b/st.json": _replicate("staircase", 70, "r2"),
+           "a/v10.json": _replicate("vanilla", 70, "r1", h_exec=10),
+           "a/v50.json": _replicate("vanilla", 60, "r1")}
+  files["b/st.json"]["config"]["checkpoint_step"] = 2000
+  with pytest.raises(ValueError, match=r"config\['checkpoint_step'\]: 1000 in a/st.json, 2000 in b/st.json"):
+    summary.build_summary(summary.Replicates(files))
+  # A 10-step vanilla beside a run's 5-step one is another kind, not a replicate: never pooled.
+  files["b/st.json"]["config"]["checkpoint_step"] = 1000
+  files["a/v10x5.json"] = _replicate("vanilla", 90, "r1", h_exec=10, n_steps=5)
+  files["b/v10x5.json"] = _replicate("vanilla", 80, "r2", h_exec=10, n_steps=5)
+  v10 = summary.build_summary(summary.Replicates(files))["libero_vanilla10"]
+  assert v10["source"] == ["a/v10x5.json", "b/v10x5.json"] and v10["ours"] == 85.0 and v10["runs"] == 2
+
+
 def test_plus_claims_take_the_protocols_level_where_a_family_was_run_at_several():
   files = {"v10": _result("vanilla", 90, h_exec=10, perturbation="camera"),
            "v50": _result("vanilla", 60, perturbation="camera")}
