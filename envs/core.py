@@ -35,6 +35,7 @@ DISTRACTOR_AREA = ((-0.29, -0.2), (0.29, 0.33))
 PUSH_PATH_HALF_WIDTH = 0.035
 PUSH_PATH_BEHIND = 0.08
 PUSH_REACH = 0.035  # m: a push stage holds once its object is this close to its marker (xy)
+PROGRESS_FLAGS = ("lifted", "over_goal", "released")  # State.info["progress"], Env.progress
 # Around a task object the keep-out is at least the open gripper's reach from its centre (the pads'
 # outer faces, 5.7 cm), so the descending pads never pass through a distractor.
 GRIPPER_REACH = 0.006 + scene_lib.FINGER_OPEN + 0.006
@@ -56,8 +57,9 @@ class State:
   task_id: jax.Array  # int32 []
   rng: jax.Array  # key
   metrics: dict[str, jax.Array]
-  # stage_done bool (2,); perturb Perturb; progress {lifted, over_goal} bool []: whether stage 0's
-  # object has been off the table / over its target at any step (where a failure stopped)
+  # stage_done bool (2,); perturb Perturb; progress {lifted, over_goal, released} bool []: whether
+  # stage 0's object has been off the table / over its target / let go over it at any step (where a
+  # failure stopped)
   info: dict[str, Any]
 
 
@@ -113,7 +115,7 @@ class Env:
                  success=jnp.bool_(False), unstable=jnp.bool_(False), t=jnp.int32(0), task_id=task_id,
                  rng=k_rng, metrics={"success": zero, "unstable": zero, "stages_done": zero},
                  info={"stage_done": jnp.zeros(2, bool), "perturb": p,
-                       "progress": {"lifted": jnp.bool_(False), "over_goal": jnp.bool_(False)}})
+                       "progress": {k: jnp.bool_(False) for k in PROGRESS_FLAGS}})
 
   def _place_distractors(self, p: perturb_lib.Perturb, obj_xy: jax.Array, pos0: jax.Array,
                          quat0: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -189,7 +191,8 @@ class Env:
     unstable = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
     d = jax.tree.map(lambda new, old: jnp.where(unstable, old, new), d, state.data)
     stage_done = state.info["stage_done"] | self.stage_success(d, state.task_id)
-    progress = jax.tree.map(jnp.logical_or, state.info["progress"], self.progress(d, state.task_id))
+    latched = state.info["progress"]
+    progress = jax.tree.map(jnp.logical_or, latched, self.progress(d, state.task_id, latched["lifted"]))
     success = jnp.all(stage_done) & ~unstable
     t = state.t + 1
     done = success | unstable | (t >= self.max_steps)
@@ -222,10 +225,13 @@ class Env:
     tgts = jnp.asarray(tb["stage_target"])[task_id]
     return jax.vmap(lambda k, o, g: self._predicate(data, k, o, g))(kinds, objs, tgts)
 
-  def progress(self, data: mjx.Data, task_id) -> dict[str, jax.Array]:
+  def progress(self, data: mjx.Data, task_id, was_lifted=False) -> dict[str, jax.Array]:
     """How far stage 0 has got on `data`, for telling failures apart: {lifted: its object is 3 cm
     above its rest height (grasped and carried), over_goal: a place or push stage's object is within
-    its success radius of the target in xy (carried there, whatever its height)}."""
+    its success radius of the target in xy (carried there, whatever its height), released: a place
+    stage's object, lifted now or before (was_lifted: the episode's latch), is over its goal while
+    the fingers are commanded open (let go there: a failure with it set fell out or bounced off;
+    without it, it was never let go over the goal)}."""
     tb = self.tables
     kind = jnp.asarray(tb["stage_kind"])[task_id][0]
     obj, target = jnp.asarray(tb["stage_obj"])[task_id][0], jnp.asarray(tb["stage_target"])[task_id][0]
@@ -233,8 +239,11 @@ class Env:
     place_reach = scene_lib.PLACE_REACH * jnp.asarray(tb["fix_radius"])[target]
     reach = jnp.where(kind == _KIND["push"], PUSH_REACH, place_reach)
     movable = (kind == _KIND["place"]) | (kind == _KIND["push"]) | (kind == _KIND["lift"])
-    return {"lifted": movable & (pos[2] > rest + 0.03),
-            "over_goal": ((kind == _KIND["place"]) | (kind == _KIND["push"])) & (dxy < reach)}
+    lifted = movable & (pos[2] > rest + 0.03)
+    over_goal = ((kind == _KIND["place"]) | (kind == _KIND["push"])) & (dxy < reach)
+    opened = data.ctrl[4] > 0.5 * scene_lib.FINGER_OPEN  # the command, not the fingers: no lag
+    return {"lifted": lifted, "over_goal": over_goal,
+            "released": (kind == _KIND["place"]) & (lifted | was_lifted) & over_goal & opened}
 
   def _geometry(self, data, obj, target):
     """(object position, its rest height, target position, their xy distance) on `data`: what the

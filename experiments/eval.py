@@ -279,7 +279,8 @@ def _counts_progress(task) -> bool:
 
 
 def _progress(out) -> dict[str, Any] | None:
-  """run_episodes' {progress_lifted, progress_over_goal} as summarize's progress, or None."""
+  """run_episodes' {progress_lifted, progress_over_goal, progress_released} as summarize's progress,
+  or None."""
   from sjax import results  # pylint: disable=g-import-not-at-top
   keys = [f"progress_{f}" for f in results.PROGRESS_FIELDS]
   return {k[len("progress_"):]: out[k] for k in keys} if all(k in out for k in keys) else None

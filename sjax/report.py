@@ -213,6 +213,8 @@ def _by_task(groups) -> tuple[list[dict[tuple[str, str], dict[str, float]]], lis
         cell.update({"successes": sr * n, "episodes": n})
         progress = (r.get("per_task_progress") or {}).get(t)  # its own episodes and failures
         cell.update({f"progress_{k}": v for k, v in progress.items()} if progress else {"no_progress": 1})
+        if progress and "released" not in progress:  # a file from before the count: shown without it
+          cell.update({"no_released": 1})
     cells.append(pooled)
   tasks = sorted({k for c in cells for k in c},
                  key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
@@ -238,19 +240,22 @@ def task_table(results: Results) -> str | None:
 
 
 def progress_table(results: Results) -> str | None:
-  """Where each row's failures stop, per task: "failures (lifted, over the goal)", the failed
-  episodes whose stage-0 object was ever off the table and ever over its target (per_task_progress).
-  A grasp that never happened, a drop on the way and a release beside the goal read apart: 10 (9, 8)
-  is ten failures that carried the object to the goal and still failed. Rows or tasks without the
-  counts (older files; pushes, drawers and two-stage tasks, which have none) show "-"; None when no
-  row has them. One task is enough (unlike task_table): the one-task studies read it too."""
+  """Where each row's failures stop, per task: "failures (lifted, over the goal, let go there)",
+  the failed episodes whose stage-0 object was ever off the table, ever over its target and ever
+  let go over it (per_task_progress). A grasp that never happened, a drop on the way, a hover over
+  the goal and a release that did not land read apart: 10 (9, 8, 1) is ten failures that carried
+  the object to the goal, of which one let it go there. Files from before the released count show
+  two numbers; rows or tasks without counts (older files; pushes, drawers and two-stage tasks,
+  which have none) show "-"; None when no row has them. One task is enough (unlike task_table):
+  the one-task studies read it too."""
   groups = _policy_rows(results)
   cells, tasks = _by_task(groups)
   def cell(c):
     if c is None or c.get("no_progress"):
       return "-"
+    released = "" if c.get("no_released") else f", {c['progress_failed_released']:.0f}"
     return (f"{c['progress_failures']:.0f} ({c['progress_failed_lifted']:.0f}, "
-            f"{c['progress_failed_over_goal']:.0f})")
+            f"{c['progress_failed_over_goal']:.0f}{released})")
   rows = [[host, name] + [cell(c.get(k)) for k in tasks] for (host, name, _, _), c in zip(groups, cells)]
   if all(x == "-" for row in rows for x in row[2:]):
     return None
@@ -622,7 +627,7 @@ def plot_sr_by_seed(results: Results, path: str) -> bool:
 
 
 TABLES = (("Main comparison", main_table), ("Per task (the main comparison's rows)", task_table),
-          ("Where failures stop (per task: failures (lifted, over the goal))", progress_table),
+          ("Where failures stop (per task: failures (lifted, over the goal, let go there))", progress_table),
           ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),
           ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table),

@@ -20,10 +20,12 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       by_outcome {success, failure}: the p50 of each one's delta_j (is delta a
                       failure signal the gate can use?)
   throughput          closed-loop evaluation speed: env_steps_per_second, episodes_per_second, wall_s
-  per_task_progress   {task name: {episodes, lifted, over_goal, failures, failed_lifted,
-                      failed_over_goal}}: counts of episodes whose object was ever off the table /
-                      over its target (envs.core.Env.progress), over all and over the failures:
-                      where failures stop (a miss, a drop on the way, a release beside the goal).
+  per_task_progress   {task name: {episodes, lifted, over_goal, released, failures, failed_lifted,
+                      failed_over_goal, failed_released}}: counts of episodes whose object was ever
+                      off the table / over its target / let go over it (envs.core.Env.progress),
+                      over all and over the failures: where failures stop (a miss, a drop on the
+                      way, a hover or a release that did not land; files before the thirty-first
+                      session lack released).
                       Only one-stage place and lift tasks (experiments.eval.PROGRESS_KINDS: on a
                       push, a drawer or a second stage the two flags say nothing); absent from
                       results of envs without it and from older files.
@@ -103,7 +105,7 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     speed: the bench's {actions_per_second, ttfa_ms, latency_ms_p50} or None.
     throughput: {env_steps_per_second, episodes_per_second, wall_s} or None.
     perturbation: (family, level) or None.
-    progress: {lifted, over_goal}: bool (N,) each, or None (no per_task_progress field).
+    progress: {lifted, over_goal, released}: bool (N,) each, or None (no per_task_progress field).
     progress_tasks: the task names whose progress is counted (default: every task).
   Returns:
     A JSON-serialisable dict with every field of REQUIRED_FIELDS.
@@ -183,12 +185,13 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
   }
 
 
-PROGRESS_FIELDS = ("lifted", "over_goal")
+PROGRESS_FIELDS = ("lifted", "over_goal", "released")  # envs.core.PROGRESS_FLAGS
 
 
 def _progress_counts(task_names, task_id, success, progress, counted) -> dict[str, dict[str, int]]:
   """summarize's per_task_progress: per task, episodes and failures, and how many of each got
-  their stage-0 object off the table (lifted) and over its target (over_goal)."""
+  their stage-0 object off the table (lifted), over its target (over_goal) and let go there
+  (released)."""
   n = task_id.shape[0]
   flags = {}
   for f in PROGRESS_FIELDS:

@@ -79,14 +79,15 @@ def test_progress_latches_over_the_episode(goal_fns, goal_state, goal_env):
   """Task 0 places red_cube in the bowl: a cube raised 10 cm is lifted, and stays counted as lifted
   after it is back on the table; an untouched episode is neither."""
   flags = lambda st: {k: bool(v) for k, v in st.info["progress"].items()}
-  assert flags(goal_fns["step"](goal_state, jnp.zeros(7))) == {"lifted": False, "over_goal": False}
+  assert flags(goal_fns["step"](goal_state, jnp.zeros(7))) == {"lifted": False, "over_goal": False,
+                                                                 "released": False}
   adr = int(goal_env.tables["obj_qadr"][0])
   raised = goal_state.replace(data=goal_state.data.replace(
       qpos=goal_state.data.qpos.at[adr + 2].add(0.1)))
   up = goal_fns["step"](raised, jnp.zeros(7))
-  assert flags(up) == {"lifted": True, "over_goal": False}
+  assert flags(up) == {"lifted": True, "over_goal": False, "released": False}
   back = up.replace(data=up.data.replace(qpos=goal_state.data.qpos, qvel=goal_state.data.qvel))
-  assert flags(goal_fns["step"](back, jnp.zeros(7))) == {"lifted": True, "over_goal": False}
+  assert flags(goal_fns["step"](back, jnp.zeros(7))) == {"lifted": True, "over_goal": False, "released": False}
 
 
 def test_nan_physics_ends_episode_as_unstable_never_success(goal_fns, goal_state):
@@ -140,16 +141,31 @@ def test_success_predicate_on_constructed_positive_and_negative_states(suite_env
   both = lambda m, d: [e(m, d) for e in edits]
   assert np.asarray(env.stage_success(_native_data(env, both), tid)).all()
   progress = lambda edit=None: {k: bool(v) for k, v in env.progress(_native_data(env, edit), tid).items()}
-  assert progress() == {"lifted": False, "over_goal": False}, "progress in the initial layout"
+  assert progress() == {"lifted": False, "over_goal": False, "released": False}, "initial layout"
   kind = spec.stages[0][0]
-  # Stage 0 done: a placed or pushed object is over its goal and a lifted one off the table.
-  assert progress(edits[0]) == {"lifted": kind == "lift", "over_goal": kind in ("place", "push")}
+  # Stage 0 done: a placed or pushed object is over its goal and a lifted one off the table; with
+  # the fingers closed (native MjData's zero ctrl) nothing was let go.
+  assert progress(edits[0]) == {"lifted": kind == "lift", "over_goal": kind in ("place", "push"),
+                                "released": False}
   if kind == "place":  # hovering above the target is not placed, but it is lifted and over the goal
     def hover(m, d):
       edits[0](m, d)
       d.qpos[env.tables["obj_qadr"][[o.name for o in env.spec.objects].index(spec.stages[0][1])] + 2] += 0.1
     assert not np.asarray(env.stage_success(_native_data(env, hover), tid))[0]
-    assert progress(hover) == {"lifted": True, "over_goal": True}
+    assert progress(hover) == {"lifted": True, "over_goal": True, "released": False}
+
+    def let_go(m, d):  # the same with the fingers commanded open: let go over the goal
+      hover(m, d)
+      d.ctrl[4:6] = scene.FINGER_OPEN
+    assert progress(let_go)["released"]
+    # Open over the goal at rest height counts only after a lift (the episode's latch): the
+    # expert lets go low, 2.5 cm above the resting height.
+    def placed_open(m, d):
+      edits[0](m, d)
+      d.ctrl[4:6] = scene.FINGER_OPEN
+    assert not progress(placed_open)["released"]
+    latched = env.progress(_native_data(env, placed_open), tid, was_lifted=True)
+    assert bool(latched["released"])
 
 
 def test_every_suite_has_enough_tasks_with_instructions():

@@ -207,10 +207,12 @@ def test_progress_is_counted_on_one_stage_place_and_lift_tasks_only():
   n = 8
   out = {"task_id": np.arange(n) % 4, "success": np.zeros(n, bool), "steps": np.ones(n, int),
          "backbone_calls": np.ones(n, int), "expert_calls": np.ones(n, int), "unstable": np.zeros(n, bool),
-         "delta": None, "progress_lifted": np.ones(n, bool), "progress_over_goal": np.zeros(n, bool)}
+         "delta": None, "progress_lifted": np.ones(n, bool), "progress_over_goal": np.zeros(n, bool),
+         "progress_released": np.zeros(n, bool)}
   r = eval_lib.summarize_episodes(env, "s", out, config={}, throughput={})
   assert sorted(r["per_task_progress"]) == ["lift", "place"]  # a push's over_goal is its success
   assert r["per_task_progress"]["place"] == {"episodes": 2, "failures": 2, "lifted": 2, "failed_lifted": 2,
-                                             "over_goal": 0, "failed_over_goal": 0}
+                                             "over_goal": 0, "failed_over_goal": 0, "released": 0,
+                                             "failed_released": 0}
   del out["progress_lifted"]  # an env without the flags: no field
   assert "per_task_progress" not in eval_lib.summarize_episodes(env, "s", out, config={}, throughput={})

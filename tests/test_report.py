@@ -75,26 +75,36 @@ def test_summary_splits_replans_and_deltas_by_outcome():
 
 def test_progress_counts_say_where_each_tasks_failures_stopped_and_pool_in_the_table():
   # Task a: two successes, a drop on the way (lifted, never over the goal) and one carried over
-  # the goal and still failed (lifted and over); task b: a success and a miss (never lifted).
+  # the goal and still failed without letting go (lifted and over); task b: a success and a miss
+  # (never lifted).
   task_id = np.array([0, 0, 0, 0, 1, 1])
   success = np.array([True, True, False, False, False, True])
   lifted = np.array([True, True, True, True, False, True])
   over = np.array([True, True, False, True, False, True])
+  released = np.array([True, True, False, False, False, True])
+  flags = {"lifted": lifted, "over_goal": over, "released": released}
   args = (["a", "b"], ["s", "s"], task_id, success, np.full(6, 100), np.ones(6), np.ones(6),
           np.zeros(6, bool), None)
   r = results.summarize(*args, config={"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "H": 50,
                                        "host": "lawam", "suite": "s"},
-                        progress={"lifted": lifted, "over_goal": over})
+                        progress=flags)
   assert r["per_task_progress"] == {
-      "a": {"episodes": 4, "failures": 2, "lifted": 4, "failed_lifted": 2, "over_goal": 3, "failed_over_goal": 1},
-      "b": {"episodes": 2, "failures": 1, "lifted": 1, "failed_lifted": 0, "over_goal": 1, "failed_over_goal": 0}}
+      "a": {"episodes": 4, "failures": 2, "lifted": 4, "failed_lifted": 2, "over_goal": 3, "failed_over_goal": 1,
+            "released": 2, "failed_released": 0},
+      "b": {"episodes": 2, "failures": 1, "lifted": 1, "failed_lifted": 0, "over_goal": 1, "failed_over_goal": 0,
+            "released": 1, "failed_released": 0}}
   assert "per_task_progress" not in results.summarize(*args, config={})  # an env without the flags
   with pytest.raises(ValueError, match="progress 'over_goal' has shape"):
-    results.summarize(*args, config={}, progress={"lifted": lifted, "over_goal": over[:3]})
-  other_seed = results.summarize(*args, config=dict(r["config"], seed=1), progress={"lifted": lifted,
-                                                                                  "over_goal": over})
+    results.summarize(*args, config={}, progress=dict(flags, over_goal=over[:3]))
+  other_seed = results.summarize(*args, config=dict(r["config"], seed=1), progress=flags)
   table = report.progress_table({"x": r, "y": other_seed})  # two evaluation seeds pool
   row = next(line for line in table.splitlines() if "Staircase" in line)
+  assert row.endswith("| 4 (4, 2, 0) | 2 (0, 0, 0) |"), row
+  # A file from before the released count (thirty-first session) pools without it: two numbers.
+  before = results.summarize(*args, config=dict(r["config"], seed=3), progress=flags)
+  for counts in before["per_task_progress"].values():
+    del counts["released"], counts["failed_released"]
+  row = next(line for line in report.progress_table({"x": r, "b": before}).splitlines() if "Staircase" in line)
   assert row.endswith("| 4 (4, 2) | 2 (0, 0) |"), row
   sr_row = next(line for line in report.task_table({"x": r, "y": other_seed}).splitlines()
                 if "Staircase" in line)
@@ -104,7 +114,7 @@ def test_progress_counts_say_where_each_tasks_failures_stopped_and_pool_in_the_t
   old_b = results.summarize(*args, config=dict(r["config"], seed=2))  # one row, one file without them
   # A partial count would pass for the whole row's: the row has none, so here there is no table.
   assert report.progress_table({"x": r, "o": old_b}) is None
-  only_a = results.summarize(*args, config={}, progress={"lifted": lifted, "over_goal": over},
+  only_a = results.summarize(*args, config={}, progress=flags,
                              progress_tasks=["a"])  # b is, say, a push: not counted
   assert sorted(only_a["per_task_progress"]) == ["a"]
 

@@ -28,7 +28,10 @@ def test_wrapped_expert_reaches_the_experts_own_success_on_the_same_seeds():
   np.testing.assert_array_equal(out["steps"], np.asarray(ref.t))
   assert not out["unstable"].any()
   # The expert's episodes are placements: every solved one carried its cube off the table and over
-  # its target (the latched progress flags that tell a failure's stage).
+  # its target and let it go there (the latched progress flags that tell a failure's stage).
   assert out["success"].any()
   assert out["progress_lifted"][out["success"]].all() and out["progress_over_goal"][out["success"]].all()
+  place = np.array([env.tasks[t].stages[0][0] == "place" for t in task_ids])
+  assert (out["success"] & place).any()
+  assert out["progress_released"][out["success"] & place].all() and not out["progress_released"][~place].any()
   assert out["success"].mean() == np.asarray(ref.success).mean()
