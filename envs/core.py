@@ -241,7 +241,7 @@ class Env:
     movable = (kind == _KIND["place"]) | (kind == _KIND["push"]) | (kind == _KIND["lift"])
     lifted = movable & (pos[2] > rest + 0.03)
     over_goal = ((kind == _KIND["place"]) | (kind == _KIND["push"])) & (dxy < reach)
-    opened = data.ctrl[4] > 0.5 * scene_lib.FINGER_OPEN  # the command, not the fingers: no lag
+    opened = finger_command(data) > 0.5 * scene_lib.FINGER_OPEN  # the command, not the fingers: no lag
     return {"lifted": lifted, "over_goal": over_goal,
             "released": (kind == _KIND["place"]) & (lifted | was_lifted) & over_goal & opened}
 
@@ -296,6 +296,12 @@ class Env:
     images = jnp.where(p.image_noise > 0, jnp.clip(jnp.round(noisy), 0, 255), images).astype(jnp.uint8)
     proprio = state.proprio + p.proprio_noise * jax.random.normal(k_pro, (self.proprio_dim,))
     return {"images": images, "proprio": proprio}
+
+
+def finger_command(data: mjx.Data) -> jax.Array:
+  """The fingers' commanded joint position (m), 0 closed to scene.FINGER_OPEN open, f32 []: what
+  Env.step writes to ctrl[4:6] from the action's gripper dim (the joints follow it with a lag)."""
+  return jnp.mean(data.ctrl[4:6])
 
 
 def _tables(m: mujoco.MjModel, spec: tasks_lib.SuiteSpec, dynamic: bool) -> dict[str, Any]:

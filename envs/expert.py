@@ -90,7 +90,7 @@ def grip_around(data, obj_pos, hand):
   """Whether the fingers are commanded closed with the object's centre between the pads (HOLD_XY,
   HOLD_Z of the hand's); bool []. Holding it also needs the fingers to have closed on it."""
   rel = obj_pos - hand[:3]
-  return ((jnp.mean(data.ctrl[4:6]) < 0.5 * scene_lib.FINGER_OPEN)
+  return ((core.finger_command(data) < 0.5 * scene_lib.FINGER_OPEN)
           & (jnp.linalg.norm(rel[:2]) < HOLD_XY) & (jnp.abs(rel[2]) < HOLD_Z))
 
 

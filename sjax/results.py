@@ -27,7 +27,7 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       way, a hover or a release that did not land; files before the thirty-first
                       session lack released).
                       Only one-stage place and lift tasks (experiments.eval.PROGRESS_KINDS: on a
-                      push, a drawer or a second stage the two flags say nothing); absent from
+                      push, a drawer or a second stage the flags say nothing); absent from
                       results of envs without it and from older files.
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;

@@ -129,8 +129,8 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
 
 
 def progress_of(state) -> dict[str, jax.Array]:
-  """{progress_lifted, progress_over_goal, progress_released}: bool (B,) from an MJX env's state (envs.core.Env.progress,
-  latched over the episode); {} for an env without them (the fakes of the tests)."""
+  """{progress_lifted, progress_over_goal, progress_released}: bool (B,) from an MJX env's state
+  (envs.core.Env.progress, latched over the episode); {} for an env without them (the test fakes)."""
   info = getattr(state, "info", None)
   progress = info.get("progress") if isinstance(info, dict) else None
   return {} if progress is None else {f"progress_{k}": v for k, v in progress.items()}
