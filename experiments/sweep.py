@@ -10,7 +10,8 @@ Groups (file names under DIR in brackets):
                  50}; those <= its H)                                                   [vanilla_h{N}]
   staircase      the staircase checkpoint, full chunk                                    [staircase]
   refresh        the same without the per-boundary refresh (the expert keeps each chunk's first
-                 observation, as vanilla's chunk does): what re-encoding o_j is worth   [staircase_norefresh]
+                 observation, as vanilla's chunk does): what re-encoding o_j is worth, also at each
+                 --staircase_h_exec              [staircase_norefresh, staircase_norefresh_h{N}]
   refresh_parts  the refresh's halves alone: only the expert's h re-encoded (f_hat stays g(h_0, z)),
                  or only the predictor's (the expert keeps h_0)   [staircase_refresh_h, staircase_refresh_f]
   kg             staircase on each --workdirs checkpoint (one per chunking, e.g. K in {3,5,7,10}
@@ -157,6 +158,10 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
              for h in map(int, staircase_h_exec) if h < h_max]
   if "refresh" in groups:  # the ablation: is the per-boundary refresh what the staircase gains by?
     jobs.append(("staircase_norefresh", dict(workdir=workdir, schedule="staircase", refresh=False)))
+    # and at the staircase group's shorter horizons, where a chunk's late sub-chunks fall elsewhere
+    # in the task (experiments.events): one program with the full-chunk ablation
+    jobs += [(f"staircase_norefresh_h{h}", dict(workdir=workdir, schedule="staircase", refresh=False, h_exec=h))
+             for h in map(int, staircase_h_exec) if h < h_max]
   if "refresh_parts" in groups:  # which half of the refresh carries its closed-loop effect?
     jobs += [(f"staircase_refresh_{name}", dict(workdir=workdir, schedule="staircase", refresh_only=part))
              for name, part in (("h", "h"), ("f", "f_hat"))]

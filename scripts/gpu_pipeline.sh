@@ -57,7 +57,10 @@ LATENCY_SUITE=${LATENCY_SUITE:-$first_suite} VANILLA_REST=${VANILLA_REST:-10,50}
 FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1}
 # STAIRCASE_H: the staircase's shorter execution horizons on the first suite (its first N/G
 # sub-chunks, then replan), in the staircase's rollout: where along the chunk it loses to vanilla.
-STAIRCASE_H=${STAIRCASE_H:-10,20,30}
+# With the refresh group the held staircase runs at each too: the spatial placements release at
+# steps 47-57 (experiments.events), so 40 puts the middle cube's release in a fresh chunk, 20-40
+# the others' in a late sub-chunk.
+STAIRCASE_H=${STAIRCASE_H:-10,20,30,40}
 # FINETUNE=1: both objectives continued from the trained vanilla checkpoint (--init_from), as the
 # paper's arms both start from one non-streaming checkpoint: the staircase FT_STEPS steps, vanilla
 # 1.9x as many (the streaming step's FLOPs ratio at base), then the first suite's rows of both.

@@ -112,6 +112,11 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   # The ablation is its own program (refresh is not a knob) on the staircase checkpoint.
   assert jobs["staircase_norefresh"] == dict(workdir="S", schedule="staircase", refresh=False)
   assert sweep_lib._program(jobs["staircase_norefresh"]) != sweep_lib._program(jobs["staircase"])
+  # held at the staircase's shorter horizons too, in the full-chunk ablation's program
+  assert [j for j in jobs if j.startswith("staircase_norefresh_")] == ["staircase_norefresh_h10",
+                                                                      "staircase_norefresh_h20"]
+  assert jobs["staircase_norefresh_h20"] == dict(workdir="S", schedule="staircase", refresh=False, h_exec=20)
+  assert sweep_lib._program(jobs["staircase_norefresh_h20"]) == sweep_lib._program(jobs["staircase_norefresh"])
   halves = [jobs["staircase_refresh_h"], jobs["staircase_refresh_f"]]  # each half its own program
   assert [kw["refresh_only"] for kw in halves] == ["h", "f_hat"]
   assert len({sweep_lib._program(kw) for kw in halves + [jobs["staircase"]]}) == 3
