@@ -12,10 +12,10 @@ at the chunk's step j*G, held it sees the chunk's first frame. So an event decid
 sub-chunk is decided on a frame up to H_exec - 1 steps old when the refresh is held, and one decided
 in sub-chunk 0 is decided on a fresh frame either way. This tool reads that off the demonstrations.
 
-Events (the action's gripper dim, -1 open .. +1 closed, and its z dim, envs.core): grasp = the first
-step that commands closed; release = the first step at or after the grasp that commands open again
-(none in lift and push tasks); set-down = the first step of the last descent between them (z command
-<= -0.5). Only steps < length count (the rest is padding).
+Events (the action's gripper dim, -1 open .. +1 closed, and its z dim, envs.core): release = the
+last step that reopens a closed gripper (the placement that ends the task; none in lift and push
+tasks); grasp = the first step of the closed run it ends; set-down = the first step of the last
+descent between them (z command <= -0.5). Only steps < length count (the rest is padding).
 
 Writes OUT/events.json: {data, suite, H, G, h_exec, tasks: {name: {episodes, length, grasp,
 set_down, release (each [min, median, max] over the episodes with the event), releases, per_h_exec:
@@ -47,8 +47,10 @@ def define_flags() -> None:
 
 
 def gripper_events(actions: np.ndarray, length: np.ndarray, dim: int = GRIPPER_DIM):
-  """(grasp, release) int arrays (E,): the first step commanding closed, and the first step at or
-  after it commanding open; -1 where the episode has no such step. actions (E, T, A), length (E,)."""
+  """(grasp, release) int arrays (E,): release = the last step that reopens a closed gripper (the
+  placement that ends the task: in a two-stage task the second), grasp = the first step of the
+  closed run it ends (without a release: the first closed step); -1 where there is none.
+  actions (E, T, A), length (E,)."""
   actions, length = np.asarray(actions), np.asarray(length)
   if actions.ndim != 3 or actions.shape[-1] <= dim or length.shape != actions.shape[:1]:
     raise ValueError(f"gripper_events: actions (E, T, A > {dim}) and length (E,) expected, got "
@@ -57,9 +59,13 @@ def gripper_events(actions: np.ndarray, length: np.ndarray, dim: int = GRIPPER_D
   valid = t < length[:, None]
   g = actions[..., dim]
   closed = valid & (g > 0)
-  grasp = np.where(closed.any(1), closed.argmax(1), -1)
-  opened = valid & (g < 0) & (t >= grasp[:, None]) & (grasp[:, None] >= 0)
-  release = np.where(opened.any(1), opened.argmax(1), -1)
+  before = np.pad(closed[:, :-1], ((0, 0), (1, 0)))  # closed at t - 1
+  opens = valid & (g < 0) & before
+  starts = closed & ~before
+  release = np.where(opens, t, -1).max(1)
+  last_start = np.where(starts & (t < release[:, None]), t, -1).max(1)
+  first_start = np.where(starts.any(1), starts.argmax(1), -1)
+  grasp = np.where(release >= 0, last_start, first_start)
   return grasp, release
 
 

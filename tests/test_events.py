@@ -29,10 +29,11 @@ def test_events_are_the_first_close_and_the_next_open_inside_the_episode():
       [OPEN] * 5,                              # never closes
       [CLOSED] * 6,                            # closes at 0, never reopens
       [OPEN, OPEN, CLOSED, CLOSED],            # closes at 2; an open command in the padding must not count
+      [OPEN, CLOSED, CLOSED, OPEN, OPEN, CLOSED, CLOSED, CLOSED, OPEN, OPEN],  # two stages: the second
   ])
   actions[3, 6:, 6] = OPEN
   grasp, release = events.gripper_events(actions, length)
-  assert grasp.tolist() == [3, -1, 0, 2] and release.tolist() == [7, -1, -1, -1]
+  assert grasp.tolist() == [3, -1, 0, 2, 5] and release.tolist() == [7, -1, -1, -1, 8]
   with pytest.raises(ValueError, match=r"actions \(E, T, A > 6\)"):
     events.gripper_events(actions[..., :6], length)
 
