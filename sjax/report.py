@@ -17,7 +17,7 @@ import numpy as np
 
 from envs.dataset import atomic_write
 from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, training_run,
-                          wilson_interval)
+                          two_proportion_z, wilson_interval)
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 EXTRA_FAMILIES = ("displace",)  # ours, after the average of LIBERO-Plus's seven
@@ -260,6 +260,48 @@ def progress_table(results: Results) -> str | None:
   if all(x == "-" for row in rows for x in row[2:]):
     return None
   return _md(_task_header(tasks), rows)
+
+
+def refresh_table(results: Results) -> str | None:
+  """The refresh per task and execution horizon: the staircase's SR minus the same checkpoint's with
+  the refresh held (the sweep's refresh group), in points, pooled over the training runs and seeds
+  evaluated both ways at that horizon; the last column is over every task, with the z of the
+  pooled episodes. A stale frame costs where a task's release falls in a chunk's late sub-chunk
+  (experiments.events), so a task's column should move with the horizon. None without a pair."""
+  pairs: dict[tuple, dict[bool, Mapping[str, Any]]] = {}
+  for r in results.values():
+    c = r["config"]
+    if (not _clean(r) or c.get("schedule") != "staircase" or c.get("refresh_backbone")
+        or c.get("refresh_only") or c.get("noise_scale", 1.0) != 1.0 or c.get("label")):
+      continue
+    cell = (int(c.get("h_exec") or c.get("H")), training_run(c), c.get("checkpoint_step"), c.get("suite"),
+            c.get("seed"), c.get("split", "test"))
+    pairs.setdefault(cell, {})[c.get("refresh", True) is not False] = r
+  pooled: dict[int, dict[bool, dict]] = {}
+  for cell, both in pairs.items():
+    if len(both) < 2:
+      continue
+    for fresh, r in both.items():
+      (counts,), _ = _by_task([(None, None, None, [r])])
+      side = pooled.setdefault(cell[0], {}).setdefault(fresh, {})
+      for k, v in counts.items():
+        side.setdefault(k, collections.Counter()).update(
+            {"successes": v["successes"], "episodes": v["episodes"]})
+  if not pooled:
+    return None
+  tasks = sorted({k for sides in pooled.values() for side in sides.values() for k in side},
+                 key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
+  sr = lambda c: c["successes"] / c["episodes"] if c and c["episodes"] else None
+  rows = []
+  for h in sorted(pooled):
+    fresh, held = pooled[h][True], pooled[h][False]
+    diff = lambda a, b: "-" if a is None or b is None else f"{100 * (a - b):+.1f}"
+    total = [sum(c[x] for c in side.values()) for side in (fresh, held) for x in ("successes", "episodes")]
+    z = two_proportion_z(*[int(round(x)) for x in total])
+    rows.append([str(h)] + [diff(sr(fresh.get(k)), sr(held.get(k))) for k in tasks]
+                + [f"{diff(total[0] / total[1], total[2] / total[3])} (z {z:.1f}, n {total[1]:.0f})"])
+  several = len({s for s, _ in tasks}) > 1
+  return _md(["H_exec"] + [f"{s}/{t}" if several else t for s, t in tasks] + ["all tasks"], rows)
 
 
 def hosts_table(results: Results) -> str | None:
@@ -628,6 +670,7 @@ def plot_sr_by_seed(results: Results, path: str) -> bool:
 
 TABLES = (("Main comparison", main_table), ("Per task (the main comparison's rows)", task_table),
           ("Where failures stop (per task: failures (lifted, over the goal, let go there))", progress_table),
+          ("The refresh per task and horizon (points: refreshed minus held)", refresh_table),
           ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),
           ("Speed ladder", speed_table), ("Dynamic tasks", dynamic_table),

@@ -62,6 +62,15 @@ class ResultError(ValueError):
   """A result file is missing, unreadable or lacks a field of the contract; the message names it."""
 
 
+def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> float:
+  """z of p1 - p2 with the pooled standard error; 0 when either side has no episodes or p is 0 or 1."""
+  if n1 == 0 or n2 == 0:
+    return 0.0
+  p = (s1 + s2) / (n1 + n2)
+  se = math.sqrt(p * (1 - p) * (1 / n1 + 1 / n2))
+  return 0.0 if se == 0 else (s1 / n1 - s2 / n2) / se
+
+
 def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
   """Wilson score interval for a binomial proportion (95% by default).
 

@@ -70,12 +70,11 @@ false when none do, and null when a number it needs was not measured.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Mapping
 
 from envs.perturb import LIBERO_PLUS_FAMILIES
 from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, training_run,
-                          wilson_interval)
+                          two_proportion_z, wilson_interval)
 
 PAPER = {
     "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
@@ -257,15 +256,6 @@ def _number(key: str, cands: list[tuple[str, Mapping]], by_cell: bool = False) -
 def _suite_mean(r: Mapping[str, Any]) -> float:
   per_suite = r.get("per_suite") or {"all": r["mean_sr"]}
   return sum(float(v) for v in per_suite.values()) / len(per_suite)
-
-
-def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> float:
-  """z of p1 - p2 with the pooled standard error; 0 when either side has no episodes or p is 0 or 1."""
-  if n1 == 0 or n2 == 0:
-    return 0.0
-  p = (s1 + s2) / (n1 + n2)
-  se = math.sqrt(p * (1 - p) * (1 / n1 + 1 / n2))
-  return 0.0 if se == 0 else (s1 / n1 - s2 / n2) / se
 
 
 def _verdict(pairs, numbers, match=_MATCH) -> str | bool | None:

@@ -456,3 +456,25 @@ def test_report_cli_pools_a_plus_joined_summary_study_and_names_a_mismatch(tmp_p
   assert st["n"] == 40 and st["runs"] == 2 and st["source"] == [f"{a}/st.json", f"{b}/st.json"]
   proc = cli(f"{a}+{c}")  # another checkpoint step: not a replicate
   assert proc.returncode != 0 and "report: --summary_results: replicates differ in config['checkpoint_step']" in proc.stderr
+
+
+def test_refresh_table_pairs_each_checkpoint_and_horizon_and_pools_the_runs():
+  def stair(a, b, h, refresh, run):  # a, b: successes of 10 episodes each on tasks a and b
+    success = np.array([i < a for i in range(10)] + [i < b for i in range(10)])
+    config = {"schedule": "staircase", "h_exec": h, "K": 5, "G": 10, "H": 50, "host": "lawam",
+              "suite": "spatial", "workdir": "/runs/st", "train_run_id": run}
+    if not refresh:
+      config["refresh"] = False
+    return results.summarize(["a", "b"], ["spatial"] * 2, np.repeat([0, 1], 10), success, np.full(20, 50),
+                             np.ones(20), np.ones(20), np.zeros(20, bool), None, config=config)
+  rs = {"r1_50": stair(8, 5, 50, True, "r1"), "r1_50_held": stair(2, 5, 50, False, "r1"),
+        "r2_50": stair(6, 4, 50, True, "r2"), "r2_50_held": stair(4, 5, 50, False, "r2"),  # a second run pools
+        "r1_30": stair(7, 7, 30, True, "r1"), "r1_30_held": stair(7, 3, 30, False, "r1"),
+        "r1_20_held": stair(1, 1, 20, False, "r1")}  # no refreshed partner: no row
+  rows = {line.split(" | ")[0].strip("| "): line for line in report.refresh_table(rs).splitlines()[2:]}
+  assert sorted(rows) == ["30", "50"]
+  z = results.two_proportion_z(23, 40, 16, 40)
+  # H_exec 50: a (8 + 6) / 20 against (2 + 4) / 20, b 9 / 20 against 10 / 20; all tasks 23 / 40 against 16 / 40
+  assert rows["50"] == f"| 50 | +40.0 | -5.0 | +17.5 (z {z:.1f}, n 40) |", rows["50"]
+  assert rows["30"].startswith("| 30 | +0.0 | +40.0 | +20.0 ")
+  assert report.refresh_table({"only": rs["r1_50"]}) is None
