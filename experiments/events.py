@@ -113,25 +113,31 @@ def _on_grid_stats(steps: np.ndarray, h: int, G: int) -> dict[str, Any]:
           "held_age": _spread(held), "fresh_age": _spread(fresh)}
 
 
-def summarise(actions, length, task_id, names, H: int, G: int, h_exec, success=None) -> dict[str, Any]:
-  """The events.json contents (module docstring) for one dataset's arrays; success (E,) bool keeps
-  the successful episodes only (those training learns from)."""
-  h_exec = check_grid(H, G, h_exec)
+def task_events(actions, length, task_id, names, success=None) -> dict[str, dict[str, np.ndarray]]:
+  """{task: {length, grasp, set_down, release}}: the lengths of each task's episodes (successful
+  ones only when `success` (E,) bool is given: those training learns from) and their event steps,
+  episodes without the event left out. Tasks without episodes are absent."""
   actions, length, task_id = np.asarray(actions), np.asarray(length), np.asarray(task_id)
   keep = np.ones(length.shape, bool) if success is None else np.asarray(success, bool)
   grasp, release = gripper_events(actions, length)
-  lower = set_down_start(actions, grasp, release)
-  tasks = {}
+  found = {"grasp": grasp, "set_down": set_down_start(actions, grasp, release), "release": release}
+  out = {}
   for i, name in enumerate(names):
     sel = (task_id == i) & keep
-    if not sel.any():
-      continue
-    rel, low = release[sel & (release >= 0)], lower[sel & (lower >= 0)]
-    tasks[name] = {"episodes": int(sel.sum()), "length": _spread(length[sel]),
-                   "grasp": _spread(grasp[sel][grasp[sel] >= 0]), "set_down": _spread(low),
-                   "release": _spread(rel), "releases": int(rel.size),
-                   "per_h_exec": {str(h): {"set_down": _on_grid_stats(low, h, G),
-                                           "release": _on_grid_stats(rel, h, G)} for h in h_exec}}
+    if sel.any():
+      out[name] = dict({k: v[sel & (v >= 0)] for k, v in found.items()}, length=length[sel])
+  return out
+
+
+def summarise(by_task: dict[str, dict[str, np.ndarray]], H: int, G: int, h_exec) -> dict[str, Any]:
+  """The events.json contents (module docstring) from task_events' output."""
+  h_exec = check_grid(H, G, h_exec)
+  tasks = {name: {"episodes": int(e["length"].size), "length": _spread(e["length"]),
+                  "grasp": _spread(e["grasp"]), "set_down": _spread(e["set_down"]),
+                  "release": _spread(e["release"]), "releases": int(e["release"].size),
+                  "per_h_exec": {str(h): {k: _on_grid_stats(e[k], h, G) for k in ("set_down", "release")}
+                                 for h in h_exec}}
+           for name, e in by_task.items()}
   return {"H": H, "G": G, "h_exec": h_exec, "tasks": tasks}
 
 
@@ -155,22 +161,22 @@ def table(summary: dict[str, Any]) -> str:
   return head + "\n".join(rows) + "\n"
 
 
-def plot(summary: dict[str, Any], steps: dict[str, tuple[np.ndarray, np.ndarray]], path: str) -> None:
+def plot(summary: dict[str, Any], by_task: dict[str, dict[str, np.ndarray]], path: str) -> None:
   """Each task's set-down starts (hollow) and releases (filled) against the largest H_exec's chunk
-  boundaries (black) and sub-chunk boundaries (grey). steps: {task: (set_down, release)} steps."""
+  boundaries (black) and sub-chunk boundaries (grey); by_task: task_events' output."""
   from sjax import report  # pylint: disable=g-import-not-at-top
   plt = report._plt()  # pylint: disable=protected-access
-  names = [n for n in summary["tasks"] if n in steps and steps[n][1].size]
+  names = [n for n in summary["tasks"] if n in by_task and by_task[n]["release"].size]
   if not names:
     return
   h, G = max(summary["h_exec"]), summary["G"]
-  top = max(int(steps[n][1].max()) for n in names) + G
+  top = max(int(by_task[n]["release"].max()) for n in names) + G
   fig, ax = plt.subplots(figsize=(8, 0.4 * len(names) + 1.2))
   for x in range(0, top + 1, G):
     ax.axvline(x, color="k" if x % h == 0 else "0.8", lw=1.2 if x % h == 0 else 0.6, zorder=0)
   rng = np.random.default_rng(0)  # vertical jitter only, so equal steps stay visible
   for i, n in enumerate(names):
-    low, rel = steps[n]
+    low, rel = by_task[n]["set_down"], by_task[n]["release"]
     line = ax.scatter(rel, i + rng.uniform(-0.2, 0.2, rel.size), s=8, label="release" if i == 0 else None)
     ax.scatter(low, i + rng.uniform(-0.2, 0.2, low.size), s=10, facecolors="none",
                edgecolors=line.get_facecolor(), label="set-down start" if i == 0 else None)
@@ -195,14 +201,10 @@ def main(argv):
   except ValueError as err:  # DatasetError included: one line naming the flag or the file
     raise SystemExit(f"events: {err}") from None
   names = [t["name"] for t in data.meta.tasks]
-  summary = dict(summarise(data.actions, data.length, data.task_id, names, H, G, h_exec, data.success),
-                 data=os.path.abspath(FLAGS.data), suite=data.meta.suite)
-  grasp, release = gripper_events(data.actions, data.length)
-  lower = set_down_start(data.actions, grasp, release)
-  mine = lambda i, x: x[(data.task_id == i) & data.success & (x >= 0)]
-  steps = {n: (mine(i, lower), mine(i, release)) for i, n in enumerate(names)}
+  by_task = task_events(data.actions, data.length, data.task_id, names, data.success)
+  summary = dict(summarise(by_task, H, G, h_exec), data=os.path.abspath(FLAGS.data), suite=data.meta.suite)
   dataset_lib.write_json(os.path.join(FLAGS.out, "events.json"), summary)
-  plot(summary, steps, os.path.join(FLAGS.out, "events.png"))
+  plot(summary, by_task, os.path.join(FLAGS.out, "events.png"))
   print(table(summary))
   logging.info("wrote %s/events.json and events.png", FLAGS.out)
 

@@ -221,9 +221,9 @@ def _by_task(groups) -> tuple[list[dict[tuple[str, str], dict[str, float]]], lis
   return cells, tasks
 
 
-def _task_header(tasks) -> list[str]:
+def _task_header(tasks, lead=("Host", "Policy")) -> list[str]:
   several = len({s for s, _ in tasks}) > 1
-  return ["Host", "Policy"] + [f"{s}/{t}" if several else t for s, t in tasks]
+  return list(lead) + [f"{s}/{t}" if several else t for s, t in tasks]
 
 
 def task_table(results: Results) -> str | None:
@@ -277,31 +277,26 @@ def refresh_table(results: Results) -> str | None:
     cell = (int(c.get("h_exec") or c.get("H")), training_run(c), c.get("checkpoint_step"), c.get("suite"),
             c.get("seed"), c.get("split", "test"))
     pairs.setdefault(cell, {})[c.get("refresh", True) is not False] = r
-  pooled: dict[int, dict[bool, dict]] = {}
+  by_h: dict[int, dict[bool, list]] = {}  # h_exec -> refreshed / held -> the paired results
   for cell, both in pairs.items():
-    if len(both) < 2:
-      continue
-    for fresh, r in both.items():
-      (counts,), _ = _by_task([(None, None, None, [r])])
-      side = pooled.setdefault(cell[0], {}).setdefault(fresh, {})
-      for k, v in counts.items():
-        side.setdefault(k, collections.Counter()).update(
-            {"successes": v["successes"], "episodes": v["episodes"]})
-  if not pooled:
+    if len(both) == 2:
+      for fresh, r in both.items():
+        by_h.setdefault(cell[0], {True: [], False: []})[fresh].append(r)
+  if not by_h:
     return None
-  tasks = sorted({k for sides in pooled.values() for side in sides.values() for k in side},
-                 key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
+  hs = sorted(by_h)
+  # _by_task pools each side's results per task; both sides of every horizon share one task list
+  cells, tasks = _by_task([(None, None, None, by_h[h][fresh]) for h in hs for fresh in (True, False)])
   sr = lambda c: c["successes"] / c["episodes"] if c and c["episodes"] else None
+  diff = lambda a, b: "-" if a is None or b is None else f"{100 * (a - b):+.1f}"
   rows = []
-  for h in sorted(pooled):
-    fresh, held = pooled[h][True], pooled[h][False]
-    diff = lambda a, b: "-" if a is None or b is None else f"{100 * (a - b):+.1f}"
+  for i, h in enumerate(hs):
+    fresh, held = cells[2 * i], cells[2 * i + 1]
     total = [sum(c[x] for c in side.values()) for side in (fresh, held) for x in ("successes", "episodes")]
     z = two_proportion_z(*[int(round(x)) for x in total])
     rows.append([str(h)] + [diff(sr(fresh.get(k)), sr(held.get(k))) for k in tasks]
                 + [f"{diff(total[0] / total[1], total[2] / total[3])} (z {z:.1f}, n {total[1]:.0f})"])
-  several = len({s for s, _ in tasks}) > 1
-  return _md(["H_exec"] + [f"{s}/{t}" if several else t for s, t in tasks] + ["all tasks"], rows)
+  return _md(_task_header(tasks, ["H_exec"]) + ["all tasks"], rows)
 
 
 def hosts_table(results: Results) -> str | None:

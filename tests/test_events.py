@@ -55,8 +55,9 @@ def test_summary_counts_releases_per_sub_chunk_and_skips_failed_episodes():
   # Three episodes of task 0 releasing at 4, 5, 9 (H = 10, G = 2), one of task 1 without a release,
   # and a failed task-0 episode releasing at 1 that must not count.
   actions, length = _episodes([[CLOSED] * r + [OPEN] for r in (4, 5, 9)] + [[CLOSED] * 6, [CLOSED, OPEN]])
-  s = events.summarise(actions, length, np.array([0, 0, 0, 1, 0]), ["place", "lift"], H=10, G=2,
-                       h_exec=["4", "10"], success=np.array([True, True, True, True, False]))
+  by_task = events.task_events(actions, length, np.array([0, 0, 0, 1, 0]), ["place", "lift"],
+                               success=np.array([True, True, True, True, False]))
+  s = events.summarise(by_task, H=10, G=2, h_exec=["4", "10"])
   place, lift = s["tasks"]["place"], s["tasks"]["lift"]
   assert place["episodes"] == 3 and place["releases"] == 3 and place["release"] == [4, 5, 9]
   at10, at4 = place["per_h_exec"]["10"]["release"], place["per_h_exec"]["4"]["release"]
