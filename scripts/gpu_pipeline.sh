@@ -125,14 +125,20 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
   ft=${tr/--pretrained=$pre/--init_from=$van}  # the training flags, started from vanilla's weights
   run train_staircase_ft 330 $PY -m experiments.train $ft --schedule=staircase --workdir=$root/ft-staircase \
     --steps=$FT_STEPS
-  run train_vanilla_ft 330 $PY -m experiments.train $ft --schedule=vanilla --workdir=$root/ft-vanilla \
-    --steps=$(( FT_STEPS * 19 / 10 ))
+  # FT_VANILLA=0 skips the fine-tuned vanilla (~2.5 min on an H200), for a short lease whose
+  # FT_GROUPS need the staircase alone (staircase,refresh: the refresh held at each horizon)
+  ftv=$root/ft-vanilla
+  if [ "${FT_VANILLA:-1}" = 1 ]; then
+    run train_vanilla_ft 330 $PY -m experiments.train $ft --schedule=vanilla --workdir=$ftv \
+      --steps=$(( FT_STEPS * 19 / 10 ))
+  else ftv=$root/ft-staircase; touch "$root/logs/train_vanilla_ft.skipped"; fi
+  ftv_ok() { [ -e "$root/logs/train_vanilla_ft.ok" ] || [ -e "$root/logs/train_vanilla_ft.skipped" ]; }
   # the first suite with FT_GROUPS, the others (SUITE=all) with vanilla and staircase only
   for s in $EVAL_SUITES; do
     if [ "$s" = "$first_suite" ]; then groups=$FT_GROUPS sh=$STAIRCASE_H; else groups=vanilla,staircase sh=; fi
-    [ -e "$root/logs/train_staircase_ft.ok" ] && [ -e "$root/logs/train_vanilla_ft.ok" ] \
+    [ -e "$root/logs/train_staircase_ft.ok" ] && ftv_ok \
       && run "static_${s}_ft" 600 $PY -m experiments.sweep --workdir=$root/ft-staircase \
-        --vanilla_workdir=$root/ft-vanilla $ev --groups=$groups --vanilla_h_exec=10,50 \
+        --vanilla_workdir=$ftv $ev --groups=$groups --vanilla_h_exec=10,50 \
         --staircase_h_exec=$sh --suite=$s --out=$root/static_ft/$s --nobench
   done
   # FT_ONE_STEP=1: the fine-tuned vanilla with one Euler step (the staircase's first sub-chunk from
