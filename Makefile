@@ -18,8 +18,9 @@ $(STAMP): pyproject.toml requirements.lock
 run: $(STAMP)
 	$(PY) -m experiments.run $(ARGS)
 
+# Two workers, one test file per group (tests/conftest.py): XLA compiles on one core at a time.
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup tests
 
 clean:
 	rm -rf $(VENV) runs .cache

@@ -6,9 +6,26 @@ import pytest
 
 from sjax import runtime
 
+# The suite is XLA compilation on a 2-core CPU: LLVM's optimisation passes took ~80% of a compile
+# (the tiny host's init: 23 s at the default level, 4.6 s at 0), and the shapes here run for
+# milliseconds. Subprocesses that the tests start inherit the flag through the environment.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 runtime.configure_xla_flags()
 os.environ.setdefault("SJAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".cache", "jax"))
 runtime.enable_compilation_cache()
+
+
+# `make test` runs the files on two pytest-xdist workers (--dist loadgroup): each file is one group,
+# so a file's module fixtures compile once, on one worker. Files that read one session fixture
+# share a group, so that it compiles once too.
+_SHARED_GROUP = {"test_alignment": "test_gen_data"}  # both read `generated`
+
+
+def pytest_collection_modifyitems(items):
+  for item in items:
+    name = item.module.__name__.rpartition(".")[2]
+    item.add_marker(pytest.mark.xdist_group(_SHARED_GROUP.get(name, name)))
 
 
 @pytest.fixture(scope="session")
