@@ -19,7 +19,7 @@ runtime.enable_compilation_cache()
 # `make test` runs the files on two pytest-xdist workers (--dist loadgroup): each file is one group,
 # so a file's module fixtures compile once, on one worker. Files that read one session fixture
 # share a group, so that it compiles once too.
-_SHARED_GROUP = {"test_alignment": "test_gen_data"}  # both read `generated`
+_SHARED_GROUP = {"test_alignment": "test_gen_data", "test_dagger": "test_gen_data"}  # read `generated`
 
 
 def pytest_collection_modifyitems(items):

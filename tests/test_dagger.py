@@ -142,14 +142,18 @@ def test_takeover_hands_the_episode_to_the_expert_and_crop_keeps_its_part(setup)
 
 def test_feedback_labeller_is_the_script_on_its_own_episodes(setup):
   # beta = 1 with the feedback labeller: the env runs its labels, which must be gen_data's
-  # demonstrations bit for bit (its resync never fires where the script drives)
+  # demonstrations (its resync never fires where the script drives). Same steps and lengths, and
+  # actions to float rounding: the two are different programs, and at the suite's LLVM level 0
+  # they differ in the last bits (3.7e-7 on 4 of 1120 actions).
   out, _, env, held, keys = setup
   success, traj = dagger.collect(env, held, {}, np.zeros(2, np.int32), keys, beta=1.0,
                                  expert=dagger.labeller(env, "feedback"))
   shard = dataset.pack_episodes(traj, success, 0, 80, traj["states"].shape[-1])
   with np.load(dataset.shard_path(out, 0)) as z:
-    for k in ("actions", "proprio", "length", "success"):
+    for k in ("length", "success"):
       np.testing.assert_array_equal(shard[k], z[k], k)
+    for k in ("actions", "proprio"):
+      np.testing.assert_allclose(shard[k], z[k], rtol=0, atol=1e-6, err_msg=k)
   assert traj["expert_finished"].all()
   with pytest.raises(ValueError, match="labeller 'oracle'"):
     dagger.labeller(env, "oracle")

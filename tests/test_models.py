@@ -167,13 +167,14 @@ def test_stage_variants_apply_their_options_and_record_unknown_ones(tiny_lawam):
 def test_stage_profiles_see_each_stage_ops_in_the_trace(tiny_lawam):
   cfg, host, params = tiny_lawam
   obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(0), 1)
-  prof = bench.stage_profiles(host, params, obs, tokens, iters=2, top=5)
+  prof = bench.stage_profiles(host, params, obs, tokens, iters=2, top=64)
   assert set(prof) == {"plan_cached", "encode", "predict", "velocity", "begin", "proceed"}
   for name, p in prof.items():
     assert p["wall_ms"] > 0 and p["busy_ms"] > 0 and p["ops"] >= 1, name
     ms = [t["ms"] for t in p["top"]]
     assert ms == sorted(ms, reverse=True) and sum(ms) <= p["busy_ms"] + 1e-9, name
-  # The expert's attention and MLP are matmuls: the trace must name them, not just a wrapper.
+  # The expert's attention and MLP are matmuls: the trace must name them, not just a wrapper (among
+  # all its ops: at the suite's LLVM level 0 elementwise fusions can outrank the small dots).
   assert any("dot" in t["name"] for t in prof["velocity"]["top"]), prof["velocity"]["top"]
 
 
