@@ -18,15 +18,21 @@ def _jaxlib_version() -> tuple[int, ...]:
     return (0, 0)
 
 
+def add_xla_flag(flag: str) -> None:
+  """Appends `--name=value` to XLA_FLAGS unless the user set `name` already (before JAX starts)."""
+  flags = os.environ.get("XLA_FLAGS", "")
+  if flag.lstrip("-").partition("=")[0] not in flags:
+    os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
+
+
 def configure_xla_flags() -> None:
   """Adds the CPU fusion-emitter flag to XLA_FLAGS unless the user set that flag already.
 
   The flag exists in the XLA of jaxlib <= 0.10 only: jaxlib 0.11 (the GPU machine's) aborts at
   start-up on an unknown flag, so it is added for those versions alone.
   """
-  flags = os.environ.get("XLA_FLAGS", "")
-  if "xla_cpu_use_fusion_emitters" not in flags and _jaxlib_version() < (0, 11):
-    os.environ["XLA_FLAGS"] = (flags + " " + _FLAG).strip()
+  if _jaxlib_version() < (0, 11):
+    add_xla_flag(_FLAG)
 
 
 def enable_compilation_cache(path: str | None = None) -> str:

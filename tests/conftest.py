@@ -9,8 +9,7 @@ from sjax import runtime
 # The suite is XLA compilation on a 2-core CPU: LLVM's optimisation passes took ~80% of a compile
 # (the tiny host's init: 23 s at the default level, 4.6 s at 0), and the shapes here run for
 # milliseconds. Subprocesses that the tests start inherit the flag through the environment.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+runtime.add_xla_flag("--xla_backend_optimization_level=0")
 runtime.configure_xla_flags()
 os.environ.setdefault("SJAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".cache", "jax"))
 runtime.enable_compilation_cache()
