@@ -67,6 +67,11 @@ STAIRCASE_H=${STAIRCASE_H:-10,20,30,40}
 FINETUNE=${FINETUNE:-0} FT_STEPS=${FT_STEPS:-1000}
 # FT_GROUPS: the fine-tuned pair's sweep groups (add gate for the gate at base: one more compile).
 FT_GROUPS=${FT_GROUPS:-vanilla,staircase}
+# FT_VANILLA=0 skips the fine-tuned vanilla (~2.5 min on an H200), for a short lease whose FT_GROUPS
+# need the staircase alone (staircase,refresh: the refresh held at each horizon).
+FT_VANILLA=${FT_VANILLA:-1}
+case ",$FT_GROUPS," in *,vanilla,*) [ "$FT_VANILLA" = 1 ] || {
+  echo "FT_VANILLA=0 trains no fine-tuned vanilla: FT_GROUPS must not hold vanilla, got $FT_GROUPS" >&2; exit 2; } ;; esac
 # ALG1=1: the trained vanilla checkpoint run with Algorithm 1 at STAIRCASE_H and H (no streaming
 # training; on the CPU recipe it streamed as well as the streaming-trained staircase).
 ALG1=${ALG1:-1}
@@ -125,18 +130,17 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
   ft=${tr/--pretrained=$pre/--init_from=$van}  # the training flags, started from vanilla's weights
   run train_staircase_ft 330 $PY -m experiments.train $ft --schedule=staircase --workdir=$root/ft-staircase \
     --steps=$FT_STEPS
-  # FT_VANILLA=0 skips the fine-tuned vanilla (~2.5 min on an H200), for a short lease whose
-  # FT_GROUPS need the staircase alone (staircase,refresh: the refresh held at each horizon)
-  ftv=$root/ft-vanilla
-  if [ "${FT_VANILLA:-1}" = 1 ]; then
+  # without the fine-tuned vanilla no group reads the sweep's vanilla workdir (checked above)
+  ftv=$root/ft-staircase rest=staircase
+  if [ "$FT_VANILLA" = 1 ]; then
+    ftv=$root/ft-vanilla rest=vanilla,staircase
     run train_vanilla_ft 330 $PY -m experiments.train $ft --schedule=vanilla --workdir=$ftv \
       --steps=$(( FT_STEPS * 19 / 10 ))
-  else ftv=$root/ft-staircase; touch "$root/logs/train_vanilla_ft.skipped"; fi
-  ftv_ok() { [ -e "$root/logs/train_vanilla_ft.ok" ] || [ -e "$root/logs/train_vanilla_ft.skipped" ]; }
-  # the first suite with FT_GROUPS, the others (SUITE=all) with vanilla and staircase only
+  fi
+  # the first suite with FT_GROUPS, the others (SUITE=all) with vanilla (if trained) and staircase
   for s in $EVAL_SUITES; do
-    if [ "$s" = "$first_suite" ]; then groups=$FT_GROUPS sh=$STAIRCASE_H; else groups=vanilla,staircase sh=; fi
-    [ -e "$root/logs/train_staircase_ft.ok" ] && ftv_ok \
+    if [ "$s" = "$first_suite" ]; then groups=$FT_GROUPS sh=$STAIRCASE_H; else groups=$rest sh=; fi
+    [ -e "$root/logs/train_staircase_ft.ok" ] && { [ "$FT_VANILLA" != 1 ] || [ -e "$root/logs/train_vanilla_ft.ok" ]; } \
       && run "static_${s}_ft" 600 $PY -m experiments.sweep --workdir=$root/ft-staircase \
         --vanilla_workdir=$ftv $ev --groups=$groups --vanilla_h_exec=10,50 \
         --staircase_h_exec=$sh --suite=$s --out=$root/static_ft/$s --nobench
