@@ -168,8 +168,8 @@ def make_standard_host(cfg: ModelConfig, heads: nn.Module, has_latent_teacher: b
       return jnp.zeros((h_seq.shape[0], cfg.d_z), jnp.float32)
     return latent.apply({"params": params["latent"]}, h_seq)
 
-  # init is jitted: run eagerly, every initializer and dummy forward op compiles on its own (the tiny
-  # host's init took 23 s on the 2-core CPU, against a few for one program).
+  # init is one jitted program: op by op, every initializer and dummy forward op compiles on its own
+  # (the tiny host at the test suite's LLVM level 0 on the 2-core CPU: 7.7 s jitted, 11.8 s eager).
   return Host(cfg.host, cfg, jax.jit(init), plan, encode, predict, velocity, latent_target, prefix,
               plan_cached, has_latent_teacher)
 
