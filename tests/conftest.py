@@ -4,13 +4,12 @@ import os
 
 import pytest
 
-from sjax import runtime
+from sjax import runtime  # importing it applies the project's XLA defaults (configure_xla_flags)
 
 # The suite is XLA compilation on a 2-core CPU: LLVM's optimisation passes took ~80% of a compile
 # (the tiny host's init: 23 s at the default level, 4.6 s at 0), and the shapes here run for
 # milliseconds. Subprocesses that the tests start inherit the flag through the environment.
 runtime.add_xla_flag("--xla_backend_optimization_level=0")
-runtime.configure_xla_flags()
 os.environ.setdefault("SJAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".cache", "jax"))
 runtime.enable_compilation_cache()
 
