@@ -174,20 +174,25 @@ class Env:
     return pos, quat
 
   # -- step -----------------------------------------------------------------------------------------
-  def step(self, state: State, action: jax.Array) -> State:
-    """One 20 Hz control step (physics only). action f32 (7,). A no-op once state.done."""
-    action = jnp.asarray(action)
-    if action.shape != (self.action_dim,):
-      raise ValueError(f"action: expected shape ({self.action_dim},) per episode, got {action.shape} "
-                       "(vmap env.step over a batch)")
-    a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+  def step(self, state: State, action: jax.Array, *, prior: jax.Array | None = None,
+           prior_substeps: jax.Array | int = 0) -> State:
+    """One 20 Hz control step (physics only). action f32 (7,). A no-op once state.done.
+
+    prior f32 (7,), prior_substeps int [] in [0, substeps): an action that arrives mid-step (a
+    sub-step inference latency, sjax.latency): the step's first prior_substeps physics substeps
+    run with prior's command (what the robot still held), the rest with action's; both are deltas
+    from the same commanded pose, and action's command is the one the step leaves in place.
+    """
+    a = self._check_action(action, "action")
     d = self._displace(state)
-    target = d.ctrl[:4] + jnp.concatenate([a[:3] * POS_SCALE, a[5:6] * ROT_SCALE])
-    lo, hi = self.mx.actuator_ctrlrange[:4, 0], self.mx.actuator_ctrlrange[:4, 1]
-    ctrl = d.ctrl.at[:4].set(jnp.clip(target, lo, hi))
-    ctrl = ctrl.at[4:6].set(scene_lib.FINGER_OPEN * (1.0 - a[6]) / 2.0)
-    d = d.replace(ctrl=ctrl)
-    d = jax.lax.fori_loop(0, self.substeps, lambda _, x: mjx.step(self.mx, x), d)
+    ctrl = self._command(d.ctrl, a)
+    if prior is None:
+      d = jax.lax.fori_loop(0, self.substeps, lambda _, x: mjx.step(self.mx, x), d.replace(ctrl=ctrl))
+    else:
+      early = self._command(d.ctrl, self._check_action(prior, "prior"))
+      m = jnp.asarray(prior_substeps, jnp.int32)
+      d = jax.lax.fori_loop(0, self.substeps, lambda k, x: mjx.step(
+          self.mx, x.replace(ctrl=jnp.where(k < m, early, ctrl))), d).replace(ctrl=ctrl)
     unstable = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
     d = jax.tree.map(lambda new, old: jnp.where(unstable, old, new), d, state.data)
     stage_done = state.info["stage_done"] | self.stage_success(d, state.task_id)
@@ -203,6 +208,20 @@ class Env:
                  "stages_done": jnp.sum(stage_done).astype(jnp.float32)},
         info={**state.info, "stage_done": stage_done, "progress": progress})
     return jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
+
+  def _check_action(self, action, name: str) -> jax.Array:
+    action = jnp.asarray(action)
+    if action.shape != (self.action_dim,):
+      raise ValueError(f"{name}: expected shape ({self.action_dim},) per episode, got {action.shape} "
+                       "(vmap env.step over a batch)")
+    return jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+
+  def _command(self, ctrl: jax.Array, a: jax.Array) -> jax.Array:
+    """The actuator command after action a (clipped) from the commanded pose ctrl."""
+    target = ctrl[:4] + jnp.concatenate([a[:3] * POS_SCALE, a[5:6] * ROT_SCALE])
+    lo, hi = self.mx.actuator_ctrlrange[:4, 0], self.mx.actuator_ctrlrange[:4, 1]
+    ctrl = ctrl.at[:4].set(jnp.clip(target, lo, hi))
+    return ctrl.at[4:6].set(scene_lib.FINGER_OPEN * (1.0 - a[6]) / 2.0)
 
   def _displace(self, state: State) -> mjx.Data:
     """The displace perturbation: at step displace_t, the task's first object, if still resting on

@@ -48,9 +48,10 @@ def define_flags() -> None:
   flags.DEFINE_float("beta", 5.0, "rtc: maximum guidance weight")
   flags.DEFINE_string("latency", "measured", "none | measured | <ms> | <plan_ms>/<refresh_ms>")
   flags.DEFINE_integer("latency_iters", 50, "measured: timed chunks per call kind")
-  flags.DEFINE_enum("latency_rounding", "round", ["round", "ceil"],
-                    "ms -> control steps: round, or ceil (a periodic controller: an action late for "
-                    "its tick waits for the next)")
+  flags.DEFINE_enum("latency_rounding", "round", ["round", "ceil", "substep"],
+                    "ms -> control steps: round, ceil (a periodic controller: an action late for "
+                    "its tick waits for the next) or substep (whole steps, then the rest in physics "
+                    "substeps that the step the action lands in runs with the previous command)")
   flags.DEFINE_string("suite", None, "task suite (required with --workdir=init:PRESET)")
   flags.DEFINE_list("tasks", None, "task names to evaluate (default: the training data's tasks)")
   flags.DEFINE_boolean("dynamic", True, "turntable (dynamic) variants of the tasks")
@@ -162,8 +163,9 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
     env = with_turntable_speed(env, turntable_speed)
   if expert:  # synchronous: every action is one call that takes d_plan steps, robot held
     plan_ms, refresh_ms = ms
-    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz, latency_rounding)
-    lp = latency_lib.LatencyPolicy(policy_lib.expert_policy(env), "hold", delays, 1, delays.plan)
+    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz, latency_rounding, env.substeps)
+    lp = latency_lib.LatencyPolicy(policy_lib.expert_policy(env), "hold", delays, 1, delays.plan,
+                                   delays.plan_sub)
     speed, params = {}, {}
   else:
     kw = {"n_steps": n_steps, "h_exec": h_exec, "threshold": threshold, "min_commit": min_commit}
@@ -174,7 +176,7 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
     logging.info("measured on %s: plan %.2f ms, refresh %.2f ms", jax.devices()[0].device_kind,
                  timed["plan_ms"], timed["refresh_ms"])
     plan_ms, refresh_ms = (timed["plan_ms"], timed["refresh_ms"]) if kind == "measured" else ms
-    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz, latency_rounding)
+    delays = latency_lib.delays_from_ms(plan_ms, refresh_ms, env.control_hz, latency_rounding, env.substeps)
     lp = latency_lib.make_latency_policy(restored, schedule, delays, beta=beta, **kw)
     chunk_ms = timed["plan_ms"] + timed["refresh_ms"] * (
         cfg.K - 1 if schedule in ("staircase", "gated") else 0)
@@ -194,6 +196,8 @@ def evaluate(*, workdir: str, schedule: str, latency: str = "measured", h_exec: 
   speed_deg = 22.5 if turntable_speed is None and dynamic else turntable_speed
   lat = {"spec": latency, "kind": kind, "rounding": latency_rounding, "plan_ms": plan_ms, "refresh_ms": refresh_ms,
          "control_hz": env.control_hz, "d_plan": delays.plan, "d_refresh": delays.refresh,
+         "d_plan_substeps": delays.plan_sub, "d_refresh_substeps": delays.refresh_sub,
+         "physics_substeps": env.substeps, "mean_late_substeps": float(np.mean(out["late_substeps"])),
          "execution": lp.execution, "mean_delay_steps": float(np.mean(out["delay_steps"])),
          "mean_held_steps": float(np.mean(out["held_steps"])), "turntable_speed_deg_s": speed_deg}
   config = dict(lp.policy.settings,

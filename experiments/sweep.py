@@ -98,7 +98,7 @@ def define_flags() -> None:
   flags.DEFINE_list("latencies", ["none", "measured"],
                     "latency group: none | measured | MS | PLAN_MS/REFRESH_MS per point")
   flags.DEFINE_list("turntable_speeds", ["22.5"], "latency group: turntable speeds in deg/s")
-  flags.DEFINE_enum("latency_rounding", "round", ["round", "ceil"],
+  flags.DEFINE_enum("latency_rounding", "round", ["round", "ceil", "substep"],
                     "latency group: ms -> control steps (experiments.eval_latency --latency_rounding)")
 
   flags.register_validator("groups", lambda v: all(g in GROUPS for g in v), f"--groups must be from {GROUPS}")

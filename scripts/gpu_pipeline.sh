@@ -54,7 +54,7 @@ image=$($PY -c "from sjax import config; print(config.get_preset('$PRESET').imag
 if [ "$SUITE" = all ]; then EVAL_SUITES=${EVAL_SUITES:-spatial goal object long}; else EVAL_SUITES=${EVAL_SUITES:-$SUITE}; fi
 first_suite=${EVAL_SUITES%% *}
 LATENCY_SUITE=${LATENCY_SUITE:-$first_suite} VANILLA_REST=${VANILLA_REST:-10,50}
-FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1}
+FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=${CEIL:-1} SUBSTEP=${SUBSTEP:-1}
 # STAIRCASE_H: the staircase's shorter execution horizons on the first suite (its first N/G
 # sub-chunks, then replan), in the staircase's rollout: where along the chunk it loses to vanilla.
 # With the refresh group the held staircase runs at each too: the spatial placements release at
@@ -166,6 +166,10 @@ lat="--groups=latency --latencies=measured --turntable_speeds=22.5 --suite=$LATE
 [ "$LATENCY" = 1 ] && trained && run sweep_latency 600 $sweep $lat --out=$root/latency
 [ "$CEIL" = 1 ] && [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_ceil 600 $sweep $lat \
   --latency_rounding=ceil --out=$root/latency_ceil
+# ... and with the sub-step delays (the call's leftover milliseconds as physics substeps run with
+# the previous command: a 12-22 ms call lands 2-4 substeps into its step).
+[ "$SUBSTEP" = 1 ] && [ -e "$root/logs/sweep_latency.ok" ] && run sweep_latency_substep 600 $sweep $lat \
+  --latency_rounding=substep --out=$root/latency_substep
 [ "$SPEED" = 1 ] && run bench_eval_base 200 $PY -m experiments.bench_eval --workdirs=init:base \
   --schedule=staircase --suite=spatial --batch_sizes=4096 --max_steps=200 --out=$root/bench_eval_base.json
 # The synchronous rows (the world pauses while the policy computes) for contrast; the sweep skips

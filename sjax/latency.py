@@ -23,6 +23,12 @@ not moved, and the actions are position deltas, so skipping the first d would dr
 motion (it did: 0% on a task that vanilla solves in 38% of episodes, at d = 2). Inference starts
 d + s steps after the first, then every s steps.
 
+A latency shorter than a control step still makes an action late. With delays_from_ms(...,
+rounding="substep") a call's delay is d whole steps and m < env.substeps physics substeps: its
+first new action lands m substeps into its step, which runs those m substeps with what ran in
+its place otherwise (the queue's action, or the hold) and the rest with the new one
+(Env.step's prior). The whole-step roundings leave the compiled program as it was.
+
 Per call the rollout observes, calls the policy (batched, not vmapped), then scans over at most
 d_max + emit env steps (vmapped); steps past an episode's count for this call are masked, so the
 world advances exactly d + (executed new actions) steps. With zero delays this is, step for step,
@@ -53,9 +59,12 @@ _MS = re.compile(r"^(\d+(?:\.\d*)?)(?:/(\d+(?:\.\d*)?))?$")
 
 
 class Delays(NamedTuple):
-  """Latency of each call kind in control steps (host ints, static in the compiled loop)."""
+  """Latency of each call kind in whole control steps, and (rounding="substep") the physics
+  substeps left over, in [0, env.substeps): host ints, static in the compiled loop."""
   plan: int
   refresh: int
+  plan_sub: int = 0
+  refresh_sub: int = 0
 
 
 class LatencyPolicy(NamedTuple):
@@ -65,6 +74,7 @@ class LatencyPolicy(NamedTuple):
   delays: Delays
   period: int  # async: control steps between inference starts (h_exec); else the policy's emit
   other_delay: int  # delay of a non-planning call: d_refresh (staircase/gated), 0 (vanilla)
+  other_sub: int = 0  # its substeps left over, as Delays.plan_sub is the planning call's
 
 
 def parse_latency(spec: str) -> tuple[str, tuple[float, float] | None]:
@@ -80,17 +90,30 @@ def parse_latency(spec: str) -> tuple[str, tuple[float, float] | None]:
   return "ms", (plan, float(m.group(2)) if m.group(2) else plan)
 
 
-ROUNDINGS = ("round", "ceil")
+ROUNDINGS = ("round", "ceil", "substep")
 
 
-def delays_from_ms(plan_ms: float, refresh_ms: float, control_hz: float, rounding: str = "round") -> Delays:
-  """Step delays per call kind: round(latency_s x control_hz), or with rounding="ceil" the ticks
-  of a periodic controller, where an action computed after its tick waits for the next one (any
-  latency > 0 costs at least one step; the issue's rule lets a GPU's 20 ms cost none at 20 Hz)."""
+def delays_from_ms(plan_ms: float, refresh_ms: float, control_hz: float, rounding: str = "round",
+                   substeps: int | None = None) -> Delays:
+  """Step delays per call kind.
+
+  rounding="round": round(latency_s x control_hz) whole steps (the issue's rule: a GPU's 20 ms
+  costs nothing at 20 Hz). "ceil": the ticks of a periodic controller, where an action computed
+  after its tick waits for the next one (any latency > 0 costs at least one step). "substep"
+  (needs substeps, the env's physics substeps per control step): floor whole steps, and the rest
+  rounded to physics substeps, during which the step that the late action arrives in still runs
+  the previous command (Env.step's prior): 12 ms at 20 Hz with 5 ms substeps is 0 steps + 2.
+  """
   if plan_ms < 0 or refresh_ms < 0 or not math.isfinite(plan_ms + refresh_ms):
     raise ValueError(f"latencies must be finite and >= 0 ms, got plan {plan_ms}, refresh {refresh_ms}")
   if rounding not in ROUNDINGS:
     raise ValueError(f"--latency_rounding={rounding!r}: expected one of {ROUNDINGS}")
+  if rounding == "substep":
+    if not substeps or substeps < 1:
+      raise ValueError(f"--latency_rounding=substep needs the env's physics substeps, got {substeps!r}")
+    plan, refresh = (divmod(int(round(ms * 1e-3 * control_hz * substeps)), substeps)
+                     for ms in (plan_ms, refresh_ms))
+    return Delays(plan[0], refresh[0], plan[1], refresh[1])
   # ceil with a relative tolerance, so that 100 ms at 20 Hz is 2 steps, not 3 from float error
   to_steps = ((lambda ms: int(round(ms * 1e-3 * control_hz))) if rounding == "round" else
               (lambda ms: int(math.ceil(ms * 1e-3 * control_hz - 1e-9))))
@@ -149,15 +172,16 @@ def make_latency_policy(source, schedule: str, delays: Delays, *, n_steps: int |
   from sjax.schedules import rtc, vanilla_steps  # pylint: disable=g-import-not-at-top
   if schedule not in LATENCY_SCHEDULES:
     raise PolicyError(f"--schedule={schedule!r} is not one of {LATENCY_SCHEDULES}")
-  delays = Delays(int(delays.plan), int(delays.refresh))
+  delays = Delays(*(int(v) for v in delays))
   if min(delays) < 0:
     raise PolicyError(f"--latency gives negative step delays {tuple(delays)}")
   execution = EXECUTION[schedule]
   if execution != "async":
     pol = policy_lib.make_policy(source, schedule, n_steps=n_steps, h_exec=h_exec,
                                  threshold=threshold, min_commit=min_commit)
-    other = delays.refresh if execution == "pipelined" else 0
-    return LatencyPolicy(pol, execution, delays, pol.emit, other)
+    pipelined = execution == "pipelined"
+    return LatencyPolicy(pol, execution, delays, pol.emit, delays.refresh if pipelined else 0,
+                         delays.refresh_sub if pipelined else 0)
   cfg, params, norm = (source.config, source.params, source.norm) if hasattr(source, "config") else source
   policy_lib.check_params(cfg, params)
   n_steps = vanilla_steps(cfg, n_steps)
@@ -198,6 +222,8 @@ def _take(actions, idx):
 def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
   policy, execution = lp.policy, lp.execution
   d_plan, d_other = lp.delays.plan, lp.other_delay
+  m_plan, m_other = lp.delays.plan_sub, lp.other_sub
+  late_arrivals = max(m_plan, m_other) > 0  # static: without them the program is the whole-step one
   emit = policy.emit
   span = max(d_plan, d_other) + emit  # the most env steps one call can take
   queue_len = {"hold": 1, "pipelined": emit, "async": emit}[execution]
@@ -227,15 +253,16 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
     queue = jnp.zeros((b, queue_len, env.action_dim), jnp.float32)
     trace = jnp.full((b, calls), jnp.nan, jnp.float32)
     t_obs = jnp.full((b, calls), -1, jnp.int32)
-    counts = {k: zeros for k in ("backbone", "experts", "delay", "held")}
+    counts = {k: zeros for k in ("backbone", "experts", "delay", "held", "late")}
 
     def body(loop):
-      i, state, carry, queue, qlen, last, counts, trace, t_obs = loop
+      i, state, carry, queue, qlen, owed, last, counts, trace, t_obs = loop
       active = ~ended(state)
       t_obs = t_obs.at[:, i].set(jnp.where(active, state.t, -1))
       carry, actions, info = policy.step(params, carry, observe(state))
       plan = info["did_plan"]
       d = jnp.where(plan, d_plan, d_other).astype(jnp.int32)
+      m = jnp.where(plan, m_plan, m_other).astype(jnp.int32)
       if execution == "hold":
         skip, n_new = zeros, zeros + emit
       elif execution == "pipelined":
@@ -247,44 +274,55 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
         n_new = jnp.where(queued_before, lp.period - d, lp.period)
 
       def env_step(c, k):
-        s, last, delay, held = c
+        s, last, delay, held, late = c
         in_delay = k < d
         queued = in_delay & (k < qlen)
         fresh = ~in_delay & (k < d + n_new)
         a = jnp.where(queued[:, None], _take(queue, k + zeros),
                       jnp.where(fresh[:, None], _take(actions, skip + k - d), _hold(last)))
         go = in_delay | fresh
-        nxt = jax.vmap(env.step)(s, a)
+        if late_arrivals:  # this call's first action lands m substeps into its step, after what
+          # would run otherwise (the queue, else the hold); a call whose actions all went to the
+          # queue (n_new = 0) owes that to the next call's first queued step, after the hold
+          m_k = jnp.where(fresh & (k == d), m, jnp.where(queued & (k == 0), owed, 0))
+          waiting = jnp.where((fresh & (k < qlen))[:, None], _take(queue, k + zeros), _hold(last))
+          nxt = jax.vmap(lambda s_, a_, p_, m_: env.step(s_, a_, prior=p_, prior_substeps=m_))(
+              s, a, waiting, m_k)
+        else:
+          m_k = zeros
+          nxt = jax.vmap(env.step)(s, a)
         if masked:  # steps past this call's, and a step limit shorter than the env's
           stop = ended(s) | ~go
           nxt = jax.tree.map(lambda old, new: _select(stop, old, new), s, nxt)
         live = go & ~ended(s)
         return (nxt, jnp.where(go[:, None], a, last), delay + (in_delay & live),
-                held + (in_delay & ~queued & live)), None
+                held + (in_delay & ~queued & live), late + jnp.where(go & live, m_k, 0)), None
 
-      (state, last, delay, held), _ = jax.lax.scan(
-          env_step, (state, last, counts["delay"], counts["held"]), jnp.arange(span))
+      (state, last, delay, held, late), _ = jax.lax.scan(
+          env_step, (state, last, counts["delay"], counts["held"], counts["late"]), jnp.arange(span))
       start = skip + n_new  # the chunk's unexecuted rest becomes the queue for the next call
       queue = jax.vmap(lambda a, s0: jax.lax.dynamic_slice_in_dim(
           jnp.concatenate([a, jnp.zeros((queue_len,) + a.shape[1:], a.dtype)]), s0, queue_len))(
               actions, start)
       qlen = jnp.clip(emit - start, 0, queue_len) if execution != "hold" else zeros
+      owed = jnp.where((n_new == 0) & (qlen > 0), m, 0)
       counts = {"backbone": counts["backbone"] + (plan & active).astype(jnp.int32),
                 "experts": counts["experts"] + jnp.where(active, info["expert_calls"], 0),
-                "delay": delay, "held": held}
+                "delay": delay, "held": held, "late": late}
       valid = active & ~plan if policy.has_delta else jnp.zeros_like(active)
       trace = trace.at[:, i].set(jnp.where(valid, info["delta"].astype(jnp.float32), jnp.nan))
-      return i + 1, state, carry, queue, qlen, last, counts, trace, t_obs
+      return i + 1, state, carry, queue, qlen, owed, last, counts, trace, t_obs
 
     def cond(loop):
       return (loop[0] < calls) & ~jnp.all(ended(loop[1]))
 
-    _, state, _, _, _, _, counts, trace, t_obs = jax.lax.while_loop(
-        cond, body, (jnp.int32(0), state, carry, queue, zeros, last, counts, trace, t_obs))
+    _, state, _, _, _, _, _, counts, trace, t_obs = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), state, carry, queue, zeros, zeros, last, counts, trace, t_obs))
     return {"success": state.success & ~state.unstable, "steps": jnp.minimum(state.t, max_steps),
             "unstable": state.unstable, "backbone_calls": counts["backbone"],
             "expert_calls": counts["experts"], "delta": trace, "task_id": task_ids,
-            "delay_steps": counts["delay"], "held_steps": counts["held"], "t_obs": t_obs,
+            "delay_steps": counts["delay"], "held_steps": counts["held"],
+            "late_substeps": counts["late"], "t_obs": t_obs,
             **rollout_lib.progress_of(state),
             **({"state": state} if with_state else {})}
 
@@ -325,7 +363,9 @@ def latency_rollout(env, lp: LatencyPolicy, params, task_ids, keys, *, tokens=No
   Returns:
     numpy dict with sjax.rollout's fields (success, steps, unstable, backbone_calls, expert_calls,
     delta (N, calls), task_id, wall_s, compile_s) plus delay_steps int32 (N,) env steps taken while
-    the model computed, held_steps int32 (N,) of them with the hold action, t_obs int32 (N, calls)
+    the model computed, held_steps int32 (N,) of them with the hold action, late_substeps int32 (N,)
+    physics substeps run with the previous command because an action arrived mid-step (the
+    delays' plan_sub / refresh_sub), t_obs int32 (N, calls)
     the env step count at each call's observation (-1 after the episode ended); with_state=True
     adds "state", the final batched env State (numpy leaves).
   """
@@ -334,7 +374,12 @@ def latency_rollout(env, lp: LatencyPolicy, params, task_ids, keys, *, tokens=No
   task_ids, keys, tokens, max_steps, n, _ = rollout_lib.prepare_episodes(
       "latency_rollout", env, task_ids, keys, tokens, max_steps)
   dev = jax.device_count()
-  ckey = (id(env), id(lp.policy), with_state, lp.execution, tuple(lp.delays), lp.period, lp.other_delay, max_steps,
+  subs = max(lp.delays.plan_sub, lp.other_sub)
+  if subs and not 0 < subs < int(getattr(env, "substeps", 0)):
+    raise ValueError(f"latency_rollout: a {subs}-substep late arrival needs an env with more physics "
+                     f"substeps per step (env.substeps = {getattr(env, 'substeps', None)})")
+  ckey = (id(env), id(lp.policy), with_state, lp.execution, tuple(lp.delays), lp.period, lp.other_delay,
+          lp.other_sub, max_steps,
           dev, task_ids.shape, tokens.shape,
           repr(jax.tree.map(lambda a: (jnp.shape(a), str(jnp.result_type(a))), params)))
   t0 = time.perf_counter()

@@ -223,11 +223,12 @@ def _progress_counts(task_names, task_id, success, progress, counted) -> dict[st
 
 
 def latency_spec(result: Mapping[str, Any]) -> str:
-  """The latency setting a result ran under: none, measured, 300/60, ...; "measured (ceil)" when
-  its milliseconds became control steps by ceil instead of the default round."""
+  """The latency setting a result ran under: none, measured, 300/60, ...; "measured (ceil)" or
+  "measured (substep)" when its milliseconds became delays other than by the default round."""
   lat = result.get("latency") or {}
   spec = str(lat.get("spec") or result["config"].get("latency") or "none")
-  return f"{spec} (ceil)" if lat.get("rounding") == "ceil" else spec
+  rounding = lat.get("rounding") or "round"
+  return spec if rounding == "round" else f"{spec} ({rounding})"
 
 
 VANILLA_FAMILY = ("vanilla", "async_vanilla", "rtc")  # the schedules with n_steps Euler steps a chunk

@@ -68,6 +68,22 @@ def test_action_moves_the_hand_in_its_direction(goal_fns, goal_state):
   assert abs(float(s.proprio[1] - goal_state.proprio[1])) < 0.01
 
 
+def test_an_action_arriving_mid_step_runs_the_prior_command_first(goal_env, goal_fns, goal_state):
+  """Env.step's prior (a sub-step inference latency): with no late substeps, or a prior equal to
+  the action, it is the plain step bit for bit; a later arrival moves the hand less within the step
+  and leaves the same command in place."""
+  late = jax.jit(lambda s, a, p, m: goal_env.step(s, a, prior=p, prior_substeps=m))
+  a, hold = jnp.array([1.0, 0, 0, 0, 0, 0, -1]), jnp.array([0.0, 0, 0, 0, 0, 0, -1])
+  plain = goal_fns["step"](goal_state, a)
+  for p, m in ((hold, 0), (a, 7)):
+    np.testing.assert_array_equal(late(goal_state, a, p, m).data.qpos, plain.data.qpos)
+  runs = [late(goal_state, a, hold, m) for m in (0, 4, goal_env.substeps - 1)]
+  x = [float(r.proprio[0] - goal_state.proprio[0]) for r in runs]
+  assert x[0] > x[1] > x[2] > 0, x
+  for r in runs:
+    np.testing.assert_array_equal(r.data.ctrl, plain.data.ctrl)
+
+
 def test_step_after_done_is_a_noop(goal_fns, goal_state):
   done = goal_state.replace(done=jnp.bool_(True))
   after = goal_fns["step"](done, jnp.ones(7))

@@ -18,6 +18,7 @@ from sjax import report
 from sjax import rollout as rollout_lib
 
 LIMIT = 40
+SUBSTEPS = 10
 
 
 @struct.dataclass
@@ -26,6 +27,7 @@ class _State:
   target: jax.Array
   proprio: jax.Array
   hist: jax.Array  # (LIMIT, 7) the action executed at each step
+  late: jax.Array  # (LIMIT, 2) per step: the prior's dim-2 tag and its substeps (Env.step's prior)
   reward: jax.Array
   done: jax.Array
   success: jax.Array
@@ -47,16 +49,20 @@ def _moving_target_env(cfg):
     pos = jax.random.uniform(k1, (2,), minval=-0.2, maxval=0.2)
     z = jnp.float32(0)
     return _State(pos=pos, target=target_at(0, task_id), proprio=jnp.zeros(7).at[:2].set(pos),
-                  hist=jnp.zeros((LIMIT, 7)), reward=z, done=jnp.bool_(False), success=jnp.bool_(False),
+                  hist=jnp.zeros((LIMIT, 7)), late=jnp.zeros((LIMIT, 2)), reward=z, done=jnp.bool_(False), success=jnp.bool_(False),
                   unstable=jnp.bool_(False), t=jnp.int32(0), task_id=task_id, rng=k2)
 
-  def step(s, action):
-    pos = s.pos + 0.05 * jnp.clip(action[:2], -1, 1)
+  def step(s, action, prior=None, prior_substeps=0):
+    frac = jnp.asarray(prior_substeps, jnp.float32) / SUBSTEPS
+    moved = action if prior is None else frac * prior + (1 - frac) * action
+    pos = s.pos + 0.05 * jnp.clip(moved[:2], -1, 1)
+    late = jnp.stack([jnp.float32(0) if prior is None else prior[2], frac * SUBSTEPS])
     t = s.t + 1
     target = target_at(t, s.task_id)
     success = s.success | (jnp.linalg.norm(pos - target) < 0.05)
     new = s.replace(pos=pos, target=target, proprio=s.proprio.at[:2].set(pos), success=success, t=t,
-                    hist=s.hist.at[s.t].set(action), done=success | (t >= LIMIT),
+                    hist=s.hist.at[s.t].set(action), late=s.late.at[s.t].set(late),
+                    done=success | (t >= LIMIT),
                     reward=success.astype(jnp.float32))
     return jax.tree.map(lambda a, b: jnp.where(s.done, a, b), s, new)
 
@@ -68,7 +74,7 @@ def _moving_target_env(cfg):
 
   tasks = (types.SimpleNamespace(name="ccw", instruction="follow the plate"),
            types.SimpleNamespace(name="cw", instruction="follow the cup"))
-  return types.SimpleNamespace(tasks=tasks, max_steps=LIMIT, action_dim=7, reset=reset, step=step,
+  return types.SimpleNamespace(tasks=tasks, max_steps=LIMIT, substeps=SUBSTEPS, action_dim=7, reset=reset, step=step,
                                observe=observe, cameras=("third", "wrist"), image_size=cfg.image_size)
 
 
@@ -208,6 +214,50 @@ def test_async_runs_positions_d_to_s_plus_d_of_every_chunk_and_all_of_the_first(
   assert out["held_steps"][0] == d and out["delay_steps"][0] == d * out["backbone_calls"][0]
 
 
+@pytest.mark.parametrize("execution,delays,G,K", [
+    ("hold", latency.Delays(2, 0, 3, 0), 5, 1),
+    ("pipelined", latency.Delays(2, 1, 3, 4), 5, 3),
+    ("pipelined", latency.Delays(4, 7, 1, 2), 5, 3),  # a refresh longer than its sub-chunk
+    ("async", latency.Delays(2, 0, 3, 0), 30, 1)])
+def test_a_sub_step_latency_makes_each_computed_chunk_land_late_and_runs_the_same_actions(
+    env, execution, delays, G, K):
+  """The leftover substeps of a call's latency: the first action of what it computed runs that
+  many substeps late, after what would have run otherwise (hold, or the previous chunk's queued
+  action); every action runs at the same step as under the whole-step delays alone."""
+  pipelined, period = execution == "pipelined", 12 if execution == "async" else G
+
+  def run(d):
+    lp = latency.LatencyPolicy(_tagged_policy(G, K), execution, d, period, d.refresh if pipelined else 0,
+                               d.refresh_sub if pipelined else 0)
+    return latency.latency_rollout(env, lp, {}, np.zeros(1, np.int32), _keys(1), max_steps=LIMIT,
+                                   with_state=True)
+
+  late, whole = run(delays), run(latency.Delays(delays.plan, delays.refresh))
+  np.testing.assert_array_equal(late["state"].hist, whole["state"].hist)
+  np.testing.assert_array_equal(late["t_obs"], whole["t_obs"])
+  chunk, pos = _tags(late["state"].hist[0])
+  prior_tag, m = late["state"].late[0, :, 0], np.rint(late["state"].late[0, :, 1]).astype(int)
+  if execution == "async":  # each chunk lands at its first step; chunk c >= 1 after c-1's position s+d
+    first = (chunk >= 0) & (chunk != np.r_[-1, chunk[:-1]])
+    want_m = np.where(first, delays.plan_sub, 0)
+    want_prior = np.where(first & (chunk > 0), (100.0 * (chunk - 1) + period + delays.plan + 1) / 1e4, 0.0)
+  else:  # each sub-chunk lands at its first action: planned (position 0) or refreshed
+    first = (chunk >= 0) & (pos % G == 0)
+    want_m = np.where(first, np.where(pos == 0, delays.plan_sub, delays.refresh_sub), 0)
+    want_prior = np.zeros(LIMIT)  # the robot held when it landed
+  assert first.sum() >= 3
+  np.testing.assert_array_equal(m, want_m)
+  np.testing.assert_allclose(prior_tag[first], want_prior[first], atol=1e-7)
+  assert late["late_substeps"][0] == m.sum() and np.all(whole["late_substeps"] == 0)
+  assert not np.array_equal(late["state"].pos, whole["state"].pos)  # the late substeps moved less
+
+
+def test_a_late_arrival_needs_substeps_to_split(env):
+  lp = latency.LatencyPolicy(_tagged_policy(5, 1), "hold", latency.Delays(0, 0, SUBSTEPS, 0), 5, 0)
+  with pytest.raises(ValueError, match="10-substep late arrival"):
+    latency.latency_rollout(env, lp, {}, np.zeros(1, np.int32), _keys(1), max_steps=LIMIT)
+
+
 def test_parse_latency_and_step_conversion():
   assert latency.parse_latency("none") == ("none", (0.0, 0.0))
   assert latency.parse_latency("measured") == ("measured", None)
@@ -221,6 +271,12 @@ def test_parse_latency_and_step_conversion():
   assert latency.delays_from_ms(18.6, 11.5, 20.0, "ceil") == latency.Delays(1, 1)
   assert latency.delays_from_ms(18.6, 11.5, 20.0) == latency.Delays(0, 0)
   assert latency.delays_from_ms(100.0, 0.0, 20.0, "ceil") == latency.Delays(2, 0)
+  # Sub-step: whole steps, then the rest in physics substeps (10 a step here: 5 ms each).
+  assert latency.delays_from_ms(12.0, 3.0, 20.0, "substep", 10) == latency.Delays(0, 0, 2, 1)
+  assert latency.delays_from_ms(60.0, 49.9, 20.0, "substep", 10) == latency.Delays(1, 1, 2, 0)
+  assert latency.delays_from_ms(300.0, 40.0, 20.0, "substep", 10) == latency.Delays(6, 0, 0, 8)
+  with pytest.raises(ValueError, match="substep needs the env's physics substeps"):
+    latency.delays_from_ms(12.0, 3.0, 20.0, "substep")
   with pytest.raises(ValueError, match="--latency_rounding='floor'"):
     latency.delays_from_ms(1.0, 1.0, 20.0, "floor")
 
@@ -270,16 +326,22 @@ def test_latency_plot_lines_name_the_call_period_and_steps_other_than_K():
 
 def test_eval_latency_end_to_end_on_the_turntable_names_horizon_and_delays():
   """experiments.eval_latency on the real MJX turntable with an untrained tiny model: the result
-  records the fixed delays it ran under, counts them, and labels the row with its horizon."""
+  records the fixed delays it ran under (whole steps and, rounding=substep, the substeps left
+  over, which Env.step runs with the held command), counts them, and labels the row with its
+  horizon."""
   from experiments import eval_latency  # pylint: disable=g-import-not-at-top
-  r = eval_latency.evaluate(workdir="init:tiny", schedule="vanilla", h_exec=10, latency="100/20",
+  r = eval_latency.evaluate(workdir="init:tiny", schedule="vanilla", h_exec=10, latency="110/20",
                             suite="spatial", tasks=["lift_left_cube"], episodes_per_task=2,
-                            max_steps=24, latency_iters=2)
+                            max_steps=24, latency_iters=2, latency_rounding="substep")
   lat, c = r["latency"], r["config"]
-  assert c["label"] == "vanilla(10)@100/20" and c["dynamic"] and c["turntable_speed"] == 22.5
-  assert (lat["d_plan"], lat["d_refresh"], lat["control_hz"]) == (2, 0, 20.0)  # round(ms * hz / 1e3)
-  assert lat["execution"] == "hold" and lat["mean_delay_steps"] > 0 and lat["rounding"] == "round"
+  assert c["label"] == "vanilla(10)@110/20 (substep)" and c["dynamic"] and c["turntable_speed"] == 22.5
+  # 110 ms at 20 Hz with 5-ms substeps: 2 steps and 2 substeps; 20 ms: 4 substeps
+  assert (lat["d_plan"], lat["d_plan_substeps"], lat["d_refresh"], lat["d_refresh_substeps"],
+          lat["physics_substeps"], lat["control_hz"]) == (2, 2, 0, 4, 10, 20.0)
+  assert lat["execution"] == "hold" and lat["mean_delay_steps"] > 0 and lat["rounding"] == "substep"
   assert lat["mean_held_steps"] == lat["mean_delay_steps"]  # the synchronous robot holds through each
+  # every plan (2 held steps) lands 2 substeps late; vanilla's buffer calls take no time
+  assert lat["mean_late_substeps"] == lat["mean_delay_steps"]
   assert r["episodes"] == 2 and r["speed"]["ttfa_ms"] > 0
   # The provenance fields of eval.py's results, here of an untrained init (no seed, no data).
   assert {k: c[k] for k in ("objective", "checkpoint_step", "train_seed", "train_exec_noise")} == {
