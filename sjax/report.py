@@ -8,6 +8,7 @@ Numbers are percentages like the paper; act/s and TTFA come from the bench attac
 from __future__ import annotations
 
 import collections
+import math
 import os
 import re
 import textwrap
@@ -387,6 +388,20 @@ def latency_line_name(r: Mapping[str, Any]) -> str:
 _LATENCY_ORDER = {"vanilla": 0, "async_vanilla": 1, "rtc": 2, "staircase": 3, "gated": 4}
 
 
+def _spec_order(spec: str):
+  """none, measured, then by milliseconds (100 after 20), a rounding after the plain setting."""
+  head = spec.split(" ")[0]
+  try:
+    ms = float(head.split("/")[0])
+  except ValueError:
+    ms = math.inf
+  return (spec != "none", spec.split(" ")[0] != "measured", ms, spec)
+
+
+def _steps(d, sub) -> str:
+  return f"{d}+{sub}s" if sub else f"{d}"
+
+
 def latency_table(results: Results) -> str | None:
   """SR per policy (columns: each latency setting) for every scene and turntable speed evaluated
   under a latency model, then the delays each setting meant, in control steps."""
@@ -395,7 +410,7 @@ def latency_table(results: Results) -> str | None:
     return None
   scene = lambda r: ("dynamic, %g deg/s" % r["latency"].get("turntable_speed_deg_s")
                      if r["config"].get("dynamic") else "static")
-  specs = sorted({latency_spec(r) for r in rows_in}, key=lambda v: (v != "none", v != "measured", v))
+  specs = sorted({latency_spec(r) for r in rows_in}, key=_spec_order)
   cells: dict[tuple[str, str], dict[str, Mapping[str, Any]]] = {}
   for r in rows_in:
     cells.setdefault((scene(r), latency_line_name(r)), {})[latency_spec(r)] = r
@@ -409,13 +424,15 @@ def latency_table(results: Results) -> str | None:
       if r is not None:
         lat = r["latency"]
         delays.append([key[0], key[1], v, _num(lat.get("plan_ms"), "{:.2f}"),
-                       _num(lat.get("refresh_ms"), "{:.2f}"), f"{lat.get('d_plan')}/{lat.get('d_refresh')}",
+                       _num(lat.get("refresh_ms"), "{:.2f}"),
+                       "/".join(_steps(lat.get(f"d_{k}"), lat.get(f"d_{k}_substeps")) for k in ("plan", "refresh")),
                        _num(lat.get("mean_held_steps")), str(lat.get("execution", "-"))])
     rows.append(row)
   out = _md(["Scene", "Policy"] + [f"SR @ {v}" for v in specs], rows)
   out += ("\nDelays (plan / refresh latency in ms, and in control steps at "
-          f"{rows_in[0]['latency'].get('control_hz', '?')} Hz; held: control steps per episode the "
-          "robot waited):\n\n")
+          f"{rows_in[0]['latency'].get('control_hz', '?')} Hz, +Ns: N physics substeps more, which "
+          "the step the action lands in runs with the previous command; held: control steps per "
+          "episode the robot waited):\n\n")
   out += _md(["Scene", "Policy", "Latency", "Plan ms", "Refresh ms", "Delay steps", "Held steps",
               "During a call"], delays)
   return out

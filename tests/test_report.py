@@ -191,9 +191,12 @@ def test_latency_rows_get_their_own_table_and_plots_never_the_synchronous_main_t
            "static_300": lat("vanilla", 0.5, "300/60", 300.0, 6, dynamic=False, seed=3)}
   files["st_ceil"] = lat("staircase", 0.6, "300/60", 300.0, 6, h_exec=50, seed=4)
   files["st_ceil"]["latency"]["rounding"] = "ceil"
+  files["st_20"] = lat("staircase", 0.8, "20", 20.0, 0, h_exec=50, seed=5)  # sub-step: 4 substeps late
+  files["st_20"]["latency"].update(rounding="substep", d_plan_substeps=4, d_refresh_substeps=4)
   table = report.latency_table(files)
-  head = table.splitlines()[0]
-  assert head == "| Scene | Policy | SR @ none | SR @ 300/60 | SR @ 300/60 (ceil) |"
+  head = table.splitlines()[0]  # settings by milliseconds, none first
+  assert head == "| Scene | Policy | SR @ none | SR @ 20 (substep) | SR @ 300/60 | SR @ 300/60 (ceil) |"
+  assert "| 20 (substep) | 20.00 | 0.00 | 0+4s/0+4s |" in table
   rows = [l for l in table.splitlines() if l.startswith("| dynamic") and "[" in l]
   assert [l.split(" | ")[1] for l in rows] == ["vanilla(10)", "vanilla(20)", "staircase"]
   assert rows[1].split(" | ")[2] == "-"  # vanilla(20) was not run synchronously
