@@ -100,9 +100,10 @@ def delays_from_ms(plan_ms: float, refresh_ms: float, control_hz: float, roundin
   rounding="round": round(latency_s x control_hz) whole steps (the issue's rule: a GPU's 20 ms
   costs nothing at 20 Hz). "ceil": the ticks of a periodic controller, where an action computed
   after its tick waits for the next one (any latency > 0 costs at least one step). "substep"
-  (needs substeps, the env's physics substeps per control step): floor whole steps, and the rest
-  rounded to physics substeps, during which the step that the late action arrives in still runs
-  the previous command (Env.step's prior): 12 ms at 20 Hz with 5 ms substeps is 0 steps + 2.
+  (needs substeps, the env's physics substeps per control step): the latency rounded (half up) to
+  physics substeps, split into whole steps and the substeps left over, which the step that the
+  late action lands in still runs with the previous command (Env.step's prior): 12 ms at 20 Hz
+  with 5 ms substeps is 0 steps + 2, 47.6 ms 1 step + 0.
   """
   if plan_ms < 0 or refresh_ms < 0 or not math.isfinite(plan_ms + refresh_ms):
     raise ValueError(f"latencies must be finite and >= 0 ms, got plan {plan_ms}, refresh {refresh_ms}")
@@ -111,7 +112,7 @@ def delays_from_ms(plan_ms: float, refresh_ms: float, control_hz: float, roundin
   if rounding == "substep":
     if not substeps or substeps < 1:
       raise ValueError(f"--latency_rounding=substep needs the env's physics substeps, got {substeps!r}")
-    plan, refresh = (divmod(int(round(ms * 1e-3 * control_hz * substeps)), substeps)
+    plan, refresh = (divmod(int(math.floor(ms * 1e-3 * control_hz * substeps + 0.5)), substeps)
                      for ms in (plan_ms, refresh_ms))
     return Delays(plan[0], refresh[0], plan[1], refresh[1])
   # ceil with a relative tolerance, so that 100 ms at 20 Hz is 2 steps, not 3 from float error
@@ -256,7 +257,7 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
     counts = {k: zeros for k in ("backbone", "experts", "delay", "held", "late")}
 
     def body(loop):
-      i, state, carry, queue, qlen, owed, last, counts, trace, t_obs = loop
+      i, state, carry, queue, qlen, (owed, owed_prior), last, counts, trace, t_obs = loop
       active = ~ended(state)
       t_obs = t_obs.at[:, i].set(jnp.where(active, state.t, -1))
       carry, actions, info = policy.step(params, carry, observe(state))
@@ -283,9 +284,11 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
         go = in_delay | fresh
         if late_arrivals:  # this call's first action lands m substeps into its step, after what
           # would run otherwise (the queue, else the hold); a call whose actions all went to the
-          # queue (n_new = 0) owes that to the next call's first queued step, after the hold
-          m_k = jnp.where(fresh & (k == d), m, jnp.where(queued & (k == 0), owed, 0))
-          waiting = jnp.where((fresh & (k < qlen))[:, None], _take(queue, k + zeros), _hold(last))
+          # queue (n_new = 0) owes that to the next call's first queued step (owed, owed_prior)
+          owing = queued & (k == 0)
+          m_k = jnp.where(fresh & (k == d), m, jnp.where(owing, owed, 0))
+          waiting = jnp.where((fresh & (k < qlen))[:, None], _take(queue, k + zeros),
+                              jnp.where(owing[:, None], owed_prior, _hold(last)))
           nxt = jax.vmap(lambda s_, a_, p_, m_: env.step(s_, a_, prior=p_, prior_substeps=m_))(
               s, a, waiting, m_k)
         else:
@@ -300,6 +303,9 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
 
       (state, last, delay, held, late), _ = jax.lax.scan(
           env_step, (state, last, counts["delay"], counts["held"], counts["late"]), jnp.arange(span))
+      # What the robot would run next had this call's actions not come: the old queue's step d
+      # (async with s = d: the previous chunk's position s + d), else the hold.
+      owed_prior = jnp.where((d < qlen)[:, None], _take(queue, d), _hold(last))
       start = skip + n_new  # the chunk's unexecuted rest becomes the queue for the next call
       queue = jax.vmap(lambda a, s0: jax.lax.dynamic_slice_in_dim(
           jnp.concatenate([a, jnp.zeros((queue_len,) + a.shape[1:], a.dtype)]), s0, queue_len))(
@@ -311,13 +317,13 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
                 "delay": delay, "held": held, "late": late}
       valid = active & ~plan if policy.has_delta else jnp.zeros_like(active)
       trace = trace.at[:, i].set(jnp.where(valid, info["delta"].astype(jnp.float32), jnp.nan))
-      return i + 1, state, carry, queue, qlen, owed, last, counts, trace, t_obs
+      return i + 1, state, carry, queue, qlen, (owed, owed_prior), last, counts, trace, t_obs
 
     def cond(loop):
       return (loop[0] < calls) & ~jnp.all(ended(loop[1]))
 
     _, state, _, _, _, _, _, counts, trace, t_obs = jax.lax.while_loop(
-        cond, body, (jnp.int32(0), state, carry, queue, zeros, zeros, last, counts, trace, t_obs))
+        cond, body, (jnp.int32(0), state, carry, queue, zeros, (zeros, last), last, counts, trace, t_obs))
     return {"success": state.success & ~state.unstable, "steps": jnp.minimum(state.t, max_steps),
             "unstable": state.unstable, "backbone_calls": counts["backbone"],
             "expert_calls": counts["experts"], "delta": trace, "task_id": task_ids,

@@ -389,13 +389,14 @@ _LATENCY_ORDER = {"vanilla": 0, "async_vanilla": 1, "rtc": 2, "staircase": 3, "g
 
 
 def _spec_order(spec: str):
-  """none, measured, then by milliseconds (100 after 20), a rounding after the plain setting."""
+  """none, measured, then by plan and refresh milliseconds (100 after 20, 300/60 before 300/100),
+  a rounding after the plain setting."""
   head = spec.split(" ")[0]
   try:
-    ms = float(head.split("/")[0])
+    ms = tuple(float(v) for v in head.split("/"))
   except ValueError:
-    ms = math.inf
-  return (spec != "none", spec.split(" ")[0] != "measured", ms, spec)
+    ms = (math.inf,)
+  return (spec != "none", head != "measured", ms + (ms[0],) * (2 - len(ms)), spec)
 
 
 def _steps(d, sub) -> str:
@@ -446,7 +447,9 @@ def _plot_latency_axis(results: Results, path: str, xkey: str, xlabel: str, othe
     x = (r.get("latency") or {}).get(xkey)
     if x is None or r["config"].get("perturbation"):
       continue
-    line = lines.setdefault((latency_line_name(r), r["latency"].get(other)), {})
+    rounding = r["latency"].get("rounding") or "round"  # a line per rounding: never pooled
+    name = latency_line_name(r) + ("" if rounding == "round" else f" ({rounding})")
+    line = lines.setdefault((name, r["latency"].get(other)), {})
     s, e = line.get(x, (0, 0))
     line[x] = (s + r["successes"], e + r["episodes"])
   if not lines:

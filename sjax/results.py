@@ -228,7 +228,7 @@ def latency_spec(result: Mapping[str, Any]) -> str:
   lat = result.get("latency") or {}
   spec = str(lat.get("spec") or result["config"].get("latency") or "none")
   rounding = lat.get("rounding") or "round"
-  return spec if rounding == "round" else f"{spec} ({rounding})"
+  return spec if rounding == "round" or spec == "none" else f"{spec} ({rounding})"
 
 
 VANILLA_FAMILY = ("vanilla", "async_vanilla", "rtc")  # the schedules with n_steps Euler steps a chunk

@@ -214,17 +214,18 @@ def test_async_runs_positions_d_to_s_plus_d_of_every_chunk_and_all_of_the_first(
   assert out["held_steps"][0] == d and out["delay_steps"][0] == d * out["backbone_calls"][0]
 
 
-@pytest.mark.parametrize("execution,delays,G,K", [
-    ("hold", latency.Delays(2, 0, 3, 0), 5, 1),
-    ("pipelined", latency.Delays(2, 1, 3, 4), 5, 3),
-    ("pipelined", latency.Delays(4, 7, 1, 2), 5, 3),  # a refresh longer than its sub-chunk
-    ("async", latency.Delays(2, 0, 3, 0), 30, 1)])
+@pytest.mark.parametrize("execution,delays,G,K,period", [
+    ("hold", latency.Delays(2, 0, 3, 0), 5, 1, 5),
+    ("pipelined", latency.Delays(2, 1, 3, 4), 5, 3, 5),
+    ("pipelined", latency.Delays(4, 7, 1, 2), 5, 3, 5),  # a refresh longer than its sub-chunk
+    ("async", latency.Delays(2, 0, 3, 0), 30, 1, 12),
+    ("async", latency.Delays(2, 0, 3, 0), 30, 1, 2)])  # s = d: each chunk lands in the next call
 def test_a_sub_step_latency_makes_each_computed_chunk_land_late_and_runs_the_same_actions(
-    env, execution, delays, G, K):
+    env, execution, delays, G, K, period):
   """The leftover substeps of a call's latency: the first action of what it computed runs that
   many substeps late, after what would have run otherwise (hold, or the previous chunk's queued
   action); every action runs at the same step as under the whole-step delays alone."""
-  pipelined, period = execution == "pipelined", 12 if execution == "async" else G
+  pipelined = execution == "pipelined"
 
   def run(d):
     lp = latency.LatencyPolicy(_tagged_policy(G, K), execution, d, period, d.refresh if pipelined else 0,
@@ -275,6 +276,7 @@ def test_parse_latency_and_step_conversion():
   assert latency.delays_from_ms(12.0, 3.0, 20.0, "substep", 10) == latency.Delays(0, 0, 2, 1)
   assert latency.delays_from_ms(60.0, 49.9, 20.0, "substep", 10) == latency.Delays(1, 1, 2, 0)
   assert latency.delays_from_ms(300.0, 40.0, 20.0, "substep", 10) == latency.Delays(6, 0, 0, 8)
+  assert latency.delays_from_ms(47.6, 2.5, 20.0, "substep", 10) == latency.Delays(1, 0, 0, 1)  # half up
   with pytest.raises(ValueError, match="substep needs the env's physics substeps"):
     latency.delays_from_ms(12.0, 3.0, 20.0, "substep")
   with pytest.raises(ValueError, match="--latency_rounding='floor'"):
@@ -341,7 +343,7 @@ def test_eval_latency_end_to_end_on_the_turntable_names_horizon_and_delays():
   assert lat["execution"] == "hold" and lat["mean_delay_steps"] > 0 and lat["rounding"] == "substep"
   assert lat["mean_held_steps"] == lat["mean_delay_steps"]  # the synchronous robot holds through each
   # every plan (2 held steps) lands 2 substeps late; vanilla's buffer calls take no time
-  assert lat["mean_late_substeps"] == lat["mean_delay_steps"]
+  assert lat["mean_late_substeps"] == 2 * r["counters"]["backbone_calls"] > 0
   assert r["episodes"] == 2 and r["speed"]["ttfa_ms"] > 0
   # The provenance fields of eval.py's results, here of an untrained init (no seed, no data).
   assert {k: c[k] for k in ("objective", "checkpoint_step", "train_seed", "train_exec_noise")} == {

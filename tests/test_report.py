@@ -197,6 +197,9 @@ def test_latency_rows_get_their_own_table_and_plots_never_the_synchronous_main_t
   head = table.splitlines()[0]  # settings by milliseconds, none first
   assert head == "| Scene | Policy | SR @ none | SR @ 20 (substep) | SR @ 300/60 | SR @ 300/60 (ceil) |"
   assert "| 20 (substep) | 20.00 | 0.00 | 0+4s/0+4s |" in table
+  none_sub = lat("vanilla", 0.9, "none", 0.0, 0)
+  none_sub["latency"]["rounding"] = "substep"
+  assert report.latency_spec(none_sub) == "none"  # no latency is the synchronous row however rounded
   rows = [l for l in table.splitlines() if l.startswith("| dynamic") and "[" in l]
   assert [l.split(" | ")[1] for l in rows] == ["vanilla(10)", "vanilla(20)", "staircase"]
   assert rows[1].split(" | ")[2] == "-"  # vanilla(20) was not run synchronously
