@@ -27,7 +27,7 @@ A latency shorter than a control step still makes an action late. With delays_fr
 rounding="substep") a call's delay is d whole steps and m < env.substeps physics substeps: its
 first new action lands m substeps into its step, which runs those m substeps with what ran in
 its place otherwise (the queue's action, or the hold) and the rest with the new one
-(Env.step's prior). The whole-step roundings leave the compiled program as it was.
+(Env.step's prior). With whole-step roundings none of this is traced: env steps run as before.
 
 Per call the rollout observes, calls the policy (batched, not vmapped), then scans over at most
 d_max + emit env steps (vmapped); steps past an episode's count for this call are masked, so the
@@ -303,15 +303,16 @@ def _build(env, lp: LatencyPolicy, max_steps: int, with_state: bool = False):
 
       (state, last, delay, held, late), _ = jax.lax.scan(
           env_step, (state, last, counts["delay"], counts["held"], counts["late"]), jnp.arange(span))
-      # What the robot would run next had this call's actions not come: the old queue's step d
-      # (async with s = d: the previous chunk's position s + d), else the hold.
-      owed_prior = jnp.where((d < qlen)[:, None], _take(queue, d), _hold(last))
+      if late_arrivals:  # what the robot would run next had this call's actions not come: the
+        # old queue's step d (async with s = d: the previous chunk's position s + d), else the hold
+        owed_prior = jnp.where((d < qlen)[:, None], _take(queue, d), _hold(last))
       start = skip + n_new  # the chunk's unexecuted rest becomes the queue for the next call
       queue = jax.vmap(lambda a, s0: jax.lax.dynamic_slice_in_dim(
           jnp.concatenate([a, jnp.zeros((queue_len,) + a.shape[1:], a.dtype)]), s0, queue_len))(
               actions, start)
       qlen = jnp.clip(emit - start, 0, queue_len) if execution != "hold" else zeros
-      owed = jnp.where((n_new == 0) & (qlen > 0), m, 0)
+      if late_arrivals:
+        owed = jnp.where((n_new == 0) & (qlen > 0), m, 0)
       counts = {"backbone": counts["backbone"] + (plan & active).astype(jnp.int32),
                 "experts": counts["experts"] + jnp.where(active, info["expert_calls"], 0),
                 "delay": delay, "held": held, "late": late}

@@ -17,6 +17,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from envs.dataset import atomic_write
+from sjax.latency import parse_latency
 from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, training_run,
                           two_proportion_z, wilson_interval)
 
@@ -390,13 +391,12 @@ _LATENCY_ORDER = {"vanilla": 0, "async_vanilla": 1, "rtc": 2, "staircase": 3, "g
 
 def _spec_order(spec: str):
   """none, measured, then by plan and refresh milliseconds (100 after 20, 300/60 before 300/100),
-  a rounding after the plain setting."""
-  head = spec.split(" ")[0]
+  a rounding after the plain setting; a spec --latency would refuse goes last."""
   try:
-    ms = tuple(float(v) for v in head.split("/"))
+    kind, ms = parse_latency(spec.split(" ")[0])
   except ValueError:
-    ms = (math.inf,)
-  return (spec != "none", head != "measured", ms + (ms[0],) * (2 - len(ms)), spec)
+    kind, ms = "?", (math.inf, math.inf)
+  return (kind != "none", kind != "measured", ms or (), spec)
 
 
 def _steps(d, sub) -> str:
