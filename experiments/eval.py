@@ -75,6 +75,8 @@ def define_flags() -> None:
                        "first observation")
   flags.DEFINE_boolean("refresh_backbone", False, "staircase/gated diagnostic: also re-run the backbone "
                        "on the newest observation at every boundary (a backbone pass per sub-chunk)")
+  flags.DEFINE_string("held", None, "with --norefresh: hold only these boundaries, 'J', 'A-B' or parts "
+                      "joined by '+' (e.g. '1' or '2-4'); the others re-encode o_j (default: all held)")
   from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
   flags.DEFINE_enum("refresh_only", None, list(samplers.REFRESH_PARTS), "staircase/gated diagnostic: refresh only "
                     "the expert's h (f_hat stays g(h_0, z)) or only the predictor's (the expert keeps h_0)")
@@ -322,18 +324,18 @@ def speed(restored, schedule: str, kw: dict[str, Any], calls: int) -> dict[str, 
   return dict(out, device=jax.devices()[0].device_kind, rung="fused", iters=calls)
 
 
-VARIANT_KEYS = ("schedule", "h_exec", "threshold", "gate_percentile", "min_commit", "label")
+VARIANT_KEYS = ("schedule", "h_exec", "threshold", "gate_percentile", "min_commit", "held", "label")
 
 
 def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps: int | None = None,
              threshold: float = math.inf, gate_percentile: str = "none", min_commit: int = 4,
-             label: str | None = None, **common) -> dict[str, Any]:
+             held=None, label: str | None = None, **common) -> dict[str, Any]:
   """Evaluates one (workdir, schedule, perturbation) setting; returns the result dict (not written).
 
   `common` are evaluate_variants' keyword arguments.
   """
   variant = dict(schedule=schedule, h_exec=h_exec, threshold=threshold,
-                 gate_percentile=gate_percentile, min_commit=min_commit, label=label)
+                 gate_percentile=gate_percentile, min_commit=min_commit, held=held, label=label)
   return evaluate_variants([variant], workdir=workdir, n_steps=n_steps, **common)[0]
 
 
@@ -348,9 +350,20 @@ def _resolve(cfg, variants, n_steps: int):
     unknown = sorted(set(v) - set(VARIANT_KEYS))
     if unknown:
       raise EvalError(f"evaluate_variants: unknown variant keys {unknown}; use {VARIANT_KEYS}")
-    v = dict(dict(h_exec=None, threshold=math.inf, gate_percentile="none", min_commit=4, label=None), **v)
+    v = dict(dict(h_exec=None, threshold=math.inf, gate_percentile="none", min_commit=4, held=None,
+                  label=None), **v)
     v["h_exec"] = policy_lib.check_schedule(cfg, v["schedule"], h_exec=v["h_exec"], n_steps=n_steps,
                                             threshold=v["threshold"], min_commit=v["min_commit"])
+    if v["held"] is not None:
+      if v["schedule"] == "vanilla":
+        raise EvalError(f"evaluate_variants: held={v['held']!r} is a staircase / gated setting")
+      try:
+        held = (samplers.parse_held(v["held"], cfg.K) if isinstance(v["held"], str)
+                else tuple(sorted({int(j) for j in v["held"]})))
+        samplers.hold_mask(cfg.K, held)  # a boundary outside 1..K-1
+      except ValueError as err:
+        raise EvalError(f"evaluate_variants: {err}") from None
+      v["held"] = None if held == tuple(range(1, cfg.K)) else held  # all: the plain ablation
     out.append(v)
   vanilla = {v["schedule"] == "vanilla" for v in out}
   if len(vanilla) > 1:
@@ -381,7 +394,9 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
   Args:
     variants: dicts with keys from VARIANT_KEYS: schedule ("vanilla" for all, or "staircase" /
       "gated" for all), h_exec (default H), threshold, gate_percentile ("none" | "p50".."p95": the
-      threshold from validation deltas, calibrated once for all variants), min_commit, label.
+      threshold from validation deltas, calibrated once for all variants), min_commit, held (with
+      refresh=False: the boundaries to hold, '1', '2-4' or a sequence; default all; knob
+      hold_mask), label.
       Vanilla variants share emit = gcd of their default emits (samplers.default_emit), so a
       variant's episodes are step for step those of its own program.
     workdir ... tasks: as experiments.eval's flags; tasks: task names (default: the training data's
@@ -429,6 +444,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
     elif v["schedule"] == "staircase":  # the gate that never fires
       v["threshold"], v["min_commit"] = math.inf, cfg.K
   first = variants[0]
+  if refresh and any(v["held"] is not None for v in variants):
+    raise EvalError("evaluate_variants: held boundaries need the held ablation (refresh=False, --norefresh)")
   ablation = dict({} if refresh else {"refresh": False},
                   **({"refresh_backbone": True} if refresh_backbone else {}),
                   **({"noise_scale": float(noise_scale)} if noise_scale != 1.0 else {}),
@@ -441,6 +458,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
   if first["schedule"] != "vanilla":
     knobs.update(threshold=[v["threshold"] for v in variants],
                  min_commit=[v["min_commit"] for v in variants])
+  if not refresh:
+    knobs["hold_mask"] = [samplers.hold_mask(cfg.K, v["held"]) for v in variants]
   logging.info("evaluating %d setting(s) of %s on %s (%d tasks x %d episodes each): %s",
                len(variants), policy.name, suite, len(ids), episodes_per_task,
                [{k: v[k] for k in ("schedule", "h_exec") + (("threshold", "min_commit") if "threshold" in knobs else ())}
@@ -460,7 +479,7 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
                    spd["device"])
     settings = policy_lib.schedule_settings(cfg, v["schedule"], n_steps, v["h_exec"], v["threshold"],
                                             v["min_commit"], refresh, refresh_backbone, noise_scale,
-                                            refresh_only)
+                                            refresh_only, v["held"])
     config = dict(settings, workdir=workdir if workdir.startswith("init:") else os.path.abspath(workdir),
                   **checkpoint.provenance(restored), suite=suite,
                   dynamic=dynamic, perturbation=perturbation, level=level if perturbation else None,
@@ -530,7 +549,7 @@ def main(argv):
       result = evaluate(workdir=FLAGS.workdir, schedule=FLAGS.schedule, h_exec=FLAGS.h_exec,
                         n_steps=FLAGS.n_steps, threshold=FLAGS.threshold,
                         gate_percentile=FLAGS.gate_percentile, min_commit=FLAGS.min_commit,
-                        episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
+                        held=FLAGS.held, episodes_per_task=FLAGS.episodes_per_task, suite=FLAGS.suite,
                         perturbation=FLAGS.perturbation, level=FLAGS.level, dynamic=FLAGS.dynamic,
                         seed=FLAGS.seed, split=FLAGS.split, batch_size=FLAGS.batch_size,
                         max_steps=FLAGS.max_steps, bench=FLAGS.bench, bench_calls=FLAGS.bench_calls,

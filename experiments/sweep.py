@@ -12,6 +12,8 @@ Groups (file names under DIR in brackets):
   refresh        the same without the per-boundary refresh (the expert keeps each chunk's first
                  observation, as vanilla's chunk does): what re-encoding o_j is worth, also at each
                  --staircase_h_exec              [staircase_norefresh, staircase_norefresh_h{N}]
+                 and, for each --held_boundaries spec, held at those boundaries only (the others
+                 re-encode o_j), full chunk and each --staircase_h_exec [staircase_held{S}, ..._h{N}]
   refresh_parts  the refresh's halves alone: only the expert's h re-encoded (f_hat stays g(h_0, z)),
                  or only the predictor's (the expert keeps h_0)   [staircase_refresh_h, staircase_refresh_f]
   kg             staircase on each --workdirs checkpoint (one per chunking, e.g. K in {3,5,7,10}
@@ -36,9 +38,10 @@ Groups (file names under DIR in brackets):
                  --turntable_speeds point, then the SR-vs-latency and SR-vs-speed plots
                                                                     [lat_{policy}_{latency}_{speed}]
 Evaluations of one checkpoint that differ only in schedule knobs (vanilla H_exec; the staircase's
-H_exec, the gate's threshold and commit) run side by side in one compiled rollout
-(experiments.eval.evaluate_variants): the vanilla group is one compile, the staircase and gate
-groups together another, each perturbation family two (staircase; vanilla 10 and 50).
+H_exec, the gate's threshold and commit, the held ablation's boundaries) run side by side in one
+compiled rollout (experiments.eval.evaluate_variants): the vanilla group is one compile, the
+staircase and gate groups together another, each perturbation family two (staircase; vanilla 10
+and 50).
 """
 
 from __future__ import annotations
@@ -74,6 +77,9 @@ def define_flags() -> None:
   flags.DEFINE_list("staircase_h_exec", [],
                     "staircase group: execution horizons below H to evaluate too (staircase_h{N}: "
                     "the first N/G sub-chunks of every chunk, then replan; same compiled rollout)")
+  flags.DEFINE_list("held_boundaries", [],
+                    "refresh group: boundary sets to hold alone, each 'J', 'A-B' or parts joined by '+' "
+                    "(e.g. 1,2-4); one program with the full ablation (knob hold_mask)")
   flags.DEFINE_list("gate_percentiles", list(GATE_PERCENTILES),
                     "gate group: validation percentiles of the gate threshold")
   flags.DEFINE_list("commits", [str(c) for c in COMMITS],
@@ -110,6 +116,9 @@ def define_flags() -> None:
                            "--vanilla_h_exec entries are positive integers")
   flags.register_validator("staircase_h_exec", lambda v: all(x.isdigit() and int(x) >= 1 for x in v),
                            "--staircase_h_exec entries are positive integers")
+  from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
+  flags.register_validator("held_boundaries", lambda v: all(samplers.HELD_SPEC.fullmatch(x) for x in v),
+                           "--held_boundaries entries are 'J', 'A-B' or such parts joined by '+'")
   flags.register_validator("gate_percentiles", lambda v: all(x in GATE_PERCENTILES for x in v),
                            f"--gate_percentiles entries are from {GATE_PERCENTILES}")
   flags.register_validator("commits", lambda v: all(x.isdigit() and int(x) >= 1 for x in v),
@@ -137,7 +146,7 @@ def _slug(text: str) -> str:
 def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_workdirs=(),
               level: int = 2, h_max: int = 50, latencies=("none",),
               turntable_speeds=(22.5,), vanilla_h_exec=VANILLA_H_EXEC,
-              staircase_h_exec=(), gate_percentiles=GATE_PERCENTILES,
+              staircase_h_exec=(), held_boundaries=(), gate_percentiles=GATE_PERCENTILES,
               commits=COMMITS) -> list[tuple[str, dict]]:
   """The sweep as (result name, evaluate kwargs) pairs, in a stable order.
 
@@ -162,6 +171,12 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
     # in the task (experiments.events): one program with the full-chunk ablation
     jobs += [(f"staircase_norefresh_h{h}", dict(workdir=workdir, schedule="staircase", refresh=False, h_exec=h))
              for h in map(int, staircase_h_exec) if h < h_max]
+    # which boundaries' refresh carries it: hold some only (the same program, knob hold_mask)
+    for spec in held_boundaries:
+      jobs.append((f"staircase_held{spec}", dict(workdir=workdir, schedule="staircase", refresh=False, held=spec)))
+      jobs += [(f"staircase_held{spec}_h{h}", dict(workdir=workdir, schedule="staircase", refresh=False,
+                                                   held=spec, h_exec=h))
+               for h in map(int, staircase_h_exec) if h < h_max]
   if "refresh_parts" in groups:  # which half of the refresh carries its closed-loop effect?
     jobs += [(f"staircase_refresh_{name}", dict(workdir=workdir, schedule="staircase", refresh_only=part))
              for name, part in (("h", "h"), ("f", "f_hat"))]
@@ -292,7 +307,7 @@ def main(argv):
                    host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max,
                    latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds,
                    vanilla_h_exec=FLAGS.vanilla_h_exec, staircase_h_exec=FLAGS.staircase_h_exec,
-                   gate_percentiles=FLAGS.gate_percentiles,
+                   held_boundaries=FLAGS.held_boundaries, gate_percentiles=FLAGS.gate_percentiles,
                    commits=FLAGS.commits)
   extra = {}
   if FLAGS.noise_scale != 1.0:  # the temperature diagnostic: its own file names, never a plain result's

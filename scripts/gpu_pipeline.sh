@@ -61,6 +61,11 @@ FIRST_GROUPS=${FIRST_GROUPS:-vanilla,staircase,gate} LATENCY=${LATENCY:-1} CEIL=
 # steps 47-57 (experiments.events), so 40 puts the middle cube's release in a fresh chunk, 20-40
 # the others' in a late sub-chunk.
 STAIRCASE_H=${STAIRCASE_H:-10,20,30,40}
+# HELD: with the refresh group, the refresh also held at these boundary sets alone, at H and each
+# STAIRCASE_H (sweep --held_boundaries; one rollout with the held staircase): held at 20 and 40 the
+# placements all fail, at 30 a quarter succeed (thirty-sixth session), and the readout weight of
+# sub-chunk 1 against 2-4 says which boundary carries that. HELD= turns it off.
+HELD=${HELD-1,2-4}; held=${HELD:+--held_boundaries=$HELD}
 # FINETUNE=1: both objectives continued from the trained vanilla checkpoint (--init_from), as the
 # paper's arms both start from one non-streaming checkpoint: the staircase FT_STEPS steps, vanilla
 # 1.9x as many (the streaming step's FLOPs ratio at base), then the first suite's rows of both.
@@ -121,9 +126,9 @@ sweep="$PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van $ev"
 # The static rows (libero_* of summary.json): every setting of one checkpoint that shares a program
 # runs in one rollout, so a suite costs about one compile per group of settings.
 for s in $EVAL_SUITES; do
-  if [ "$s" = "$first_suite" ]; then groups=$FIRST_GROUPS h=1,5,10,20,30,50 sh=$STAIRCASE_H
-  else groups=vanilla,staircase h=$VANILLA_REST sh=; fi
-  trained && run "static_$s" 600 $sweep --groups=$groups --vanilla_h_exec=$h --staircase_h_exec=$sh \
+  if [ "$s" = "$first_suite" ]; then groups=$FIRST_GROUPS h=1,5,10,20,30,50 sh=$STAIRCASE_H hb=$held
+  else groups=vanilla,staircase h=$VANILLA_REST sh= hb=; fi
+  trained && run "static_$s" 600 $sweep --groups=$groups --vanilla_h_exec=$h --staircase_h_exec=$sh $hb \
     --suite=$s --out=$root/static/$s --nobench
 done
 if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
@@ -139,11 +144,11 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
   fi
   # the first suite with FT_GROUPS, the others (SUITE=all) with vanilla (if trained) and staircase
   for s in $EVAL_SUITES; do
-    if [ "$s" = "$first_suite" ]; then groups=$FT_GROUPS sh=$STAIRCASE_H; else groups=$rest sh=; fi
+    if [ "$s" = "$first_suite" ]; then groups=$FT_GROUPS sh=$STAIRCASE_H hb=$held; else groups=$rest sh= hb=; fi
     [ -e "$root/logs/train_staircase_ft.ok" ] && { [ "$FT_VANILLA" != 1 ] || [ -e "$root/logs/train_vanilla_ft.ok" ]; } \
       && run "static_${s}_ft" 600 $PY -m experiments.sweep --workdir=$root/ft-staircase \
         --vanilla_workdir=$ftv $ev --groups=$groups --vanilla_h_exec=10,50 \
-        --staircase_h_exec=$sh --suite=$s --out=$root/static_ft/$s --nobench
+        --staircase_h_exec=$sh $hb --suite=$s --out=$root/static_ft/$s --nobench
   done
   # FT_ONE_STEP=1: the fine-tuned vanilla with one Euler step (the staircase's first sub-chunk from
   # the shared start scored 86.2 against 5-step vanilla(10)'s 76.0, twenty-eighth session)

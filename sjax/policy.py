@@ -140,14 +140,17 @@ def io_norm(cfg, norm) -> tuple[Callable[[dict], dict], Callable[[jax.Array], ja
 
 def schedule_settings(cfg, schedule: str, n_steps: int, h_exec: int, threshold: float,
                       min_commit: int, refresh: bool = True, refresh_backbone: bool = False,
-                      noise_scale: float = 1.0, refresh_only: str | None = None) -> dict[str, Any]:
-  """The schedule settings a result file stores (Policy.settings)."""
+                      noise_scale: float = 1.0, refresh_only: str | None = None,
+                      held=None) -> dict[str, Any]:
+  """The schedule settings a result file stores (Policy.settings). held: with refresh off, the
+  boundaries a hold_mask knob holds when it holds only some (samplers.hold_mask); None: all."""
   gated = schedule == "gated"
   return {"schedule": schedule, "n_steps": n_steps, "h_exec": h_exec,
           "H": cfg.H, "K": cfg.K, "G": cfg.G, "host": cfg.host, "preset": cfg.name,
           "threshold": float(threshold) if gated else None, "min_commit": min_commit if gated else None,
           "refresh": bool(refresh), "refresh_backbone": bool(refresh_backbone),
-          "noise_scale": float(noise_scale), "refresh_only": refresh_only}
+          "noise_scale": float(noise_scale), "refresh_only": refresh_only,
+          "held": None if held is None else [int(j) for j in held]}
 
 
 def _as_batched_key(keys):

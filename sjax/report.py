@@ -69,10 +69,22 @@ def label(result: Mapping[str, Any]) -> str:
         "" if paper_steps(c) else f", {steps} step{'s' if steps != 1 else ''}") + where
   if schedule == "gated":
     return f"Gated {gate_name(c)}" + where
-  stale = ("" if c.get("refresh", True) else ", no refresh") + (
+  stale = ("" if c.get("refresh", True) else
+           f", refresh held at {held_spec(c['held'])}" if c.get("held") else ", no refresh") + (
       ", backbone refreshed" if c.get("refresh_backbone") else "") + (
       f", refresh {c['refresh_only']} only" if c.get("refresh_only") else "")
   return f"Staircase, H_exec={c.get('h_exec') or c.get('H')} (K={c.get('K')}, G={c.get('G')}){stale}{where}"
+
+
+def held_spec(held) -> str:
+  """Boundaries (1, 3, 4) -> '1+3-4', the sweep's --held_boundaries spelling (samplers.parse_held)."""
+  runs: list[list[int]] = []
+  for j in sorted(int(x) for x in held):
+    if runs and j == runs[-1][-1] + 1:
+      runs[-1].append(j)
+    else:
+      runs.append([j])
+  return "+".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
 def _pct(x: float | None) -> str:
@@ -269,8 +281,10 @@ def refresh_table(results: Results) -> str | None:
   the refresh held (the sweep's refresh group), in points, pooled over the training runs and seeds
   evaluated both ways at that horizon; the last column is over every task, with the z of the
   pooled episodes. A stale frame costs where a task's release falls in a chunk's late sub-chunk
-  (experiments.events), so a task's column should move with the horizon. None without a pair."""
-  pairs: dict[tuple, dict[bool, Mapping[str, Any]]] = {}
+  (experiments.events), so a task's column should move with the horizon. Results held at some
+  boundaries only (the sweep's --held_boundaries) get rows of their own, "H (held S)". None without
+  a pair."""
+  pairs: dict[tuple, dict[Any, Mapping[str, Any]]] = {}  # side: True refreshed, () all held, else held
   for r in results.values():
     c = r["config"]
     if (not _clean(r) or c.get("schedule") != "staircase" or c.get("refresh_backbone")
@@ -278,25 +292,29 @@ def refresh_table(results: Results) -> str | None:
       continue
     cell = (int(c.get("h_exec") or c.get("H")), training_run(c), c.get("checkpoint_step"), c.get("suite"),
             c.get("seed"), c.get("split", "test"))
-    pairs.setdefault(cell, {})[c.get("refresh", True) is not False] = r
-  by_h: dict[int, dict[bool, list]] = {}  # h_exec -> refreshed / held -> the paired results
-  for cell, both in pairs.items():
-    if len(both) == 2:
-      for fresh, r in both.items():
-        by_h.setdefault(cell[0], {True: [], False: []})[fresh].append(r)
-  if not by_h:
+    side = True if c.get("refresh", True) is not False else tuple(c.get("held") or ())
+    pairs.setdefault(cell, {})[side] = r
+  by_row: dict[tuple, tuple[list, list]] = {}  # (h_exec, held) -> the paired refreshed / held results
+  for cell, sides in pairs.items():
+    for side, r in sides.items():
+      if side is not True and True in sides:
+        fresh, held = by_row.setdefault((cell[0], side), ([], []))
+        fresh.append(sides[True])
+        held.append(r)
+  if not by_row:
     return None
-  hs = sorted(by_h)
-  # _by_task pools each side's results per task; both sides of every horizon share one task list
-  cells, tasks = _by_task([(None, None, None, by_h[h][fresh]) for h in hs for fresh in (True, False)])
+  keys = sorted(by_row, key=lambda k: (k[0], len(k[1]) > 0, k[1]))
+  # _by_task pools each side's results per task; both sides of every row share one task list
+  cells, tasks = _by_task([(None, None, None, by_row[k][i]) for k in keys for i in (0, 1)])
   sr = lambda c: c["successes"] / c["episodes"] if c and c["episodes"] else None
   diff = lambda a, b: "-" if a is None or b is None else f"{100 * (a - b):+.1f}"
   rows = []
-  for i, h in enumerate(hs):
+  for i, (h, held_at) in enumerate(keys):
     fresh, held = cells[2 * i], cells[2 * i + 1]
     total = [sum(c[x] for c in side.values()) for side in (fresh, held) for x in ("successes", "episodes")]
     z = two_proportion_z(*[int(round(x)) for x in total])
-    rows.append([str(h)] + [diff(sr(fresh.get(k)), sr(held.get(k))) for k in tasks]
+    rows.append([str(h) + (f" (held {held_spec(held_at)})" if held_at else "")]
+                + [diff(sr(fresh.get(k)), sr(held.get(k))) for k in tasks]
                 + [f"{diff(total[0] / total[1], total[2] / total[3])} (z {z:.1f}, n {total[1]:.0f})"])
   return _md(_task_header(tasks, ["H_exec"]) + ["all tasks"], rows)
 

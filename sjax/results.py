@@ -33,7 +33,9 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
                       train_dagger_beta: the beta of DAgger episodes in the training data, null if none;
-                      train_refresh_only: the streaming training's --refresh_only, null for Algorithm 1's)
+                      train_refresh_only: the streaming training's --refresh_only, null for Algorithm 1's;
+                      held: with refresh false, the boundaries held when only some are (the sweep's
+                      --held_boundaries), null when all are or the refresh is on)
 
 Success rates are fractions; the report prints percentages like the paper.
 """

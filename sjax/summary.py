@@ -334,7 +334,8 @@ def _refresh_claim(studies) -> dict[str, Any]:
       c = r["config"]
       if (c.get("schedule") != "staircase" or (c.get("h_exec") or c.get("H")) != 50 or _host(r) != "lawam"
           or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"
-          or c.get("refresh_backbone") or c.get("refresh_only") or c.get("noise_scale", 1.0) != 1.0):
+          or c.get("refresh_backbone") or c.get("refresh_only") or c.get("noise_scale", 1.0) != 1.0
+          or c.get("held")):  # held at some boundaries only: a diagnostic, not the ablation
         continue
       cell = (training_run(c), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
       cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import types
 
 import jax
@@ -78,6 +79,18 @@ def test_settings_in_one_rollout_equal_their_own_evaluations(tiny, pixel_env):  
     assert dict(r["config"], variants_in_rollout=1) == own["config"]
   with pytest.raises(eval_lib.EvalError, match="need two programs"):
     eval_lib.evaluate_variants(stair + vanilla, **common)
+  # The held ablation takes per-boundary holds as a knob: one program, each recorded in its config.
+  held = eval_lib.evaluate_variants([dict(schedule="staircase"), dict(schedule="staircase", held="1"),
+                                     dict(schedule="staircase", held=range(1, cfg.K))],
+                                    refresh=False, **common)
+  assert [r["config"]["held"] for r in held] == [None, [1], None]  # all boundaries: the plain ablation
+  assert [r["config"]["variants_in_rollout"] for r in held] == [3, 3, 3]
+  assert held[2]["per_task"] == held[0]["per_task"]
+  for variants, kw, match in (([dict(schedule="staircase", held="1")], {}, "held ablation"),
+                              ([dict(schedule="vanilla", held="1")], dict(refresh=False), "staircase / gated"),
+                              ([dict(schedule="staircase", held="0")], dict(refresh=False), "held boundaries")):
+    with pytest.raises(eval_lib.EvalError, match=match):
+      eval_lib.evaluate_variants(variants, **kw, **common)
 
 
 def test_evaluation_seeds_are_disjoint_between_splits_and_stable():
@@ -95,11 +108,11 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   jobs = dict(sweep_lib.plan_jobs(workdir="S", vanilla_workdir="V", groups=sweep_lib.GROUPS,
                                   workdirs=[("K3G10", "A")], host_workdirs=[("pi05", "P")], h_max=30,
                                   latencies=["none", "300/40"], turntable_speeds=["22.5", "45"],
-                                  staircase_h_exec=["10", "20", "30"]))
+                                  staircase_h_exec=["10", "20", "30"], held_boundaries=["1", "2-4"]))
   assert [j for j in jobs if j.startswith("vanilla_h")] == ["vanilla_h1", "vanilla_h5", "vanilla_h10",
                                                            "vanilla_h20", "vanilla_h30"]
   # Staircase horizons below h_max share the staircase's program; h_max itself is "staircase".
-  assert [j for j in jobs if j.startswith("staircase_h")] == ["staircase_h10", "staircase_h20"]
+  assert [j for j in jobs if re.fullmatch(r"staircase_h\d+", j)] == ["staircase_h10", "staircase_h20"]
   assert jobs["staircase_h10"] == dict(workdir="S", schedule="staircase", h_exec=10)
   assert sweep_lib._program(jobs["staircase_h10"]) == sweep_lib._program(jobs["staircase"])
   assert jobs["gated_commit3"]["threshold"] == -math.inf and jobs["gated_commit3"]["min_commit"] == 3
@@ -117,6 +130,13 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
                                                                       "staircase_norefresh_h20"]
   assert jobs["staircase_norefresh_h20"] == dict(workdir="S", schedule="staircase", refresh=False, h_exec=20)
   assert sweep_lib._program(jobs["staircase_norefresh_h20"]) == sweep_lib._program(jobs["staircase_norefresh"])
+  # some boundaries held only: full chunk and the shorter horizons, again the ablation's program
+  assert [j for j in jobs if j.startswith("staircase_held")] == [
+      "staircase_held1", "staircase_held1_h10", "staircase_held1_h20",
+      "staircase_held2-4", "staircase_held2-4_h10", "staircase_held2-4_h20"]
+  assert jobs["staircase_held2-4_h20"] == dict(workdir="S", schedule="staircase", refresh=False, held="2-4",
+                                               h_exec=20)
+  assert sweep_lib._program(jobs["staircase_held2-4_h20"]) == sweep_lib._program(jobs["staircase_norefresh"])
   halves = [jobs["staircase_refresh_h"], jobs["staircase_refresh_f"]]  # each half its own program
   assert [kw["refresh_only"] for kw in halves] == ["h", "f_hat"]
   assert len({sweep_lib._program(kw) for kw in halves + [jobs["staircase"]]}) == 3

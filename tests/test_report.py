@@ -355,6 +355,7 @@ def test_labels_name_sampler_steps_and_refresh_settings_that_differ_from_the_pap
   assert report.label({"config": dict(c, noise_scale=0.0)}) == "Vanilla, H_exec=10, noise x0"
   st = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "n_steps": 10}
   assert report.label({"config": dict(st, refresh=False)}).endswith(", no refresh")
+  assert report.label({"config": dict(st, refresh=False, held=[1, 3, 4])}).endswith(", refresh held at 1+3-4")
   assert report.label({"config": dict(st, refresh_backbone=True)}).endswith(", backbone refreshed")
   assert report.label({"config": dict(st, refresh_only="f_hat")}).endswith(", refresh f_hat only")
   assert summary._policy({"config": dict(st, refresh_only="h")}) is None  # a diagnostic, not staircase50
@@ -465,20 +466,25 @@ def test_report_cli_pools_a_plus_joined_summary_study_and_names_a_mismatch(tmp_p
 
 
 def test_refresh_table_pairs_each_checkpoint_and_horizon_and_pools_the_runs():
-  def stair(a, b, h, refresh, run):  # a, b: successes of 10 episodes each on tasks a and b
+  def stair(a, b, h, refresh, run, held=None):  # a, b: successes of 10 episodes each on tasks a and b
     success = np.array([i < a for i in range(10)] + [i < b for i in range(10)])
     config = {"schedule": "staircase", "h_exec": h, "K": 5, "G": 10, "H": 50, "host": "lawam",
               "suite": "spatial", "workdir": "/runs/st", "train_run_id": run}
     if not refresh:
-      config["refresh"] = False
+      config.update(refresh=False, held=held)
     return results.summarize(["a", "b"], ["spatial"] * 2, np.repeat([0, 1], 10), success, np.full(20, 50),
                              np.ones(20), np.ones(20), np.zeros(20, bool), None, config=config)
   rs = {"r1_50": stair(8, 5, 50, True, "r1"), "r1_50_held": stair(2, 5, 50, False, "r1"),
         "r2_50": stair(6, 4, 50, True, "r2"), "r2_50_held": stair(4, 5, 50, False, "r2"),  # a second run pools
         "r1_30": stair(7, 7, 30, True, "r1"), "r1_30_held": stair(7, 3, 30, False, "r1"),
-        "r1_20_held": stair(1, 1, 20, False, "r1")}  # no refreshed partner: no row
-  rows = {line.split(" | ")[0].strip("| "): line for line in report.refresh_table(rs).splitlines()[2:]}
-  assert sorted(rows) == ["30", "50"]
+        "r1_20_held": stair(1, 1, 20, False, "r1"),  # no refreshed partner: no row
+        # held at some boundaries only: rows of their own beside the full ablation's, after it
+        "r1_50_held1": stair(3, 5, 50, False, "r1", [1]), "r1_30_held2": stair(7, 5, 30, False, "r1", [2, 3])}
+  lines = report.refresh_table(rs).splitlines()[2:]
+  rows = {line.split(" | ")[0].strip("| "): line for line in lines}
+  assert [line.split(" | ")[0].strip("| ") for line in lines] == ["30", "30 (held 2-3)", "50", "50 (held 1)"]
+  assert rows["50 (held 1)"].startswith("| 50 (held 1) | +50.0 | +0.0 | ")  # against r1's refreshed alone
+  assert rows["30 (held 2-3)"].startswith("| 30 (held 2-3) | +0.0 | +20.0 ")
   z = results.two_proportion_z(23, 40, 16, 40)
   # H_exec 50: a (8 + 6) / 20 against (2 + 4) / 20, b 9 / 20 against 10 / 20; all tasks 23 / 40 against 16 / 40
   assert rows["50"] == f"| 50 | +40.0 | -5.0 | +17.5 (z {z:.1f}, n 40) |", rows["50"]

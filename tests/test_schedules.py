@@ -9,7 +9,7 @@ import pytest
 
 from sjax import config, models, schedules
 from sjax.models.hosts import Host
-from sjax.schedules import flow
+from sjax.schedules import flow, samplers
 
 B, A = 3, 7
 
@@ -177,6 +177,38 @@ def test_without_refresh_a_chunk_is_conditioned_on_its_first_observation_alone()
   np.testing.assert_allclose(info["delta"], want, rtol=1e-5, atol=1e-6)
   with pytest.raises(ValueError, match="refresh=False"):
     schedules.make_schedule("vanilla", host, cfg, refresh=False)
+
+
+def test_hold_mask_holds_exactly_its_boundaries_per_episode():
+  cfg = _cfg()
+  K = cfg.K
+  host = fake_host(cfg, nonlinear=True)
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(13), K)
+  run = lambda sched, o, knobs=None: schedules.run_chunk(sched, params, o, TOKENS, jax.random.PRNGKey(0),
+                                                         knobs)[0]
+  plain = schedules.make_schedule("gated", host, cfg)
+  ablation = schedules.make_schedule("gated", host, cfg, refresh=False)
+  assert "hold_mask" in ablation.knobs and "hold_mask" not in plain.knobs
+
+  def fed(sources):  # the refreshed schedule fed o_{sources[j]} at boundary j
+    return run(plain, jax.tree.map(lambda a: a[:, np.array(sources)], obs))
+  first, late = (1,), tuple(range(2, K))
+  masks = jnp.array([samplers.hold_mask(K, first), samplers.hold_mask(K, late), 0], jnp.int32)
+  got = run(ablation, obs, {"hold_mask": masks})
+  close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+  close(got[0], fed([0, 0] + list(range(2, K)))[0])  # boundary 1 keeps h_0, the rest re-encode
+  close(got[1], fed([0, 1] + [1] * (K - 2))[1])      # h_1 refreshed, then held on
+  close(got[2], run(plain, obs)[2])                  # mask 0: Algorithm 1
+  assert np.abs(got[0, cfg.G:2 * cfg.G] - run(plain, obs)[0, cfg.G:2 * cfg.G]).min() > 1e-4
+  close(run(ablation, obs, {"hold_mask": jnp.full((B,), samplers.hold_mask(K), jnp.int32)}),
+        run(ablation, obs))  # the default knob is every boundary: the plain ablation
+  assert samplers.parse_held("2-4", 5) == (2, 3, 4) and samplers.parse_held("1+3-4", 5) == (1, 3, 4)
+  assert samplers.hold_mask(5, (1, 3)) == 0b1010 and samplers.hold_mask(5) == 0b11110
+  for bad in ("0", "1-5", "x", "2-"):
+    with pytest.raises(ValueError, match="held boundaries"):
+      samplers.parse_held(bad, 5)
+  with pytest.raises(ValueError, match="unknown knobs"):
+    run(plain, obs, {"hold_mask": masks})
 
 
 def test_backbone_refresh_replans_e_and_z_at_every_boundary_and_keeps_the_buffer():

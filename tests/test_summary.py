@@ -138,6 +138,8 @@ def test_refresh_claim_pairs_each_checkpoint_with_its_held_twin_and_never_counts
   files = {"a_on.json": staircase(60, "A"), "a_off.json": staircase(40, "A", refresh=False),
            "b_on.json": staircase(50, "B"), "b_off.json": staircase(30, "B", refresh=False),
            "c_on.json": staircase(90, "C")}  # no held twin: not part of the ablation
+  files["a_held1.json"] = dict(staircase(0, "A", refresh=False))  # held at one boundary: a diagnostic
+  files["a_held1.json"]["config"]["held"] = [1]
   s = summary.build_summary(files)
   e = s[summary.REFRESH_KEY]
   assert e["pairs"] == 2 and e["refresh"]["n"] == e["held"]["n"] == 200

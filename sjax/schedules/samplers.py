@@ -38,6 +38,8 @@ program evaluates several settings side by side (experiments.eval.evaluate_varia
   staircase  h_exec          a multiple of G in [G, H]
   / gated    threshold       f32; +inf never gates (the staircase), -inf is commit-X
              min_commit      int32 in [1, K]
+  staircase  hold_mask       int32 bitmask (refresh=False only): bit j set holds boundary j
+  / gated                    (1 <= j < K); hold_mask(K, held) builds it; default every boundary
 Omitted knobs take the values the schedule was made with, so `schedule.knobs` of the staircase and
 of the gated schedule are one program: the staircase is the gate at threshold +inf. Knob values are
 traced, hence not checked here; experiments.eval checks them on the host.
@@ -46,6 +48,7 @@ traced, hence not checked here; experiments.eval checks them on the host.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any, Callable, NamedTuple
 
 import flax.struct
@@ -96,8 +99,10 @@ class StaircaseCarry:
   """tokens (B, L) or Prefix; key uint32 (B, 2); e (B, N_e, d_e), z (B, d_z) fixed per chunk;
   x f32 (B, H, A) the buffer at flow time tau (B,); j int32 (B,) the next boundary (0 = plan);
   f_prev (B, N_h, d_h) the previous boundary's f_hat, for delta_j; knobs n_sub int32 (B,)
-  (h_exec / G), threshold f32 (B,), min_commit int32 (B,); h_chunk (B, N_h, d_h) the chunk's first
-  h when the refresh is off (make_schedule(refresh=False)), else None."""
+  (h_exec / G), threshold f32 (B,), min_commit int32 (B,); h_chunk (B, N_h, d_h) the h the last
+  boundary conditioned on, when the refresh is off or split (make_schedule(refresh=False |
+  refresh_only=...)), else None; hold_mask int32 (B,) the boundaries that keep it (refresh=False
+  only, else None)."""
   tokens: Any
   key: jax.Array
   e: jax.Array
@@ -110,6 +115,7 @@ class StaircaseCarry:
   threshold: jax.Array
   min_commit: jax.Array
   h_chunk: Any = None
+  hold_mask: Any = None
 
 
 def example_keys(key: jax.Array, batch: int) -> jax.Array:
@@ -165,6 +171,33 @@ def _knob(knobs, name: str, default, batch: int, dtype) -> jax.Array:
   """knobs[name] as a (B,) array of dtype, or the schedule's own setting for every episode."""
   value = (knobs or {}).get(name, default)
   return jnp.broadcast_to(jnp.asarray(value, dtype), (batch,))
+
+
+HELD_SPEC = re.compile(r"\d+(-\d+)?(\+\d+(-\d+)?)*")  # parse_held's spelling: '1', '2-4', '1+3-4'
+
+
+def hold_mask(K: int, held=None) -> int:
+  """The hold_mask knob that holds the refresh at the boundaries in `held` (each in 1..K-1) and
+  re-encodes o_j at the others; None holds every boundary (make_schedule(refresh=False) alone)."""
+  held = range(1, K) if held is None else held
+  bad = sorted({int(j) for j in held} - set(range(1, K)))
+  if bad:
+    raise ValueError(f"held boundaries {bad} are not in 1..K-1 = 1..{K - 1} (boundary 0 plans the chunk)")
+  return sum(1 << int(j) for j in set(held))
+
+
+def parse_held(spec: str, K: int) -> tuple[int, ...]:
+  """'1', '2-4' or '1+3' -> the sorted boundaries (checked against K as hold_mask checks them)."""
+  if not HELD_SPEC.fullmatch(str(spec)):
+    raise ValueError(f"held boundaries {spec!r}: use 'J', 'A-B' or parts joined by '+', e.g. '1' or '2-4'")
+  out = set()
+  for part in str(spec).split("+"):
+    lo, _, hi = part.partition("-")
+    if int(hi or lo) < int(lo):
+      raise ValueError(f"held boundaries {spec!r}: the range {part!r} is empty")
+    out.update(range(int(lo), int(hi or lo) + 1))
+  hold_mask(K, out)
+  return tuple(sorted(out))
 
 
 def _check_knobs(knobs, allowed: tuple[str, ...], who: str) -> None:
@@ -240,9 +273,10 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
                     min_commit: int, refresh: bool = True, refresh_backbone: bool = False,
                     noise_scale: float = 1.0, refresh_only: str | None = None) -> Schedule:
   K, G = cfg.K, cfg.G
-  hold = not refresh or refresh_only is not None  # the carry keeps the chunk's first h
+  hold = not refresh or refresh_only is not None  # the carry keeps the h a boundary used
+  masked = not refresh  # the ablation holds the boundaries of knob hold_mask (default: all)
   n_sub = h_exec // G
-  knob_names = ("h_exec", "threshold", "min_commit")
+  knob_names = ("h_exec", "threshold", "min_commit") + (("hold_mask",) if masked else ())
   if not gated:  # the staircase is the gate that never fires
     threshold, min_commit = math.inf, K
 
@@ -260,7 +294,8 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
                           n_sub=_knob(knobs, "h_exec", h_exec, b, jnp.int32) // G,
                           threshold=_knob(knobs, "threshold", threshold, b, jnp.float32),
                           min_commit=_knob(knobs, "min_commit", min_commit, b, jnp.int32),
-                          h_chunk=zeros(h) if hold else None)
+                          h_chunk=zeros(h) if hold else None,
+                          hold_mask=_knob(knobs, "hold_mask", hold_mask(K), b, jnp.int32) if masked else None)
 
   def fresh(c, plan_out):
     """c at the start of a chunk: (e, z) = plan_out, the buffer new noise at tau = 0."""
@@ -274,8 +309,11 @@ def _make_staircase(host: Host, cfg: ModelConfig, h_exec: int, gated: bool, thre
       e, z = host.plan(params, obs, carry.tokens)
       carry = carry.replace(e=e, z=z)
     h_obs = h = host.encode(params, obs)               # refresh: h_j = E(o_j)
-    if hold:  # the ablation: the expert keeps the chunk's first h (and so its f_hat)
-      h = jnp.where(need[:, None, None], h_obs, carry.h_chunk)
+    if hold:  # the ablation: the expert keeps the last boundary's h (and so its f_hat)
+      keep = ~need
+      if masked:  # at the boundaries of hold_mask; the others re-encode o_j (and hold it on)
+        keep &= ((carry.hold_mask >> carry.j) & 1) == 1
+      h = jnp.where(keep[:, None, None], carry.h_chunk, h_obs)
     # the diagnostic halves: only the expert's h, or only the predictor's, sees o_j
     h_pred = h_obs if refresh_only == "f_hat" else h
     h_exp = h_obs if refresh_only == "h" else h
@@ -336,6 +374,8 @@ def make_schedule(name: str, host: Host, cfg: ModelConfig, *, n_steps: int | Non
     refresh: staircase / gated re-encode the newest observation at every boundary (Algorithm 1).
       False is an ablation: boundaries j >= 1 still encode o_j (for delta_j) but the expert and the
       predictor keep the chunk's first h, so the chunk is conditioned on o_0 alone, as vanilla's is.
+      Its knob hold_mask (hold_mask(K, held)) holds some boundaries only: a boundary outside it
+      re-encodes o_j, and the held ones after it keep that h.
     refresh_backbone: staircase / gated also re-run the backbone on o_j at every boundary, so e and
       z come from the newest observation too while the buffer is kept. A diagnostic, not a
       deployment schedule (a backbone pass per sub-chunk). Measured (BUILD_NOTES, tenth session):
@@ -393,18 +433,19 @@ def default_emit(cfg: ModelConfig, h_exec: int) -> int:
   return cfg.G if h_exec % cfg.G == 0 else h_exec
 
 
-def run_chunk(schedule: Schedule, params, obs_seq: dict, tokens, key):
+def run_chunk(schedule: Schedule, params, obs_seq: dict, tokens, key, knobs=None):
   """Open loop over one chunk: calls_per_chunk step calls in one lax.scan.
 
   obs_seq: {"images": (B, n, C, R, R, 3), "proprio": (B, n, P)} with n = schedule.calls_per_chunk
-  (observation i is the one read by call i). Returns (actions (B, n * emit, A), info with each
-  entry (B, n)). For the gated schedule the chunk may replan inside these n calls.
+  (observation i is the one read by call i); knobs: as init's (module docstring). Returns (actions
+  (B, n * emit, A), info with each entry (B, n)). For the gated schedule the chunk may replan inside
+  these n calls.
   """
   n = schedule.calls_per_chunk
   lead = {k: v.shape[:2] for k, v in obs_seq.items()}
   if any(s[1] != n for s in lead.values()):
     raise ValueError(f"run_chunk: obs_seq needs {n} observations on axis 1 for {schedule.name}, got {lead}")
-  carry = schedule.init(params, jax.tree.map(lambda a: a[:, 0], obs_seq), tokens, key)
+  carry = schedule.init(params, jax.tree.map(lambda a: a[:, 0], obs_seq), tokens, key, knobs)
   def body(c, o):
     c, a, info = schedule.step(params, c, o)
     return c, (a, info)
