@@ -339,6 +339,23 @@ def evaluate(*, workdir: str, schedule: str, h_exec: int | None = None, n_steps:
   return evaluate_variants([variant], workdir=workdir, n_steps=n_steps, **common)[0]
 
 
+def _held(cfg, held) -> tuple[int, ...] | None:
+  """A variant's held boundaries: a spec ('1', '2-4') or integers -> sorted, or None for all."""
+  from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
+  try:
+    if isinstance(held, str):
+      out = samplers.parse_held(held, cfg.K)
+    else:
+      raw = list(held)
+      if not raw or any(isinstance(j, bool) or not float(j).is_integer() for j in raw):
+        raise ValueError(f"held boundaries {held!r} must name one or more integer boundaries")
+      out = tuple(sorted({int(j) for j in raw}))
+    samplers.hold_mask(cfg.K, out)  # a boundary outside 1..K-1
+  except (TypeError, ValueError) as err:
+    raise EvalError(f"evaluate_variants: held={held!r}: {err}") from None
+  return None if out == tuple(range(1, cfg.K)) else out  # all of them: the plain ablation
+
+
 def _resolve(cfg, variants, n_steps: int):
   """Checked variants (h_exec resolved, every key present) and the program they share."""
   from sjax import policy as policy_lib  # pylint: disable=g-import-not-at-top
@@ -357,13 +374,7 @@ def _resolve(cfg, variants, n_steps: int):
     if v["held"] is not None:
       if v["schedule"] == "vanilla":
         raise EvalError(f"evaluate_variants: held={v['held']!r} is a staircase / gated setting")
-      try:
-        held = (samplers.parse_held(v["held"], cfg.K) if isinstance(v["held"], str)
-                else tuple(sorted({int(j) for j in v["held"]})))
-        samplers.hold_mask(cfg.K, held)  # a boundary outside 1..K-1
-      except ValueError as err:
-        raise EvalError(f"evaluate_variants: {err}") from None
-      v["held"] = None if held == tuple(range(1, cfg.K)) else held  # all: the plain ablation
+      v["held"] = _held(cfg, v["held"])
     out.append(v)
   vanilla = {v["schedule"] == "vanilla" for v in out}
   if len(vanilla) > 1:
@@ -423,6 +434,8 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
   restored = get_restored(workdir, which)
   cfg = restored.config
   n_steps = samplers.vanilla_steps(cfg, n_steps)  # None: K, the paper's
+  if refresh and any(v.get("held") is not None for v in variants):
+    raise EvalError("evaluate_variants: held boundaries need the held ablation (refresh=False, --norefresh)")
   variants, emit = _resolve(cfg, variants, n_steps)
   suite, tasks = suite_and_tasks(workdir, suite, tasks)
   if suite is None:
@@ -444,8 +457,6 @@ def evaluate_variants(variants, *, workdir: str, n_steps: int | None = None, epi
     elif v["schedule"] == "staircase":  # the gate that never fires
       v["threshold"], v["min_commit"] = math.inf, cfg.K
   first = variants[0]
-  if refresh and any(v["held"] is not None for v in variants):
-    raise EvalError("evaluate_variants: held boundaries need the held ablation (refresh=False, --norefresh)")
   ablation = dict({} if refresh else {"refresh": False},
                   **({"refresh_backbone": True} if refresh_backbone else {}),
                   **({"noise_scale": float(noise_scale)} if noise_scale != 1.0 else {}),

@@ -147,8 +147,12 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
               level: int = 2, h_max: int = 50, latencies=("none",),
               turntable_speeds=(22.5,), vanilla_h_exec=VANILLA_H_EXEC,
               staircase_h_exec=(), held_boundaries=(), gate_percentiles=GATE_PERCENTILES,
-              commits=COMMITS) -> list[tuple[str, dict]]:
+              commits=COMMITS, chunking: tuple[int, int] | None = None) -> list[tuple[str, dict]]:
   """The sweep as (result name, evaluate kwargs) pairs, in a stable order.
+
+  chunking: the staircase checkpoint's (K, G). With it held_boundaries are checked against K, and a
+  held-at-some job is left out where it holds none or all of the boundaries that run (at H_exec h
+  those below h / G): it would be the refreshed staircase or the plain ablation again.
 
   Latency jobs carry "latency" in their kwargs and run through experiments.eval_latency.
   """
@@ -172,11 +176,15 @@ def plan_jobs(*, workdir: str, vanilla_workdir: str, groups, workdirs=(), host_w
     jobs += [(f"staircase_norefresh_h{h}", dict(workdir=workdir, schedule="staircase", refresh=False, h_exec=h))
              for h in map(int, staircase_h_exec) if h < h_max]
     # which boundaries' refresh carries it: hold some only (the same program, knob hold_mask)
+    from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
     for spec in held_boundaries:
-      jobs.append((f"staircase_held{spec}", dict(workdir=workdir, schedule="staircase", refresh=False, held=spec)))
-      jobs += [(f"staircase_held{spec}_h{h}", dict(workdir=workdir, schedule="staircase", refresh=False,
-                                                   held=spec, h_exec=h))
-               for h in map(int, staircase_h_exec) if h < h_max]
+      held = set(samplers.parse_held(spec, chunking[0])) if chunking else None
+      for h in [None] + [h for h in map(int, staircase_h_exec) if h < h_max]:
+        ran = set(range(1, (h or chunking[0] * chunking[1]) // chunking[1])) if chunking else None
+        if ran is not None and (not held & ran or held & ran == ran):
+          continue  # none or all of the boundaries that run: the staircase or the ablation again
+        kw = dict(workdir=workdir, schedule="staircase", refresh=False, held=spec)
+        jobs.append((f"staircase_held{spec}" + (f"_h{h}" if h else ""), dict(kw, h_exec=h) if h else kw))
   if "refresh_parts" in groups:  # which half of the refresh carries its closed-loop effect?
     jobs += [(f"staircase_refresh_{name}", dict(workdir=workdir, schedule="staircase", refresh_only=part))
              for name, part in (("h", "h"), ("f", "f_hat"))]
@@ -300,15 +308,19 @@ def main(argv):
   from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
   try:
     h_max = eval_lib.get_restored(FLAGS.vanilla_workdir or FLAGS.workdir).config.H
+    st = eval_lib.get_restored(FLAGS.workdir).config if FLAGS.held_boundaries else None
   except ValueError as err:
     raise SystemExit(f"sweep: {err}") from None
-  jobs = plan_jobs(workdir=FLAGS.workdir, vanilla_workdir=FLAGS.vanilla_workdir or FLAGS.workdir,
-                   groups=FLAGS.groups, workdirs=_pairs(FLAGS.workdirs),
-                   host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max,
-                   latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds,
-                   vanilla_h_exec=FLAGS.vanilla_h_exec, staircase_h_exec=FLAGS.staircase_h_exec,
-                   held_boundaries=FLAGS.held_boundaries, gate_percentiles=FLAGS.gate_percentiles,
-                   commits=FLAGS.commits)
+  try:
+    jobs = plan_jobs(workdir=FLAGS.workdir, vanilla_workdir=FLAGS.vanilla_workdir or FLAGS.workdir,
+                     groups=FLAGS.groups, workdirs=_pairs(FLAGS.workdirs),
+                     host_workdirs=_pairs(FLAGS.host_workdirs), level=FLAGS.level, h_max=h_max,
+                     latencies=FLAGS.latencies, turntable_speeds=FLAGS.turntable_speeds,
+                     vanilla_h_exec=FLAGS.vanilla_h_exec, staircase_h_exec=FLAGS.staircase_h_exec,
+                     held_boundaries=FLAGS.held_boundaries, gate_percentiles=FLAGS.gate_percentiles,
+                     commits=FLAGS.commits, chunking=(st.K, st.G) if st else None)
+  except ValueError as err:  # a --held_boundaries spec outside 1..K-1
+    raise SystemExit(f"sweep: --held_boundaries: {err}") from None
   extra = {}
   if FLAGS.noise_scale != 1.0:  # the temperature diagnostic: its own file names, never a plain result's
     if any("latency" in kw for _, kw in jobs):

@@ -613,9 +613,16 @@ def plot_gate(results: Results, path: str) -> bool:
   return True
 
 
+def _full_chunk_staircase(c: Mapping[str, Any]) -> bool:
+  """Algorithm 1 over whole chunks: no shorter H_exec, no held refresh or other diagnostic."""
+  return (c.get("schedule") == "staircase" and (c.get("h_exec") or c.get("H")) == c.get("H")
+          and c.get("refresh", True) is not False and not c.get("refresh_backbone")
+          and not c.get("refresh_only") and c.get("noise_scale", 1.0) == 1.0)
+
+
 def plot_k_by_g(results: Results, path: str) -> bool:
   """Two panels: SR against K at G=10 and against G at K=5 (H = K x G) for staircase results."""
-  st = [r for r in results.values() if _clean(r) and r["config"].get("schedule") == "staircase"]
+  st = [r for r in results.values() if _clean(r) and _full_chunk_staircase(r["config"])]
   by_k = sorted((r["config"]["K"], 100 * r["mean_sr"]) for r in st if r["config"].get("G") == 10)
   by_g = sorted((r["config"]["G"], 100 * r["mean_sr"]) for r in st if r["config"].get("K") == 5)
   if len({k for k, _ in by_k}) < 2 and len({g for g, _ in by_g}) < 2:  # a grid needs two settings

@@ -85,8 +85,12 @@ def test_settings_in_one_rollout_equal_their_own_evaluations(tiny, pixel_env):  
                                     refresh=False, **common)
   assert [r["config"]["held"] for r in held] == [None, [1], None]  # all boundaries: the plain ablation
   assert [r["config"]["variants_in_rollout"] for r in held] == [3, 3, 3]
-  assert held[2]["per_task"] == held[0]["per_task"]
+  every = f"1-{cfg.K - 1}"  # holds every boundary: still refused with the refresh on
   for variants, kw, match in (([dict(schedule="staircase", held="1")], {}, "held ablation"),
+                              ([dict(schedule="staircase", held=every)], {}, "held ablation"),
+                              ([dict(schedule="staircase", held=[])], dict(refresh=False), "one or more"),
+                              ([dict(schedule="staircase", held=[1.5])], dict(refresh=False), "integer"),
+                              ([dict(schedule="staircase", held=1)], dict(refresh=False), "held"),
                               ([dict(schedule="vanilla", held="1")], dict(refresh=False), "staircase / gated"),
                               ([dict(schedule="staircase", held="0")], dict(refresh=False), "held boundaries")):
     with pytest.raises(eval_lib.EvalError, match=match):
@@ -137,6 +141,17 @@ def test_sweep_plans_every_group_and_skips_infeasible_horizons():
   assert jobs["staircase_held2-4_h20"] == dict(workdir="S", schedule="staircase", refresh=False, held="2-4",
                                                h_exec=20)
   assert sweep_lib._program(jobs["staircase_held2-4_h20"]) == sweep_lib._program(jobs["staircase_norefresh"])
+  # Knowing (K, G), the sweep drops the horizons where a set holds none or all of the boundaries
+  # that run (at H_exec 20 only boundary 1 runs), and refuses a boundary outside 1..K-1.
+  plan = lambda held, **kw: [j for j, _ in sweep_lib.plan_jobs(
+      workdir="S", vanilla_workdir="V", groups=["refresh"], h_max=50, staircase_h_exec=["10", "20", "30", "40"],
+      held_boundaries=held, **kw) if j.startswith("staircase_held")]
+  assert plan(["1", "2-4"], chunking=(5, 10)) == [
+      "staircase_held1", "staircase_held1_h30", "staircase_held1_h40",
+      "staircase_held2-4", "staircase_held2-4_h30", "staircase_held2-4_h40"]
+  assert plan(["1-4"], chunking=(5, 10)) == []  # every boundary everywhere: the plain ablation
+  with pytest.raises(ValueError, match="not in 1..K-1"):
+    plan(["2-5"], chunking=(5, 10))
   halves = [jobs["staircase_refresh_h"], jobs["staircase_refresh_f"]]  # each half its own program
   assert [kw["refresh_only"] for kw in halves] == ["h", "f_hat"]
   assert len({sweep_lib._program(kw) for kw in halves + [jobs["staircase"]]}) == 3

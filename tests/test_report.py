@@ -145,9 +145,9 @@ def test_report_writes_tables_and_pngs_from_synthetic_results(tmp_path):
       "v30": _result("vanilla", 0.7, h_exec=30, aps=240),
       "v50": _result("vanilla", 0.6, h_exec=50, aps=400),
       "st": _result("staircase", 0.9, h_exec=50, aps=290),
-      "k3": _result("staircase", 0.85, K=3, G=10, aps=250),
-      "k7": _result("staircase", 0.8, K=7, G=10, aps=300),
-      "g5": _result("staircase", 0.82, K=5, G=5, aps=200),
+      "k3": _result("staircase", 0.85, K=3, G=10, h_exec=30, aps=250),
+      "k7": _result("staircase", 0.8, K=7, G=10, h_exec=70, aps=300),
+      "g5": _result("staircase", 0.82, K=5, G=5, h_exec=25, aps=200),
       "c4": _result("gated", 0.8, gate="commit-4", aps=250),
       "c5": _result("gated", 0.85, gate="commit-5", aps=290),
       "p80": _result("gated", 0.9, gate="p80", aps=270),
@@ -295,7 +295,12 @@ def test_seed_table_pools_the_runs_of_a_policy_trained_more_than_once(tmp_path):
 def test_k_by_g_plot_needs_two_chunkings_not_two_runs_of_one(tmp_path):
   same = {f"s{i}": _result("staircase", 0.5 + 0.1 * i, h_exec=50, seed=i) for i in range(3)}
   assert not report.plot_k_by_g(same, str(tmp_path / "k.png"))
-  two = dict(same, k3=_result("staircase", 0.6, K=3, G=10, seed=7))
+  # another chunking's shorter horizon or held refresh is no point of the grid: whole chunks only
+  short = _result("staircase", 0.6, K=3, G=10, h_exec=10, seed=7)
+  held = _result("staircase", 0.6, K=3, G=10, h_exec=30, seed=7)
+  held["config"]["refresh"] = False
+  assert not report.plot_k_by_g(dict(same, short=short, held=held), str(tmp_path / "k.png"))
+  two = dict(same, k3=_result("staircase", 0.6, K=3, G=10, h_exec=30, seed=7))
   assert report.plot_k_by_g(two, str(tmp_path / "k.png"))
 
 

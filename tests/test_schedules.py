@@ -202,6 +202,13 @@ def test_hold_mask_holds_exactly_its_boundaries_per_episode():
   assert np.abs(got[0, cfg.G:2 * cfg.G] - run(plain, obs)[0, cfg.G:2 * cfg.G]).min() > 1e-4
   close(run(ablation, obs, {"hold_mask": jnp.full((B,), samplers.hold_mask(K), jnp.int32)}),
         run(ablation, obs))  # the default knob is every boundary: the plain ablation
+  # A chunk the gate ends early (commit-2) replans at call 2: the held h is that chunk's own.
+  commit2 = dict(threshold=-np.inf, min_commit=2)
+  gated = schedules.make_schedule("gated", host, cfg, refresh=False, **commit2)
+  got = run(gated, obs, {"hold_mask": jnp.full((B,), samplers.hold_mask(K, first), jnp.int32)})
+  sources = [0, 0, 2, 2, 4][:K]
+  close(got, run(schedules.make_schedule("gated", host, cfg, **commit2),
+                 jax.tree.map(lambda a: a[:, np.array(sources)], obs)))
   assert samplers.parse_held("2-4", 5) == (2, 3, 4) and samplers.parse_held("1+3-4", 5) == (1, 3, 4)
   assert samplers.hold_mask(5, (1, 3)) == 0b1010 and samplers.hold_mask(5) == 0b11110
   for bad in ("0", "1-5", "x", "2-"):
