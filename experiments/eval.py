@@ -344,13 +344,13 @@ def _held(cfg, held) -> tuple[int, ...] | None:
   from sjax.schedules import samplers  # pylint: disable=g-import-not-at-top
   try:
     if isinstance(held, str):
-      out = samplers.parse_held(held, cfg.K)
+      out = samplers.parse_held(held, cfg.K)  # checks the boundaries against K too
     else:
       raw = list(held)
       if not raw or any(isinstance(j, bool) or not float(j).is_integer() for j in raw):
         raise ValueError(f"held boundaries {held!r} must name one or more integer boundaries")
       out = tuple(sorted({int(j) for j in raw}))
-    samplers.hold_mask(cfg.K, out)  # a boundary outside 1..K-1
+      samplers.hold_mask(cfg.K, out)  # a boundary outside 1..K-1
   except (TypeError, ValueError) as err:
     raise EvalError(f"evaluate_variants: held={held!r}: {err}") from None
   return None if out == tuple(range(1, cfg.K)) else out  # all of them: the plain ablation

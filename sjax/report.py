@@ -18,8 +18,8 @@ import numpy as np
 
 from envs.dataset import atomic_write
 from sjax.latency import parse_latency
-from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, training_run,
-                          two_proportion_z, wilson_interval)
+from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, sampler_diagnostic,
+                          training_run, two_proportion_z, wilson_interval)
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 EXTRA_FAMILIES = ("displace",)  # ours, after the average of LIBERO-Plus's seven
@@ -287,8 +287,7 @@ def refresh_table(results: Results) -> str | None:
   pairs: dict[tuple, dict[Any, Mapping[str, Any]]] = {}  # side: True refreshed, () all held, else held
   for r in results.values():
     c = r["config"]
-    if (not _clean(r) or c.get("schedule") != "staircase" or c.get("refresh_backbone")
-        or c.get("refresh_only") or c.get("noise_scale", 1.0) != 1.0 or c.get("label")):
+    if not _clean(r) or c.get("schedule") != "staircase" or sampler_diagnostic(c) or c.get("label"):
       continue
     cell = (int(c.get("h_exec") or c.get("H")), training_run(c), c.get("checkpoint_step"), c.get("suite"),
             c.get("seed"), c.get("split", "test"))
@@ -616,8 +615,7 @@ def plot_gate(results: Results, path: str) -> bool:
 def _full_chunk_staircase(c: Mapping[str, Any]) -> bool:
   """Algorithm 1 over whole chunks: no shorter H_exec, no held refresh or other diagnostic."""
   return (c.get("schedule") == "staircase" and (c.get("h_exec") or c.get("H")) == c.get("H")
-          and c.get("refresh", True) is not False and not c.get("refresh_backbone")
-          and not c.get("refresh_only") and c.get("noise_scale", 1.0) == 1.0)
+          and c.get("refresh", True) is not False and not sampler_diagnostic(c))
 
 
 def plot_k_by_g(results: Results, path: str) -> bool:

@@ -259,6 +259,13 @@ def paper_steps(config: Mapping[str, Any]) -> bool:
   return steps is None or steps == int(config.get("K", 5))
 
 
+def sampler_diagnostic(config: Mapping[str, Any]) -> bool:
+  """Run under a sampler diagnostic (backbone re-run, half refresh, scaled starting noise), so
+  neither a plain schedule nor the plain refresh ablation."""
+  return bool(config.get("refresh_backbone") or config.get("refresh_only")
+              or config.get("noise_scale", 1.0) != 1.0)
+
+
 def other_objective(config: Mapping[str, Any]) -> str | None:
   """The checkpoint's objective where it is not the schedule's own (Algorithm 1 on a vanilla-trained
   checkpoint: "vanilla"), else None."""

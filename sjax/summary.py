@@ -73,8 +73,8 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from envs.perturb import LIBERO_PLUS_FAMILIES
-from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, training_run,
-                          two_proportion_z, wilson_interval)
+from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, sampler_diagnostic,
+                          training_run, two_proportion_z, wilson_interval)
 
 PAPER = {
     "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
@@ -136,8 +136,7 @@ def _policy(r: Mapping[str, Any]) -> str | None:
   and vanilla with Euler steps other than the paper's K or the 10 that
   this project used until the twelfth session, are no plain schedule)."""
   c = r["config"]
-  if (c.get("refresh") is False or c.get("refresh_backbone") or c.get("refresh_only")
-      or c.get("noise_scale", 1.0) != 1.0):
+  if c.get("refresh") is False or sampler_diagnostic(c):
     return None
   if other_objective(c):
     return None  # a schedule run on the other objective's checkpoint (e.g. Algorithm 1 on vanilla)
@@ -334,8 +333,7 @@ def _refresh_claim(studies) -> dict[str, Any]:
       c = r["config"]
       if (c.get("schedule") != "staircase" or (c.get("h_exec") or c.get("H")) != 50 or _host(r) != "lawam"
           or c.get("dynamic") or c.get("perturbation") or latency_spec(r) != "none"
-          or c.get("refresh_backbone") or c.get("refresh_only") or c.get("noise_scale", 1.0) != 1.0
-          or c.get("held")):  # held at some boundaries only: a diagnostic, not the ablation
+          or sampler_diagnostic(c) or c.get("held")):  # held at some boundaries only: no ablation
         continue
       cell = (training_run(c), c.get("checkpoint_step"), c.get("suite"), c.get("seed"), c.get("split"))
       cells.setdefault(cell, {}).setdefault(c.get("refresh", True) is not False, (name, r))
