@@ -220,7 +220,7 @@ def _by_task(groups) -> tuple[list[dict[tuple[str, str], dict[str, float]]], lis
   for _, _, _, group in groups:
     pooled: dict[tuple[str, str], dict[str, float]] = {}
     for r in group:
-      suite = next(iter(r["per_suite"])) if len(r["per_suite"]) == 1 else str(r["config"].get("suite", "-"))
+      suite = _suite_of(r)
       for t, sr in r["per_task"].items():
         n = r["per_task_episodes"].get(t, 0)  # an edited file without the count: shown as "-"
         cell = pooled.setdefault((suite, t), collections.Counter())
@@ -233,6 +233,10 @@ def _by_task(groups) -> tuple[list[dict[tuple[str, str], dict[str, float]]], lis
   tasks = sorted({k for c in cells for k in c},
                  key=lambda k: (SUITE_ORDER.index(k[0]) if k[0] in SUITE_ORDER else len(SUITE_ORDER), k))
   return cells, tasks
+
+
+def _suite_of(r: Mapping[str, Any]) -> str:
+  return next(iter(r["per_suite"])) if len(r["per_suite"]) == 1 else str(r["config"].get("suite", "-"))
 
 
 def _task_header(tasks, lead=("Host", "Policy")) -> list[str]:
@@ -274,6 +278,31 @@ def progress_table(results: Results) -> str | None:
   if all(x == "-" for row in rows for x in row[2:]):
     return None
   return _md(_task_header(tasks), rows)
+
+
+def timing_table(results: Results) -> str | None:
+  """When each row's successes end, per task: the median control step of a success, with its 10th
+  and 90th percentiles, over the row's pooled files (per_task_success_steps). A placement succeeds
+  a few steps after its release, so this places the set-down on the chunk grid: at H_exec = E and
+  G actions a sub-chunk, step s runs in sub-chunk (s mod E) // G of its chunk. Rows or tasks
+  without the field (files before the thirty-seventh session) or without a success show "-";
+  None when no row has it."""
+  groups = _policy_rows(results)
+  _, tasks = _by_task(groups)
+  rows, any_steps = [], False
+  for host, name, _, group in groups:
+    pooled: dict[tuple[str, str], list[int]] = {}
+    for r in group:
+      for t, steps in (r.get("per_task_success_steps") or {}).items():
+        pooled.setdefault((_suite_of(r), t), []).extend(steps)
+    def cell(steps):
+      if not steps:
+        return "-"
+      p10, p50, p90 = np.percentile(steps, (10, 50, 90))
+      return f"{p50:.0f} [{p10:.0f}, {p90:.0f}]"
+    any_steps |= bool(pooled)
+    rows.append([host, name] + [cell(pooled.get(k)) for k in tasks])
+  return _md(_task_header(tasks), rows) if any_steps else None
 
 
 def refresh_table(results: Results) -> str | None:
@@ -708,6 +737,7 @@ def plot_sr_by_seed(results: Results, path: str) -> bool:
 
 TABLES = (("Main comparison", main_table), ("Per task (the main comparison's rows)", task_table),
           ("Where failures stop (per task: failures (lifted, over the goal, let go there))", progress_table),
+          ("When successes end (per task: median control step of a success [p10, p90])", timing_table),
           ("The refresh per task and horizon (points: refreshed minus held)", refresh_table),
           ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),

@@ -29,6 +29,10 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       Only one-stage place and lift tasks (experiments.eval.PROGRESS_KINDS: on a
                       push, a drawer or a second stage the flags say nothing); absent from
                       results of envs without it and from older files.
+  per_task_success_steps  {task name: sorted [step, ...]}: the control step at which each of the
+                      task's successful episodes succeeded (its episode length), e.g. where on the
+                      chunk grid a placement's set-down lands; absent from files before the
+                      thirty-seventh session.
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
@@ -175,6 +179,9 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     per_perturbation[family] = {"level": float(level), "sr": mean_sr,
                                 "ci": list(wilson_interval(k_all, n))}
   speed = dict(speed or {})
+  steps = np.asarray(steps)
+  success_steps = {name: sorted(int(s) for s in steps[(task_id == t) & success])
+                   for t, name in enumerate(task_names) if name in per_task}
   extra = {} if progress is None else {"per_task_progress": _progress_counts(
       task_names, task_id, success, progress, task_names if progress_tasks is None else progress_tasks)}
   return {
@@ -192,6 +199,7 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
       "throughput": dict(throughput or {}),
       "delta": delta_stats,
       "config": dict(config),
+      "per_task_success_steps": success_steps,
       **extra,
   }
 

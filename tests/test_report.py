@@ -119,6 +119,26 @@ def test_progress_counts_say_where_each_tasks_failures_stopped_and_pool_in_the_t
   assert sorted(only_a["per_task_progress"]) == ["a"]
 
 
+def test_success_steps_are_kept_per_task_and_their_quantiles_pool_over_a_rows_files():
+  # Task a: successes at steps 52 and 41 (stored sorted), a failure at the limit that must not
+  # count; task b: no success (an empty list, shown "-"); task c: not evaluated (no key).
+  task_id = np.array([0, 0, 0, 1])
+  success = np.array([True, True, False, False])
+  args = (["a", "b", "c"], ["s", "s", "s"], task_id, success, np.array([52, 41, 150, 150]), np.ones(4),
+          np.ones(4), np.zeros(4, bool), None)
+  config = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "H": 50, "host": "lawam", "suite": "s"}
+  r = results.summarize(*args, config=config)
+  assert r["per_task_success_steps"] == {"a": [41, 52], "b": []}
+  other_seed = results.summarize(["a", "b", "c"], ["s"] * 3, np.array([0]), np.array([True]), np.array([60]),
+                                 np.ones(1), np.ones(1), np.zeros(1, bool), None, config=dict(config, seed=1))
+  row = next(line for line in report.timing_table({"x": r, "y": other_seed}).splitlines() if "Staircase" in line)
+  # Pooled a: 41, 52, 60 -> median 52, p10 43.2, p90 58.4; b has no success.
+  assert row.endswith("| 52 [43, 58] | - |"), row
+  old = dict(r)
+  del old["per_task_success_steps"]  # a file from before the field: no table
+  assert report.timing_table({"old": old}) is None
+
+
 def test_hosts_table_needs_two_hosts_and_the_expert_is_none():
   expert = _result("expert", 1.0)
   del expert["config"]["host"]  # as experiments.eval writes the expert's result
