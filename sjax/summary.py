@@ -22,8 +22,9 @@ action quality over a long execution horizon"; it gives no ablation number) has 
 
   refresh_staircase50   ours = the staircase's SR minus the same checkpoints' SR with the refresh
                         held (make_schedule(refresh=False)), in points, pooled over every static
-                        LaWAM checkpoint and suite evaluated both ways; holds when the gain is
-                        significant, partly when it is positive but not
+                        LaWAM checkpoint and suite evaluated both ways in the first study that has
+                        such pairs (so with the static claims' study first, the same model); holds
+                        when the gain is significant, partly when it is positive but not
 The transfer claim (paper Table "hosts") has one key per host, its own study chosen the same way:
 
   hosts_lawam, hosts_pi05, hosts_flower   ours = the staircase's gain over vanilla(50) on static
