@@ -18,8 +18,8 @@ import numpy as np
 
 from envs.dataset import atomic_write
 from sjax.latency import parse_latency
-from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, sampler_diagnostic,
-                          training_run, two_proportion_z, wilson_interval)
+from sjax.results import (euler_steps, latency_spec, mcnemar_z, other_objective, paired_counts, paper_steps,
+                          sampler_diagnostic, training_run, two_proportion_z, wilson_interval)
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 EXTRA_FAMILIES = ("displace",)  # ours, after the average of LIBERO-Plus's seven
@@ -311,8 +311,11 @@ def refresh_table(results: Results) -> str | None:
   evaluated both ways at that horizon; the last column is over every task, with the z of the
   pooled episodes. A stale frame costs where a task's release falls in a chunk's late sub-chunk
   (experiments.events), so a task's column should move with the horizon. Results held at some
-  boundaries only (the sweep's --held_boundaries) get rows of their own, "H (held S)". None without
-  a pair."""
+  boundaries only (the sweep's --held_boundaries) get rows of their own, "H (held S)". Both sides of
+  a pair ran the same test episodes, so where every pair of a row records its episodes
+  (per_task_outcomes) the last column adds the paired count: "paired +W/-L, z": the episodes only
+  the refreshed side solved, those only the held side solved, and McNemar's z, which tells a
+  difference of the same episodes apart from episode sampling. None without a pair."""
   pairs: dict[tuple, dict[Any, Mapping[str, Any]]] = {}  # side: True refreshed, () all held, else held
   for r in results.values():
     c = r["config"]
@@ -341,9 +344,14 @@ def refresh_table(results: Results) -> str | None:
     fresh, held = cells[2 * i], cells[2 * i + 1]
     total = [sum(c[x] for c in side.values()) for side in (fresh, held) for x in ("successes", "episodes")]
     z = two_proportion_z(*[int(round(x)) for x in total])
+    counts = [paired_counts(a, b) for a, b in zip(*by_row[(h, held_at)])]
+    paired = ""
+    if all(c is not None for c in counts):
+      won, lost = sum(c[0] for c in counts), sum(c[1] for c in counts)
+      paired = f"; paired +{won}/-{lost}, z {mcnemar_z(won, lost):.1f}"
     rows.append([str(h) + (f" (held {held_spec(held_at)})" if held_at else "")]
                 + [diff(sr(fresh.get(k)), sr(held.get(k))) for k in tasks]
-                + [f"{diff(total[0] / total[1], total[2] / total[3])} (z {z:.1f}, n {total[1]:.0f})"])
+                + [f"{diff(total[0] / total[1], total[2] / total[3])} (z {z:.1f}, n {total[1]:.0f}{paired})"])
   return _md(_task_header(tasks, ["H_exec"]) + ["all tasks"], rows)
 
 

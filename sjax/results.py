@@ -33,6 +33,11 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       task's successful episodes succeeded (its episode length), e.g. where on the
                       chunk grid a placement's set-down lands; absent from files before the
                       thirty-seventh session.
+  per_task_outcomes   {task name: "0110..."}: each of the task's episodes, in episode order, 1 for a
+                      success. Episode i of an evaluation has a key fixed by (seed, split, i), so two
+                      results of one seed, split, task list and episodes_per_task ran the same
+                      episodes and pair episode by episode (paired_counts); absent before the
+                      thirty-seventh session.
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
@@ -75,6 +80,30 @@ def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> float:
   p = (s1 + s2) / (n1 + n2)
   se = math.sqrt(p * (1 - p) * (1 / n1 + 1 / n2))
   return 0.0 if se == 0 else (s1 / n1 - s2 / n2) / se
+
+
+def paired_counts(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[int, int] | None:
+  """(episodes a won and b lost, episodes b won and a lost) over the tasks two results share, or None
+  when they cannot be paired: either lacks per_task_outcomes, or they differ in seed, split,
+  episodes_per_task or task list (then their episode i is not the same episode)."""
+  oa, ob = a.get("per_task_outcomes"), b.get("per_task_outcomes")
+  same = lambda k: a["config"].get(k) == b["config"].get(k)
+  if oa is None or ob is None or list(oa) != list(ob) or not all(map(same, ("seed", "split", "episodes_per_task"))):
+    return None
+  won = lost = 0
+  for task, xs in oa.items():
+    ys = ob[task]
+    if len(xs) != len(ys):
+      return None
+    won += sum(x == "1" and y == "0" for x, y in zip(xs, ys))
+    lost += sum(x == "0" and y == "1" for x, y in zip(xs, ys))
+  return won, lost
+
+
+def mcnemar_z(won: int, lost: int) -> float:
+  """z of a paired comparison from its discordant counts (McNemar, no continuity correction): the
+  episodes only the first side solved against those only the second did; 0 without any."""
+  return 0.0 if won + lost == 0 else (won - lost) / math.sqrt(won + lost)
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
@@ -182,6 +211,8 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
   steps = np.asarray(steps)
   success_steps = {name: sorted(int(s) for s in steps[(task_id == t) & success])
                    for t, name in enumerate(task_names) if name in per_task}
+  outcomes_str = {name: "".join("1" if x else "0" for x in success[task_id == t])
+                  for t, name in enumerate(task_names) if name in per_task}
   extra = {} if progress is None else {"per_task_progress": _progress_counts(
       task_names, task_id, success, progress, task_names if progress_tasks is None else progress_tasks)}
   return {
@@ -200,6 +231,7 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
       "delta": delta_stats,
       "config": dict(config),
       "per_task_success_steps": success_steps,
+      "per_task_outcomes": outcomes_str,
       **extra,
   }
 

@@ -24,7 +24,10 @@ action quality over a long execution horizon"; it gives no ablation number) has 
                         held (make_schedule(refresh=False)), in points, pooled over every static
                         LaWAM checkpoint and suite evaluated both ways in the first study that has
                         such pairs (so with the static claims' study first, the same model); holds
-                        when the gain is significant, partly when it is positive but not
+                        when the gain is significant, partly when it is positive but not. Where
+                        every pair records its episodes (per_task_outcomes) the entry adds
+                        paired {won, lost, z}: the episodes only one side solved, and McNemar's z
+                        (the verdict keeps the unpaired test, as for files without them)
 The transfer claim (paper Table "hosts") has one key per host, its own study chosen the same way:
 
   hosts_lawam, hosts_pi05, hosts_flower   ours = the staircase's gain over vanilla(50) on static
@@ -74,8 +77,8 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from envs.perturb import LIBERO_PLUS_FAMILIES
-from sjax.results import (euler_steps, latency_spec, other_objective, paper_steps, sampler_diagnostic,
-                          training_run, two_proportion_z, wilson_interval)
+from sjax.results import (euler_steps, latency_spec, mcnemar_z, other_objective, paired_counts, paper_steps,
+                          sampler_diagnostic, training_run, two_proportion_z, wilson_interval)
 
 PAPER = {
     "libero_vanilla10": 95.2, "libero_vanilla50": 82.4, "libero_staircase50": 97.7,
@@ -346,10 +349,16 @@ def _refresh_claim(studies) -> dict[str, Any]:
   if not pairs:
     return {"ours": None, "paper": None, "unit": "points", "holds": None, "claim": claim}
   numbers = {k: _number(k, [p[i] for p in pairs]) for i, k in enumerate(("refresh", "held"))}
+  counts = [paired_counts(a[1], b[1]) for a, b in pairs]  # both sides ran the same test episodes
+  paired = {}
+  if all(c is not None for c in counts):
+    won, lost = sum(c[0] for c in counts), sum(c[1] for c in counts)
+    paired = {"paired": {"won": won, "lost": lost, "z": round(mcnemar_z(won, lost), 2)}}
   return {"ours": round(numbers["refresh"]["ours"] - numbers["held"]["ours"], 2), "paper": None,
           "unit": "points", "holds": _verdict([("refresh", "held")], numbers, match=set()),
           "claim": claim, "pairs": len(pairs),
-          **{k: {f: n[f] for f in ("ours", "successes", "n", "ci", "source")} for k, n in numbers.items()}}
+          **{k: {f: n[f] for f in ("ours", "successes", "n", "ci", "source")} for k, n in numbers.items()},
+          **paired}
 
 
 def _host_claims(studies) -> dict[str, Any]:

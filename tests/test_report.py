@@ -129,6 +129,7 @@ def test_success_steps_are_kept_per_task_and_their_quantiles_pool_over_a_rows_fi
   config = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "H": 50, "host": "lawam", "suite": "s"}
   r = results.summarize(*args, config=config)
   assert r["per_task_success_steps"] == {"a": [41, 52], "b": []}
+  assert r["per_task_outcomes"] == {"a": "110", "b": "0"}  # episode order, one character each
   other_seed = results.summarize(["a", "b", "c"], ["s"] * 3, np.array([0]), np.array([True]), np.array([60]),
                                  np.ones(1), np.ones(1), np.zeros(1, bool), None, config=dict(config, seed=1))
   row = next(line for line in report.timing_table({"x": r, "y": other_seed}).splitlines() if "Staircase" in line)
@@ -511,7 +512,14 @@ def test_refresh_table_pairs_each_checkpoint_and_horizon_and_pools_the_runs():
   assert rows["50 (held 1)"].startswith("| 50 (held 1) | +50.0 | +0.0 | ")  # against r1's refreshed alone
   assert rows["30 (held 2-3)"].startswith("| 30 (held 2-3) | +0.0 | +20.0 ")
   z = results.two_proportion_z(23, 40, 16, 40)
-  # H_exec 50: a (8 + 6) / 20 against (2 + 4) / 20, b 9 / 20 against 10 / 20; all tasks 23 / 40 against 16 / 40
-  assert rows["50"] == f"| 50 | +40.0 | -5.0 | +17.5 (z {z:.1f}, n 40) |", rows["50"]
+  # H_exec 50: a (8 + 6) / 20 against (2 + 4) / 20, b 9 / 20 against 10 / 20; all tasks 23 / 40 against 16 / 40.
+  # Paired (the first k episodes of a task succeed): r1 +6 on a; r2 +2 on a and -1 on b: +8/-1, z 7/3.
+  assert rows["50"] == f"| 50 | +40.0 | -5.0 | +17.5 (z {z:.1f}, n 40; paired +8/-1, z 2.3) |", rows["50"]
+  assert results.paired_counts(rs["r2_50"], rs["r2_50_held"]) == (2, 1)
+  other = dict(rs["r2_50_held"], config=dict(rs["r2_50_held"]["config"], seed=1))
+  assert results.paired_counts(rs["r2_50"], other) is None  # another seed: other episodes
+  old = {k: {f: v for f, v in r.items() if f != "per_task_outcomes"} for k, r in rs.items()}
+  old_50 = next(line for line in report.refresh_table(old).splitlines() if line.startswith("| 50 |"))
+  assert old_50.endswith(f"+17.5 (z {z:.1f}, n 40) |"), old_50  # files before the outcomes: unpaired only
   assert rows["30"].startswith("| 30 | +0.0 | +40.0 | +20.0 ")
   assert report.refresh_table({"only": rs["r1_50"]}) is None

@@ -144,6 +144,8 @@ def test_refresh_claim_pairs_each_checkpoint_with_its_held_twin_and_never_counts
   e = s[summary.REFRESH_KEY]
   assert e["pairs"] == 2 and e["refresh"]["n"] == e["held"]["n"] == 200
   assert e["ours"] == 20.0 and e["holds"] is True  # 110/200 vs 70/200: z = 4.0
+  # The twins ran the same episodes (the first k succeed): 20 + 20 solved only refreshed, none only held.
+  assert e["paired"] == {"won": 40, "lost": 0, "z": 6.32}
   # The held runs are not the staircase: libero_staircase50 reads the refreshed ones only.
   assert not {"a_off.json", "b_off.json"} & set(s["libero_staircase50"]["source"])
   files["b_off.json"] = staircase(62, "B", refresh=False)  # now 110 vs 102: no significant gain
