@@ -82,13 +82,16 @@ def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> float:
   return 0.0 if se == 0 else (s1 / n1 - s2 / n2) / se
 
 
+PAIRING_FIELDS = ("seed", "split", "episodes_per_task", "perturbation", "level", "dynamic")
+
+
 def paired_counts(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[int, int] | None:
-  """(episodes a won and b lost, episodes b won and a lost) over the tasks two results share, or None
-  when they cannot be paired: either lacks per_task_outcomes, or they differ in seed, split,
-  episodes_per_task or task list (then their episode i is not the same episode)."""
+  """(episodes a won and b lost, episodes b won and a lost) over the two results' tasks, or None when
+  they cannot be paired: either lacks per_task_outcomes, or they differ in task list or in a config
+  field that picks the episodes (PAIRING_FIELDS; then their episode i is not the same episode)."""
   oa, ob = a.get("per_task_outcomes"), b.get("per_task_outcomes")
   same = lambda k: a["config"].get(k) == b["config"].get(k)
-  if oa is None or ob is None or list(oa) != list(ob) or not all(map(same, ("seed", "split", "episodes_per_task"))):
+  if oa is None or ob is None or list(oa) != list(ob) or not all(map(same, PAIRING_FIELDS)):
     return None
   won = lost = 0
   for task, xs in oa.items():
