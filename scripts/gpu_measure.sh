@@ -2,7 +2,8 @@
 # The GPU numbers in BUILD_NOTES.md: run on the device machine from the repo root with the MuJoCo
 # wheels carried in .whl/ (see BUILD_NOTES.md, "GPU runs"). Usage: scripts/gpu_measure.sh STAGE OUT
 # Logs and JSON go to a scratch folder that is packed into OUT/STAGE.tgz after every run (the device
-# tool returns at most 8 files), so a lease cut short still returns what finished.
+# tool returns at most 8 files), so a lease cut short still returns what finished; the running
+# command's log is also written to OUT/live.log as it goes.
 #   models  speed ladder of lawam-2.3b (issue 3): the split rung (no lax.cond) with every op kind in
 #           CUDA graphs (XLA's default command buffers if this XLA refuses the flag)
 #   models_rest  the base preset's train step (issue 4), then pi05-3.5b and flower-1.0b as models
@@ -55,7 +56,10 @@ run() {  # run NAME TIMEOUT CMD...: one stage's log and exit code, never stoppin
   local name=$1 t=$2; shift 2
   echo "== $name: $*"
   local t0=$(date +%s)
-  timeout "$t" "$@" > "$out/$name.log" 2>&1; local rc=$?
+  # The running command's log also streams into OUT/live.log (one file, overwritten by the next run:
+  # the device returns at most 8), so a call cut off mid-run still returns how far it got.
+  { timeout "$t" "$@" 2>&1; echo $? > "$out/.rc"; } | tee "$final/live.log" > "$out/$name.log"
+  local rc; rc=$(cat "$out/.rc")
   echo "== $name rc=$rc $(( $(date +%s) - t0 )) s"; tail -n 6 "$out/$name.log"
   tar -czf "$final/$stage.tgz" -C "$out" .
   return $rc
