@@ -58,8 +58,7 @@ run() {  # run NAME TIMEOUT CMD...: one stage's log and exit code, never stoppin
   local t0=$(date +%s)
   # The running command's log also streams into OUT/live.log (one file, overwritten by the next run:
   # the device returns at most 8), so a call cut off mid-run still returns how far it got.
-  { timeout "$t" "$@" 2>&1; echo $? > "$out/.rc"; } | tee "$final/live.log" > "$out/$name.log"
-  local rc; rc=$(cat "$out/.rc")
+  timeout "$t" "$@" 2>&1 | tee "$final/live.log" > "$out/$name.log"; local rc=${PIPESTATUS[0]}
   echo "== $name rc=$rc $(( $(date +%s) - t0 )) s"; tail -n 6 "$out/$name.log"
   tar -czf "$final/$stage.tgz" -C "$out" .
   return $rc

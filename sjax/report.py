@@ -284,9 +284,10 @@ def timing_table(results: Results) -> str | None:
   """When each row's successes end, per task: the median control step of a success, with its 10th
   and 90th percentiles, over the row's pooled files (per_task_success_steps). A placement succeeds
   a few steps after its release, so this places the set-down on the chunk grid: at H_exec = E and
-  G actions a sub-chunk, step s runs in sub-chunk (s mod E) // G of its chunk. Rows or tasks
-  without the field (files before the thirty-seventh session) or without a success show "-";
-  None when no row has it."""
+  G actions a sub-chunk, a success at step s (s actions executed) came from action s - 1, in
+  sub-chunk ((s - 1) mod E) // G of its chunk. Rows or tasks without the field (files written
+  before b7ac392) or without a success show "-"; a row's files that lack it add nothing to its
+  cells; None when no row has it."""
   groups = _policy_rows(results)
   _, tasks = _by_task(groups)
   rows, any_steps = [], False

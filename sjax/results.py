@@ -31,13 +31,13 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       results of envs without it and from older files.
   per_task_success_steps  {task name: sorted [step, ...]}: the control step at which each of the
                       task's successful episodes succeeded (its episode length), e.g. where on the
-                      chunk grid a placement's set-down lands; absent from files before the
-                      thirty-seventh session.
+                      chunk grid a placement's set-down lands; absent from files written before
+                      b7ac392 (base_h100_ft_s37's included).
   per_task_outcomes   {task name: "0110..."}: each of the task's episodes, in episode order, 1 for a
-                      success. Episode i of an evaluation has a key fixed by (seed, split, i), so two
-                      results of one seed, split, task list and episodes_per_task ran the same
-                      episodes and pair episode by episode (paired_counts); absent before the
-                      thirty-seventh session.
+                      success, the tasks in the order their episodes ran. Episode i of an evaluation
+                      has a key fixed by (seed, split, i), so two results that agree on the task
+                      order and PAIRING_FIELDS ran the same episodes and pair episode by episode
+                      (paired_counts); absent from files written before 7a6f4ac.
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
@@ -82,7 +82,8 @@ def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> float:
   return 0.0 if se == 0 else (s1 / n1 - s2 / n2) / se
 
 
-PAIRING_FIELDS = ("seed", "split", "episodes_per_task", "perturbation", "level", "dynamic")
+PAIRING_FIELDS = ("seed", "split", "episodes_per_task", "suite", "max_steps", "perturbation", "level", "dynamic",
+                  "turntable_speed", "latency")
 
 
 def paired_counts(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[int, int] | None:
@@ -104,8 +105,9 @@ def paired_counts(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[int, int]
 
 
 def mcnemar_z(won: int, lost: int) -> float:
-  """z of a paired comparison from its discordant counts (McNemar, no continuity correction): the
-  episodes only the first side solved against those only the second did; 0 without any."""
+  """z of a paired comparison from its discordant counts (McNemar's test in its normal approximation,
+  no continuity correction; rough below ~10 discordant episodes): the episodes only the first side
+  solved against those only the second did; 0 without any."""
   return 0.0 if won + lost == 0 else (won - lost) / math.sqrt(won + lost)
 
 
@@ -214,8 +216,10 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
   steps = np.asarray(steps)
   success_steps = {name: sorted(int(s) for s in steps[(task_id == t) & success])
                    for t, name in enumerate(task_names) if name in per_task}
-  outcomes_str = {name: "".join("1" if x else "0" for x in success[task_id == t])
-                  for t, name in enumerate(task_names) if name in per_task}
+  # In the order the tasks' episodes ran (episode i's key is fixed by i), so that two evaluations of
+  # the same tasks in another order do not pass for the same episodes (paired_counts compares it).
+  ran = [int(t) for t in dict.fromkeys(task_id.tolist())]
+  outcomes_str = {task_names[t]: "".join("1" if x else "0" for x in success[task_id == t]) for t in ran}
   extra = {} if progress is None else {"per_task_progress": _progress_counts(
       task_names, task_id, success, progress, task_names if progress_tasks is None else progress_tasks)}
   return {

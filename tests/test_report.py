@@ -130,6 +130,10 @@ def test_success_steps_are_kept_per_task_and_their_quantiles_pool_over_a_rows_fi
   r = results.summarize(*args, config=config)
   assert r["per_task_success_steps"] == {"a": [41, 52], "b": []}
   assert r["per_task_outcomes"] == {"a": "110", "b": "0"}  # episode order, one character each
+  # The same tasks run in the other order are other episodes (episode i's key is fixed by i): no pair.
+  swapped = results.summarize(*args[:2], task_id[::-1], success[::-1], *args[4:], config=config)
+  assert list(swapped["per_task_outcomes"]) == ["b", "a"]
+  assert results.paired_counts(r, swapped) is None and results.paired_counts(r, r) == (0, 0)
   other_seed = results.summarize(["a", "b", "c"], ["s"] * 3, np.array([0]), np.array([True]), np.array([60]),
                                  np.ones(1), np.ones(1), np.zeros(1, bool), None, config=dict(config, seed=1))
   row = next(line for line in report.timing_table({"x": r, "y": other_seed}).splitlines() if "Staircase" in line)
