@@ -18,7 +18,7 @@ import numpy as np
 
 from envs.dataset import atomic_write
 from sjax.latency import parse_latency
-from sjax.results import (euler_steps, latency_spec, mcnemar_z, other_objective, paired_counts, paper_steps,
+from sjax.results import (euler_steps, latency_spec, mcnemar_z, other_objective, paper_steps, pooled_paired_counts,
                           sampler_diagnostic, training_run, two_proportion_z, wilson_interval)
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
@@ -345,11 +345,8 @@ def refresh_table(results: Results) -> str | None:
     fresh, held = cells[2 * i], cells[2 * i + 1]
     total = [sum(c[x] for c in side.values()) for side in (fresh, held) for x in ("successes", "episodes")]
     z = two_proportion_z(*[int(round(x)) for x in total])
-    counts = [paired_counts(a, b) for a, b in zip(*by_row[(h, held_at)])]
-    paired = ""
-    if all(c is not None for c in counts):
-      won, lost = sum(c[0] for c in counts), sum(c[1] for c in counts)
-      paired = f"; paired +{won}/-{lost}, z {mcnemar_z(won, lost):.1f}"
+    counts = pooled_paired_counts(zip(*by_row[(h, held_at)]))
+    paired = "" if counts is None else f"; paired +{counts[0]}/-{counts[1]}, z {mcnemar_z(*counts):.1f}"
     rows.append([str(h) + (f" (held {held_spec(held_at)})" if held_at else "")]
                 + [diff(sr(fresh.get(k)), sr(held.get(k))) for k in tasks]
                 + [f"{diff(total[0] / total[1], total[2] / total[3])} (z {z:.1f}, n {total[1]:.0f}{paired})"])

@@ -104,6 +104,14 @@ def paired_counts(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[int, int]
   return won, lost
 
 
+def pooled_paired_counts(pairs) -> tuple[int, int] | None:
+  """paired_counts summed over (a, b) result pairs, or None when any pair cannot be paired."""
+  counts = [paired_counts(a, b) for a, b in pairs]
+  if any(c is None for c in counts):
+    return None
+  return sum(c[0] for c in counts), sum(c[1] for c in counts)
+
+
 def mcnemar_z(won: int, lost: int) -> float:
   """z of a paired comparison from its discordant counts (McNemar's test in its normal approximation,
   no continuity correction; rough below ~10 discordant episodes): the episodes only the first side
@@ -213,13 +221,14 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     per_perturbation[family] = {"level": float(level), "sr": mean_sr,
                                 "ci": list(wilson_interval(k_all, n))}
   speed = dict(speed or {})
+  # Per task in the order its episodes ran (episode i's key is fixed by i), so that two evaluations
+  # of the same tasks in another order do not pass for the same episodes (paired_counts compares it).
   steps = np.asarray(steps)
-  success_steps = {name: sorted(int(s) for s in steps[(task_id == t) & success])
-                   for t, name in enumerate(task_names) if name in per_task}
-  # In the order the tasks' episodes ran (episode i's key is fixed by i), so that two evaluations of
-  # the same tasks in another order do not pass for the same episodes (paired_counts compares it).
-  ran = [int(t) for t in dict.fromkeys(task_id.tolist())]
-  outcomes_str = {task_names[t]: "".join("1" if x else "0" for x in success[task_id == t]) for t in ran}
+  success_steps, outcomes_str = {}, {}
+  for t in dict.fromkeys(task_id.tolist()):
+    mask, name = task_id == t, task_names[t]
+    success_steps[name] = sorted(int(s) for s in steps[mask & success])
+    outcomes_str[name] = "".join("1" if x else "0" for x in success[mask])
   extra = {} if progress is None else {"per_task_progress": _progress_counts(
       task_names, task_id, success, progress, task_names if progress_tasks is None else progress_tasks)}
   return {

@@ -77,7 +77,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from envs.perturb import LIBERO_PLUS_FAMILIES
-from sjax.results import (euler_steps, latency_spec, mcnemar_z, other_objective, paired_counts, paper_steps,
+from sjax.results import (euler_steps, latency_spec, mcnemar_z, other_objective, paper_steps, pooled_paired_counts,
                           sampler_diagnostic, training_run, two_proportion_z, wilson_interval)
 
 PAPER = {
@@ -349,11 +349,9 @@ def _refresh_claim(studies) -> dict[str, Any]:
   if not pairs:
     return {"ours": None, "paper": None, "unit": "points", "holds": None, "claim": claim}
   numbers = {k: _number(k, [p[i] for p in pairs]) for i, k in enumerate(("refresh", "held"))}
-  counts = [paired_counts(a[1], b[1]) for a, b in pairs]  # both sides ran the same test episodes
-  paired = {}
-  if all(c is not None for c in counts):
-    won, lost = sum(c[0] for c in counts), sum(c[1] for c in counts)
-    paired = {"paired": {"won": won, "lost": lost, "z": round(mcnemar_z(won, lost), 2)}}
+  counts = pooled_paired_counts((a[1], b[1]) for a, b in pairs)  # both sides ran the same test episodes
+  paired = {} if counts is None else {"paired": {"won": counts[0], "lost": counts[1],
+                                                 "z": round(mcnemar_z(*counts), 2)}}
   return {"ours": round(numbers["refresh"]["ours"] - numbers["held"]["ours"], 2), "paper": None,
           "unit": "points", "holds": _verdict([("refresh", "held")], numbers, match=set()),
           "claim": claim, "pairs": len(pairs),
