@@ -59,7 +59,9 @@ class State:
   metrics: dict[str, jax.Array]
   # stage_done bool (2,); perturb Perturb; progress {lifted, over_goal, released} bool []: whether
   # stage 0's object has been off the table / over its target / let go over it at any step (where a
-  # failure stopped)
+  # failure stopped); progress_step {same keys} int32 []: the control step (t after it) at which each
+  # first held, -1 while it has not (when, on the clock of success's t, so that the phases of a
+  # policy can be placed on its chunk grid)
   info: dict[str, Any]
 
 
@@ -115,7 +117,8 @@ class Env:
                  success=jnp.bool_(False), unstable=jnp.bool_(False), t=jnp.int32(0), task_id=task_id,
                  rng=k_rng, metrics={"success": zero, "unstable": zero, "stages_done": zero},
                  info={"stage_done": jnp.zeros(2, bool), "perturb": p,
-                       "progress": {k: jnp.bool_(False) for k in PROGRESS_FLAGS}})
+                       "progress": {k: jnp.bool_(False) for k in PROGRESS_FLAGS},
+                       "progress_step": {k: jnp.int32(-1) for k in PROGRESS_FLAGS}})
 
   def _place_distractors(self, p: perturb_lib.Perturb, obj_xy: jax.Array, pos0: jax.Array,
                          quat0: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -200,13 +203,15 @@ class Env:
     progress = jax.tree.map(jnp.logical_or, latched, self.progress(d, state.task_id, latched["lifted"]))
     success = jnp.all(stage_done) & ~unstable
     t = state.t + 1
+    first = jax.tree.map(lambda was, now, step: jnp.where(now & ~was, t, step),
+                         latched, progress, state.info["progress_step"])
     done = success | unstable | (t >= self.max_steps)
     new = state.replace(
         data=d, proprio=self._proprio(d), reward=success.astype(jnp.float32), done=done,
         success=success, unstable=unstable, t=t,
         metrics={"success": success.astype(jnp.float32), "unstable": unstable.astype(jnp.float32),
                  "stages_done": jnp.sum(stage_done).astype(jnp.float32)},
-        info={**state.info, "stage_done": stage_done, "progress": progress})
+        info={**state.info, "stage_done": stage_done, "progress": progress, "progress_step": first})
     return jax.tree.map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
 
   def _check_action(self, action, name: str) -> jax.Array:

@@ -281,11 +281,14 @@ def _counts_progress(task) -> bool:
 
 
 def _progress(out) -> dict[str, Any] | None:
-  """run_episodes' {progress_lifted, progress_over_goal, progress_released} as summarize's progress,
-  or None."""
+  """run_episodes' {progress_lifted, progress_over_goal, progress_released} and their first steps
+  (progress_lifted_step, ...) as summarize's progress, or None."""
   from sjax import results  # pylint: disable=g-import-not-at-top
   keys = [f"progress_{f}" for f in results.PROGRESS_FIELDS]
-  return {k[len("progress_"):]: out[k] for k in keys} if all(k in out for k in keys) else None
+  if not all(k in out for k in keys):
+    return None
+  keys += [f"{k}_step" for k in keys if f"{k}_step" in out]
+  return {k[len("progress_"):]: out[k] for k in keys}
 
 
 def _cat_keys(keys, pad, repeat: int = 1):

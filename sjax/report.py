@@ -18,8 +18,9 @@ import numpy as np
 
 from envs.dataset import atomic_write
 from sjax.latency import parse_latency
-from sjax.results import (euler_steps, latency_spec, mcnemar_z, other_objective, paper_steps, pooled_paired_counts,
-                          sampler_diagnostic, training_run, two_proportion_z, wilson_interval)
+from sjax.results import (PROGRESS_FIELDS, euler_steps, latency_spec, mcnemar_z, other_objective, paper_steps,
+                          pooled_paired_counts, sampler_diagnostic, training_run, two_proportion_z,
+                          wilson_interval)
 
 FAMILY_ORDER = ("background", "robot_init", "camera", "language", "noise", "layout", "light")
 EXTRA_FAMILIES = ("displace",)  # ours, after the average of LIBERO-Plus's seven
@@ -303,6 +304,40 @@ def timing_table(results: Results) -> str | None:
       return f"{p50:.0f} [{p10:.0f}, {p90:.0f}]"
     any_steps |= bool(pooled)
     rows.append([host, name] + [cell(pooled.get(k)) for k in tasks])
+  return _md(_task_header(tasks), rows) if any_steps else None
+
+
+def phase_table(results: Results) -> str | None:
+  """When each row's episodes reach each phase, per task: the median step at which the object was
+  first off the table, over its target, and let go over it (per_task_progress_steps), as "L/G/R"
+  over the successes, then "; L/G/R" over the failures, each over the episodes that got there ("-"
+  where none did). Where timing_table gives the end of a success, this places every phase of both
+  outcomes on the chunk grid: a failure that lifts on time but never reaches the goal reads apart
+  from one that reaches it late. One-stage place and lift tasks only (the progress tasks); rows or
+  tasks without the field (files written before the thirty-eighth session) show "-"; None when no
+  row has it."""
+  groups = _policy_rows(results)
+  _, tasks = _by_task(groups)
+  flags = PROGRESS_FIELDS
+  rows, any_steps = [], False
+  for host, name, _, group in groups:
+    pooled: dict[tuple[str, str], dict[bool, dict[str, list[int]]]] = {}
+    for r in group:
+      outcomes = r.get("per_task_outcomes") or {}
+      for t, steps in (r.get("per_task_progress_steps") or {}).items():
+        won = [c == "1" for c in outcomes.get(t, "")]
+        if len(won) != len(steps[flags[0]]):
+          continue  # a file whose outcomes do not match its steps: nothing to split by
+        cell = pooled.setdefault((_suite_of(r), t), {True: {}, False: {}})
+        for f in flags:
+          for ok, x in zip(won, steps[f]):
+            if x >= 0:
+              cell[ok].setdefault(f, []).append(x)
+    def med(by_flag):
+      return "/".join(f"{np.median(by_flag[f]):.0f}" if by_flag.get(f) else "-" for f in flags)
+    any_steps |= bool(pooled)
+    rows.append([host, name] + [f"{med(pooled[k][True])}; {med(pooled[k][False])}" if k in pooled else "-"
+                                for k in tasks])
   return _md(_task_header(tasks), rows) if any_steps else None
 
 
@@ -744,6 +779,8 @@ def plot_sr_by_seed(results: Results, path: str) -> bool:
 TABLES = (("Main comparison", main_table), ("Per task (the main comparison's rows)", task_table),
           ("Where failures stop (per task: failures (lifted, over the goal, let go there))", progress_table),
           ("When successes end (per task: median control step of a success [p10, p90])", timing_table),
+          ("When the phases happen (per task: median step of the first lift / over the goal / let go "
+           "there, successes; failures)", phase_table),
           ("The refresh per task and horizon (points: refreshed minus held)", refresh_table),
           ("Hosts", hosts_table),
           ("Perturbations (LIBERO-Plus categories)", perturbation_table),

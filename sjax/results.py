@@ -38,6 +38,11 @@ A result file is one JSON object per evaluation (experiments.eval writes one, a 
                       has a key fixed by (seed, split, i), so two results that agree on the task
                       order and PAIRING_FIELDS ran the same episodes and pair episode by episode
                       (paired_counts); absent from files written before 7a6f4ac.
+  per_task_progress_steps  {task name: {lifted, over_goal, released: [step, ...]}}: for the tasks of
+                      per_task_progress, each episode's step (in episode order, as per_task_outcomes)
+                      at which its object first was off the table / over its target / let go over
+                      it, -1 if never: where on the chunk grid a policy's phases fall, failures
+                      included; absent from files written before the thirty-eighth session.
   config              everything that names the evaluation (workdir, train_run_id, schedule, h_exec,
                       K, G, ...; train_exec_noise: the training data's DART noise, null if unrecorded;
                       train_boundary_jitter: the training's boundary-frame jitter, null if unrecorded;
@@ -162,7 +167,9 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     speed: the bench's {actions_per_second, ttfa_ms, latency_ms_p50} or None.
     throughput: {env_steps_per_second, episodes_per_second, wall_s} or None.
     perturbation: (family, level) or None.
-    progress: {lifted, over_goal, released}: bool (N,) each, or None (no per_task_progress field).
+    progress: {lifted, over_goal, released}: bool (N,) each, or None (no per_task_progress field);
+      with {lifted_step, over_goal_step, released_step}: int (N,) each (the first step each held, -1
+      never) also the per_task_progress_steps field.
     progress_tasks: the task names whose progress is counted (default: every task).
   Returns:
     A JSON-serialisable dict with every field of REQUIRED_FIELDS.
@@ -229,8 +236,12 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
     mask, name = task_id == t, task_names[t]
     success_steps[name] = sorted(int(s) for s in steps[mask & success])
     outcomes_str[name] = "".join("1" if x else "0" for x in success[mask])
-  extra = {} if progress is None else {"per_task_progress": _progress_counts(
-      task_names, task_id, success, progress, task_names if progress_tasks is None else progress_tasks)}
+  extra = {}
+  if progress is not None:
+    counted = task_names if progress_tasks is None else progress_tasks
+    extra["per_task_progress"] = _progress_counts(task_names, task_id, success, progress, counted)
+    if all(f"{f}_step" in progress for f in PROGRESS_FIELDS):
+      extra["per_task_progress_steps"] = _progress_steps(task_names, task_id, progress, counted)
   return {
       "format": FORMAT,
       "per_task": per_task, "per_task_ci": per_task_ci, "per_task_episodes": per_task_n,
@@ -277,6 +288,24 @@ def _progress_counts(task_names, task_id, success, progress, counted) -> dict[st
     for f, a in flags.items():
       row[f], row[f"failed_{f}"] = int((a & mask).sum()), int((a & fail).sum())
     out[name] = row
+  return out
+
+
+def _progress_steps(task_names, task_id, progress, counted) -> dict[str, dict[str, list[int]]]:
+  """summarize's per_task_progress_steps: per counted task, in the order its episodes ran (as
+  per_task_outcomes), each episode's first step of each progress flag (-1: never)."""
+  n = task_id.shape[0]
+  steps = {}
+  for f in PROGRESS_FIELDS:
+    steps[f] = np.asarray(progress[f"{f}_step"])
+    if steps[f].shape != (n,):
+      raise ValueError(f"summarize: progress '{f}_step' has shape {steps[f].shape}, expected ({n},) "
+                       "like task_id")
+  out = {}
+  for t in dict.fromkeys(task_id.tolist()):
+    if task_names[t] in counted:
+      mask = task_id == t
+      out[task_names[t]] = {f: [int(x) for x in a[mask]] for f, a in steps.items()}
   return out
 
 

@@ -130,10 +130,15 @@ def _build(env, policy: Policy, max_steps: int, perturbation: tuple[str, float] 
 
 def progress_of(state) -> dict[str, jax.Array]:
   """{progress_lifted, progress_over_goal, progress_released}: bool (B,) from an MJX env's state
-  (envs.core.Env.progress, latched over the episode); {} for an env without them (the test fakes)."""
+  (envs.core.Env.progress, latched over the episode), and {progress_lifted_step, ...}: int32 (B,),
+  the step at which each first held (-1: never); {} for an env without them (the test fakes)."""
   info = getattr(state, "info", None)
   progress = info.get("progress") if isinstance(info, dict) else None
-  return {} if progress is None else {f"progress_{k}": v for k, v in progress.items()}
+  if progress is None:
+    return {}
+  steps = info.get("progress_step", {})
+  return {**{f"progress_{k}": v for k, v in progress.items()},
+          **{f"progress_{k}_step": v for k, v in steps.items()}}
 
 
 _CACHE: dict[tuple, Any] = {}  # (id(env), id(policy), settings) -> (env, policy, jitted fn, {shapes: compiled})
@@ -221,7 +226,8 @@ def rollout(env, policy: Policy, params, task_ids, keys, *, tokens=None, max_ste
     numpy dict: success bool (N,), steps int32 (N,), unstable bool (N,), backbone_calls int32 (N,),
     expert_calls int32 (N,), delta f32 (N, calls) (delta_j of each call; NaN on planning calls, after
     the episode ended, and for policies without a gate signal), task_id int32 (N,), on an MJX env
-    progress_lifted and progress_over_goal bool (N,) (progress_of), plus "wall_s" (seconds of the
+    progress_lifted, progress_over_goal and progress_released bool (N,) and their first steps
+    progress_{flag}_step int32 (N,) (progress_of), plus "wall_s" (seconds of the
     compiled run, excluding compilation) and "compile_s".
   """
   task_ids, keys, tokens, max_steps, n, knobs = prepare_episodes(

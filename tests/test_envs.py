@@ -103,7 +103,13 @@ def test_progress_latches_over_the_episode(goal_fns, goal_state, goal_env):
   up = goal_fns["step"](raised, jnp.zeros(7))
   assert flags(up) == {"lifted": True, "over_goal": False, "released": False}
   back = up.replace(data=up.data.replace(qpos=goal_state.data.qpos, qvel=goal_state.data.qvel))
-  assert flags(goal_fns["step"](back, jnp.zeros(7))) == {"lifted": True, "over_goal": False, "released": False}
+  after = goal_fns["step"](back, jnp.zeros(7))
+  assert flags(after) == {"lifted": True, "over_goal": False, "released": False}
+  # The first step each flag held, on the clock of t: lifted at the step that raised it (t = 1), kept
+  # when it is back down; the others never (-1).
+  first = lambda st: {k: int(v) for k, v in st.info["progress_step"].items()}
+  assert int(up.t) == 1 and first(up) == {"lifted": 1, "over_goal": -1, "released": -1}
+  assert int(after.t) == 2 and first(after) == first(up)
 
 
 def test_nan_physics_ends_episode_as_unstable_never_success(goal_fns, goal_state):

@@ -144,6 +144,39 @@ def test_success_steps_are_kept_per_task_and_their_quantiles_pool_over_a_rows_fi
   assert report.timing_table({"old": old}) is None
 
 
+def test_phase_steps_are_kept_per_episode_and_split_by_outcome_in_the_table():
+  # Task a (a placement): a success that lifts at 30, is over the goal at 45 and lets go at 50; a
+  # failure that lifts at 34 and never gets there; a failure that never lifts. Task b (a lift): one
+  # success lifting at 28. Task c is not counted (a push, say): no steps.
+  task_id = np.array([0, 0, 0, 1, 2])
+  success = np.array([True, False, False, True, True])
+  flags = {"lifted": np.array([1, 1, 0, 1, 1], bool), "over_goal": np.array([1, 0, 0, 0, 1], bool),
+           "released": np.array([1, 0, 0, 0, 0], bool),
+           "lifted_step": np.array([30, 34, -1, 28, 5]), "over_goal_step": np.array([45, -1, -1, -1, 9]),
+           "released_step": np.array([50, -1, -1, -1, -1])}
+  args = (["a", "b", "c"], ["s"] * 3, task_id, success, np.array([52, 150, 150, 29, 10]), np.ones(5),
+          np.ones(5), np.zeros(5, bool), None)
+  config = {"schedule": "staircase", "h_exec": 50, "K": 5, "G": 10, "H": 50, "host": "lawam", "suite": "s"}
+  r = results.summarize(*args, config=config, progress=flags, progress_tasks=["a", "b"])
+  assert r["per_task_progress_steps"] == {  # episode order, as per_task_outcomes
+      "a": {"lifted": [30, 34, -1], "over_goal": [45, -1, -1], "released": [50, -1, -1]},
+      "b": {"lifted": [28], "over_goal": [-1], "released": [-1]}}
+  # Another seed's files pool: a second success of a lifting at 40 -> median lift of a's successes 35.
+  other = results.summarize(["a", "b", "c"], ["s"] * 3, np.array([0]), np.array([True]), np.array([60]),
+                            np.ones(1), np.ones(1), np.zeros(1, bool), None, config=dict(config, seed=1),
+                            progress={**{k: np.ones(1, bool) for k in results.PROGRESS_FIELDS},
+                                      **{f"{k}_step": np.array([s]) for k, s in
+                                         zip(results.PROGRESS_FIELDS, (40, 55, 58))}},
+                            progress_tasks=["a"])
+  row = next(line for line in report.phase_table({"x": r, "y": other}).splitlines() if "Staircase" in line)
+  assert row.endswith("| 35/50/54; 34/-/- | 28/-/-; -/-/- | - |"), row
+  with pytest.raises(ValueError, match="lifted_step.*shape"):
+    results.summarize(*args, config=config, progress={**flags, "lifted_step": np.zeros(3)})
+  without = results.summarize(*args, config=config, progress={k: flags[k] for k in results.PROGRESS_FIELDS})
+  assert "per_task_progress_steps" not in without and "per_task_progress" in without
+  assert report.phase_table({"old": without}) is None  # files from before the field: no table
+
+
 def test_hosts_table_needs_two_hosts_and_the_expert_is_none():
   expert = _result("expert", 1.0)
   del expert["config"]["host"]  # as experiments.eval writes the expert's result

@@ -34,4 +34,14 @@ def test_wrapped_expert_reaches_the_experts_own_success_on_the_same_seeds():
   place = np.array([env.tasks[t].stages[0][0] == "place" for t in task_ids])
   assert (out["success"] & place).any()
   assert out["progress_released"][out["success"] & place].all() and not out["progress_released"][~place].any()
+  # Each flag's first step is set exactly where the flag is, within the episode, and a solved
+  # placement lifts, then reaches the goal, then lets go, by the step it succeeded.
+  for f in ("lifted", "over_goal", "released"):
+    first = out[f"progress_{f}_step"]
+    np.testing.assert_array_equal(first >= 1, out[f"progress_{f}"])
+    assert (first <= out["steps"]).all()
+  ok = out["success"] & place
+  assert (out["progress_lifted_step"][ok] < out["progress_over_goal_step"][ok]).all()
+  assert (out["progress_over_goal_step"][ok] <= out["progress_released_step"][ok]).all()
+  assert (out["progress_released_step"][ok] <= out["steps"][ok]).all()
   assert out["success"].mean() == np.asarray(ref.success).mean()
