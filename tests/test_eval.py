@@ -254,5 +254,11 @@ def test_progress_is_counted_on_one_stage_place_and_lift_tasks_only():
   assert r["per_task_progress"]["place"] == {"episodes": 2, "failures": 2, "lifted": 2, "failed_lifted": 2,
                                              "over_goal": 0, "failed_over_goal": 0, "released": 0,
                                              "failed_released": 0}
+  assert "per_task_progress_steps" not in r  # a rollout without the first steps
+  # With the rollout's first steps (progress_{flag}_step), the counted tasks get them per episode.
+  steps = {f"progress_{f}_step": np.full(n, s) for f, s in (("lifted", 7), ("over_goal", -1), ("released", -1))}
+  timed = eval_lib.summarize_episodes(env, "s", {**out, **steps}, config={}, throughput={})
+  assert timed["per_task_progress_steps"] == {
+      t: {"lifted": [7, 7], "over_goal": [-1, -1], "released": [-1, -1]} for t in ("place", "lift")}
   del out["progress_lifted"]  # an env without the flags: no field
   assert "per_task_progress" not in eval_lib.summarize_episodes(env, "s", out, config={}, throughput={})
