@@ -281,6 +281,22 @@ def progress_table(results: Results) -> str | None:
   return _md(_task_header(tasks), rows)
 
 
+def _file_task_table(results: Results, add, render) -> str | None:
+  """A per-task table of the main table's rows built from per-file fields: add(r, pool) folds result
+  file r into pool ({(suite, task): cell}, one per row, created empty), render(cell) gives a cell's
+  text ("-" where the row has none); None when no row's files gave a cell."""
+  groups = _policy_rows(results)
+  _, tasks = _by_task(groups)
+  rows, any_cell = [], False
+  for host, name, _, group in groups:
+    pool: dict[tuple[str, str], Any] = {}
+    for r in group:
+      add(r, pool)
+    any_cell |= bool(pool)
+    rows.append([host, name] + [render(pool[k]) if k in pool else "-" for k in tasks])
+  return _md(_task_header(tasks), rows) if any_cell else None
+
+
 def timing_table(results: Results) -> str | None:
   """When each row's successes end, per task: the median control step of a success, with its 10th
   and 90th percentiles, over the row's pooled files (per_task_success_steps). A placement succeeds
@@ -289,22 +305,15 @@ def timing_table(results: Results) -> str | None:
   sub-chunk ((s - 1) mod E) // G of its chunk. Rows or tasks without the field (files written
   before b7ac392) or without a success show "-"; a row's files that lack it add nothing to its
   cells; None when no row has it."""
-  groups = _policy_rows(results)
-  _, tasks = _by_task(groups)
-  rows, any_steps = [], False
-  for host, name, _, group in groups:
-    pooled: dict[tuple[str, str], list[int]] = {}
-    for r in group:
-      for t, steps in (r.get("per_task_success_steps") or {}).items():
-        pooled.setdefault((_suite_of(r), t), []).extend(steps)
-    def cell(steps):
-      if not steps:
-        return "-"
-      p10, p50, p90 = np.percentile(steps, (10, 50, 90))
-      return f"{p50:.0f} [{p10:.0f}, {p90:.0f}]"
-    any_steps |= bool(pooled)
-    rows.append([host, name] + [cell(pooled.get(k)) for k in tasks])
-  return _md(_task_header(tasks), rows) if any_steps else None
+  def add(r, pool):
+    for t, steps in (r.get("per_task_success_steps") or {}).items():
+      pool.setdefault((_suite_of(r), t), []).extend(steps)
+  def render(steps):
+    if not steps:
+      return "-"
+    p10, p50, p90 = np.percentile(steps, (10, 50, 90))
+    return f"{p50:.0f} [{p10:.0f}, {p90:.0f}]"
+  return _file_task_table(results, add, render)
 
 
 def phase_table(results: Results) -> str | None:
@@ -316,29 +325,20 @@ def phase_table(results: Results) -> str | None:
   from one that reaches it late. One-stage place and lift tasks only (the progress tasks); rows or
   tasks without the field (files written before the thirty-eighth session) show "-"; None when no
   row has it."""
-  groups = _policy_rows(results)
-  _, tasks = _by_task(groups)
-  flags = PROGRESS_FIELDS
-  rows, any_steps = [], False
-  for host, name, _, group in groups:
-    pooled: dict[tuple[str, str], dict[bool, dict[str, list[int]]]] = {}
-    for r in group:
-      outcomes = r.get("per_task_outcomes") or {}
-      for t, steps in (r.get("per_task_progress_steps") or {}).items():
-        won = [c == "1" for c in outcomes.get(t, "")]
-        if len(won) != len(steps[flags[0]]):
-          continue  # a file whose outcomes do not match its steps: nothing to split by
-        cell = pooled.setdefault((_suite_of(r), t), {True: {}, False: {}})
-        for f in flags:
-          for ok, x in zip(won, steps[f]):
-            if x >= 0:
-              cell[ok].setdefault(f, []).append(x)
-    def med(by_flag):
-      return "/".join(f"{np.median(by_flag[f]):.0f}" if by_flag.get(f) else "-" for f in flags)
-    any_steps |= bool(pooled)
-    rows.append([host, name] + [f"{med(pooled[k][True])}; {med(pooled[k][False])}" if k in pooled else "-"
-                                for k in tasks])
-  return _md(_task_header(tasks), rows) if any_steps else None
+  def add(r, pool):
+    outcomes = r.get("per_task_outcomes") or {}
+    for t, steps in (r.get("per_task_progress_steps") or {}).items():
+      won = [c == "1" for c in outcomes.get(t, "")]
+      if len(won) != len(steps[PROGRESS_FIELDS[0]]):
+        continue  # a file whose outcomes do not match its steps: nothing to split by
+      cell = pool.setdefault((_suite_of(r), t), {True: {}, False: {}})
+      for f in PROGRESS_FIELDS:
+        for ok, x in zip(won, steps[f]):
+          if x >= 0:
+            cell[ok].setdefault(f, []).append(x)
+  def med(by_flag):
+    return "/".join(f"{np.median(by_flag[f]):.0f}" if by_flag.get(f) else "-" for f in PROGRESS_FIELDS)
+  return _file_task_table(results, add, lambda cell: f"{med(cell[True])}; {med(cell[False])}")
 
 
 def refresh_table(results: Results) -> str | None:

@@ -231,17 +231,17 @@ def summarize(task_names: Sequence[str], task_suites: Sequence[str], task_id: np
   # Per task in the order its episodes ran (episode i's key is fixed by i), so that two evaluations
   # of the same tasks in another order do not pass for the same episodes (paired_counts compares it).
   steps = np.asarray(steps)
+  order = [(t, task_id == t) for t in dict.fromkeys(task_id.tolist())]  # (task id, its episodes)
   success_steps, outcomes_str = {}, {}
-  for t in dict.fromkeys(task_id.tolist()):
-    mask, name = task_id == t, task_names[t]
-    success_steps[name] = sorted(int(s) for s in steps[mask & success])
-    outcomes_str[name] = "".join("1" if x else "0" for x in success[mask])
+  for t, mask in order:
+    success_steps[task_names[t]] = sorted(int(s) for s in steps[mask & success])
+    outcomes_str[task_names[t]] = "".join("1" if x else "0" for x in success[mask])
   extra = {}
   if progress is not None:
     counted = task_names if progress_tasks is None else progress_tasks
     extra["per_task_progress"] = _progress_counts(task_names, task_id, success, progress, counted)
     if all(f"{f}_step" in progress for f in PROGRESS_FIELDS):
-      extra["per_task_progress_steps"] = _progress_steps(task_names, task_id, progress, counted)
+      extra["per_task_progress_steps"] = _progress_steps(task_names, order, progress, counted, n)
   return {
       "format": FORMAT,
       "per_task": per_task, "per_task_ci": per_task_ci, "per_task_episodes": per_task_n,
@@ -291,22 +291,18 @@ def _progress_counts(task_names, task_id, success, progress, counted) -> dict[st
   return out
 
 
-def _progress_steps(task_names, task_id, progress, counted) -> dict[str, dict[str, list[int]]]:
-  """summarize's per_task_progress_steps: per counted task, in the order its episodes ran (as
-  per_task_outcomes), each episode's first step of each progress flag (-1: never)."""
-  n = task_id.shape[0]
+def _progress_steps(task_names, order, progress, counted, n) -> dict[str, dict[str, list[int]]]:
+  """summarize's per_task_progress_steps: per counted task, in summarize's order (that of
+  per_task_outcomes: (task id, episode mask) as the episodes ran), each episode's first step of each
+  progress flag (-1: never)."""
   steps = {}
   for f in PROGRESS_FIELDS:
     steps[f] = np.asarray(progress[f"{f}_step"])
     if steps[f].shape != (n,):
       raise ValueError(f"summarize: progress '{f}_step' has shape {steps[f].shape}, expected ({n},) "
                        "like task_id")
-  out = {}
-  for t in dict.fromkeys(task_id.tolist()):
-    if task_names[t] in counted:
-      mask = task_id == t
-      out[task_names[t]] = {f: [int(x) for x in a[mask]] for f, a in steps.items()}
-  return out
+  return {task_names[t]: {f: [int(x) for x in a[mask]] for f, a in steps.items()}
+          for t, mask in order if task_names[t] in counted}
 
 
 def latency_spec(result: Mapping[str, Any]) -> str:

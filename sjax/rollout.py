@@ -136,9 +136,8 @@ def progress_of(state) -> dict[str, jax.Array]:
   progress = info.get("progress") if isinstance(info, dict) else None
   if progress is None:
     return {}
-  steps = info.get("progress_step", {})
   return {**{f"progress_{k}": v for k, v in progress.items()},
-          **{f"progress_{k}_step": v for k, v in steps.items()}}
+          **{f"progress_{k}_step": v for k, v in info["progress_step"].items()}}
 
 
 _CACHE: dict[tuple, Any] = {}  # (id(env), id(policy), settings) -> (env, policy, jitted fn, {shapes: compiled})
