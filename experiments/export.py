@@ -1,7 +1,7 @@
 """Exports a trained policy's init and step with jax.export; loading needs jax and numpy alone.
 
   python -m experiments.export --workdir=W --schedule=staircase|vanilla|gated [--h_exec=N]
-      [--batch_size=1] [--platforms=cpu,cuda] [--prompt_cache] [--bench] --out=DIR
+      [--batch_size=1] [--platforms=cpu,cuda] [--noprompt_cache] [--bench] --out=DIR
 
 Writes DIR/init.jaxexp, DIR/step.jaxexp, DIR/params.npz and DIR/signature.json (see sjax/export.py
 for the format and the ~15-line loader), and with --split (default) DIR/start.jaxexp and
@@ -33,9 +33,9 @@ _PARAM_DTYPE = flags.DEFINE_enum("param_dtype", "compute", ["compute", "float32"
                                  "dtype of the shipped params: the preset's compute dtype (bfloat16 "
                                  "for the GPU presets: half the file and half the weight reads per "
                                  "call) or the checkpoint's float32")
-# Off by default until a GPU shows it pays: the in-process cached rung was faster for vanilla10
-# but slower for the staircase's fused step at 2.3B (first session; BUILD_NOTES speed ladder).
-_PROMPT_CACHE = flags.DEFINE_boolean("prompt_cache", False, "init runs the instruction through the "
+# On by default since it pays on a GPU: at 2.3B on an H200 the cached export's split path gave
+# 2787 act/s and TTFA 8.58 ms against 2664 and 9.23 uncached (thirty-ninth session, BUILD_NOTES).
+_PROMPT_CACHE = flags.DEFINE_boolean("prompt_cache", True, "init runs the instruction through the "
                                       "backbone once and the carry keeps it, so every plan runs the "
                                       "image tokens only (the same actions; a larger carry)")
 _BENCH = flags.DEFINE_boolean("bench", False, "then time the exported functions with the speed "
@@ -48,7 +48,7 @@ flags.register_validator("batch_size", lambda v: v >= 1, "--batch_size must be >
 
 def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int = 1,
                    platforms=None, instructions=(), which: str = "best", split: bool = True,
-                   param_dtype: str = "compute", prompt_cache: bool = False, **schedule_kw) -> dict:
+                   param_dtype: str = "compute", prompt_cache: bool = True, **schedule_kw) -> dict:
   """Exports the policy of one workdir; returns the signature (also written to out_dir).
 
   param_dtype "compute" casts the params to the preset's compute dtype before export (the model
