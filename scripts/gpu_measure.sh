@@ -115,10 +115,11 @@ case $stage in
       --out="$out/bench_lawam_profile_nocb.json"
     XLA_FLAGS=--xla_gpu_enable_command_buffer= run lawam_nocb 300 python3 -m experiments.bench $rows \
       --out="$out/bench_lawam_nocb.json"
+    # The export's A/B (the prompt cache is its default since the thirty-ninth session, which ran it).
     run export_lawam 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
-      --schedule=staircase --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
+      --schedule=staircase --noprompt_cache --out=/tmp/exp_lawam --bench && cp /tmp/exp_lawam/bench.json $out/bench_export_lawam.json"
     run export_lawam_cached 300 bash -c "python3 -m experiments.export --workdir=init:lawam-2.3b \
-      --schedule=staircase --prompt_cache --out=/tmp/exp_lawam_c --bench && cp /tmp/exp_lawam_c/bench.json $out/bench_export_lawam_cached.json"
+      --schedule=staircase --out=/tmp/exp_lawam_c --bench && cp /tmp/exp_lawam_c/bench.json $out/bench_export_lawam_cached.json"
     run lawam_eager_cached 400 python3 -m experiments.bench --preset=lawam-2.3b \
       --schedules=vanilla10,vanilla50,staircase,gated --rungs=eager,cached --out="$out/bench_lawam_eager_cached.json"
     ;;
