@@ -47,6 +47,11 @@ run() {  # run NAME TIMEOUT CMD...: logs to ROOT/logs/NAME.log, marks ROOT/logs/
   pack
   return $rc
 }
+# steps_limit FLOOR MS_PER_STEP STEPS: a training stage's time limit, 90 s (start, compile,
+# checkpoints) + STEPS at MS_PER_STEP, never under FLOOR. The rates are ~1.5x the slowest card's
+# (H100, base: pretrain ~50 ms a step, vanilla ~70, staircase ~100), so larger step counts keep
+# their stage instead of being cut at a fixed limit.
+steps_limit() { local t=$(( 90 + $3 * $2 / 1000 )); [ "$t" -lt "$1" ] && t=$1; echo "$t"; }
 data=$root/data pre=$root/pretrain van=$root/train-vanilla st=$root/train-staircase
 image=$($PY -c "from sjax import config; print(config.get_preset('$PRESET').image_size)")
 # SUITE=all trains on every suite jointly (as the paper mixes LIBERO's four) and evaluates each
@@ -100,9 +105,9 @@ data_limit=240; [ "$SUITE" = all ] && data_limit=600
 tr="--preset=$PRESET $model_overrides --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
 run data $data_limit $PY -m experiments.gen_data --suite=$SUITE $scenes --episodes_per_task=$DATA_EPISODES \
     --image_size=$image --out=$data ${TASKS:+--tasks=$TASKS} $gen_max \
-  && run pretrain 200 $PY -m experiments.pretrain --preset=$PRESET $model_overrides --data=$data --workdir=$pre \
+  && run pretrain $(steps_limit 200 75 $PRETRAIN_STEPS) $PY -m experiments.pretrain --preset=$PRESET $model_overrides --data=$data --workdir=$pre \
     --steps=$PRETRAIN_STEPS --batch_size=32 --save_every=1000 \
-  && run train_vanilla 330 $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
+  && run train_vanilla $(steps_limit 330 100 $VANILLA_STEPS) $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
 # Vanilla's rows of the first suite as soon as vanilla is trained, so that a lease that ends while
 # the staircase trains still brings back half of the static comparison (the eighth session's lease
 # was taken back there); the first suite's sweep below then skips the results that exist.
@@ -120,7 +125,7 @@ esac
   --n_steps=1 --suite=$first_suite --out=$root/static_vanilla_1step/$first_suite --nobench
 # STAIRCASE_STEPS=0 skips the from-scratch staircase (and so the static sweeps that compare it):
 # a lease for FINETUNE=1 alone.
-[ "$STAIRCASE_STEPS" != 0 ] && [ -e "$root/logs/pretrain.ok" ] && run train_staircase 330 $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
+[ "$STAIRCASE_STEPS" != 0 ] && [ -e "$root/logs/pretrain.ok" ] && run train_staircase $(steps_limit 330 150 $STAIRCASE_STEPS) $PY -m experiments.train $tr --schedule=staircase --workdir=$st --steps=$STAIRCASE_STEPS
 trained() { [ -e "$root/logs/train_vanilla.ok" ] && [ -e "$root/logs/train_staircase.ok" ]; }
 sweep="$PY -m experiments.sweep --workdir=$st --vanilla_workdir=$van $ev"
 # The static rows (libero_* of summary.json): every setting of one checkpoint that shares a program
@@ -133,13 +138,13 @@ for s in $EVAL_SUITES; do
 done
 if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
   ft=${tr/--pretrained=$pre/--init_from=$van}  # the training flags, started from vanilla's weights
-  run train_staircase_ft 330 $PY -m experiments.train $ft --schedule=staircase --workdir=$root/ft-staircase \
+  run train_staircase_ft $(steps_limit 330 150 $FT_STEPS) $PY -m experiments.train $ft --schedule=staircase --workdir=$root/ft-staircase \
     --steps=$FT_STEPS
   # without the fine-tuned vanilla no group reads the sweep's vanilla workdir (checked above)
   ftv=$root/ft-staircase rest=staircase
   if [ "$FT_VANILLA" = 1 ]; then
     ftv=$root/ft-vanilla rest=vanilla,staircase
-    run train_vanilla_ft 330 $PY -m experiments.train $ft --schedule=vanilla --workdir=$ftv \
+    run train_vanilla_ft $(steps_limit 330 100 $(( FT_STEPS * 19 / 10 ))) $PY -m experiments.train $ft --schedule=vanilla --workdir=$ftv \
       --steps=$(( FT_STEPS * 19 / 10 ))
   fi
   # the first suite with FT_GROUPS, the others (SUITE=all) with vanilla (if trained) and staircase
