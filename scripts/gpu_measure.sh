@@ -15,8 +15,8 @@
 #           default flags and --stages (begin and proceed timed alone and their kernel counts: is a
 #           proceed call's 6 ms the program or the sequence?), the same with cuDNN fused attention
 #           (--override=attention=cudnn), the shipped export under jit, and flower-1.0b's stages
-#   speed13 XLA compiler options (cuBLASLt epilogues, cuBLAS only, Triton for any GEMM, cuDNN layer
-#           norm, exhaustive tiling) against lawam-2.3b's stages in one process, then the staircase's
+#   speed13 XLA compiler options (cuBLASLt epilogues, cuBLAS only, Triton for any GEMM, exhaustive
+#           tiling; cuDNN layer norm aborts this XLA, so VARIANTS must name it) against lawam-2.3b's stages in one process, then the staircase's
 #           rungs under the best if it wins by 3% (~10 min; VARIANTS_ONLY=1: the variants but the
 #           slow-compiling exhaustive one, no rungs, ~5 min)
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
@@ -141,8 +141,8 @@ case $stage in
     v="--compiler_variant=cublaslt:xla_gpu_enable_cublaslt=true"
     v="$v --compiler_variant=cublas_only:xla_gpu_enable_triton_gemm=false"
     v="$v --compiler_variant=triton_any:xla_gpu_triton_gemm_any=true"
-    v="$v --compiler_variant=cudnn_ln:xla_gpu_enable_cudnn_layer_norm=true"
-    v="$v --compiler_variant=cublaslt_cudnn_ln:xla_gpu_enable_cublaslt=true+xla_gpu_enable_cudnn_layer_norm=true"
+    # No cuDNN layer norm: jaxlib 0.11.2's CudnnNormRewriter aborts the process on the expert's
+    # layer norm (thirty-ninth session), which would lose every variant after it.
     [ "${VARIANTS_ONLY:-0}" = 1 ] || v="$v --compiler_variant=exhaustive:xla_gpu_exhaustive_tiling_search=true"
     [ -n "${VARIANTS:-}" ] && v=$(for x in $VARIANTS; do printf -- ' --compiler_variant=%s' "$x"; done)  # NAME:OPT=VAL ...
     run lawam_variants 420 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
