@@ -16,9 +16,9 @@
 #           proceed call's 6 ms the program or the sequence?), the same with cuDNN fused attention
 #           (--override=attention=cudnn), the shipped export under jit, and flower-1.0b's stages
 #   speed13 XLA compiler options (cuBLASLt epilogues, cuBLAS only, Triton for any GEMM, exhaustive
-#           tiling; cuDNN layer norm aborts this XLA, so VARIANTS must name it) against lawam-2.3b's stages in one process, then the staircase's
-#           rungs under the best if it wins by 3% (~10 min; VARIANTS_ONLY=1: the variants but the
-#           slow-compiling exhaustive one, no rungs, ~5 min)
+#           tiling; cuDNN layer norm aborts this XLA, so only VARIANTS runs it) against lawam-2.3b's
+#           stages in one process, then the staircase's rungs under the best if it wins by 3%
+#           (~10 min; VARIANTS_ONLY=1: the variants but the exhaustive one, no rungs, ~5 min)
 #   speed8  the last minutes of a lease (~7 min): the staircase's split and fused rungs of pi05-3.5b
 #           and flower-1.0b (ran in the ninth session)
 #   speed9  for one lease (~25 min), one process per preset under limits that hold a cold 3.5B
