@@ -143,9 +143,9 @@ if [ "$FINETUNE" = 1 ] && [ -e "$root/logs/train_vanilla.ok" ]; then
   # without the fine-tuned vanilla no group reads the sweep's vanilla workdir (checked above)
   ftv=$root/ft-staircase rest=staircase
   if [ "$FT_VANILLA" = 1 ]; then
-    ftv=$root/ft-vanilla rest=vanilla,staircase
-    run train_vanilla_ft $(steps_limit 330 100 $(( FT_STEPS * 19 / 10 ))) $PY -m experiments.train $ft --schedule=vanilla --workdir=$ftv \
-      --steps=$(( FT_STEPS * 19 / 10 ))
+    ftv=$root/ft-vanilla rest=vanilla,staircase ftv_steps=$(( FT_STEPS * 19 / 10 ))
+    run train_vanilla_ft $(steps_limit 330 100 $ftv_steps) $PY -m experiments.train $ft --schedule=vanilla --workdir=$ftv \
+      --steps=$ftv_steps
   fi
   # the first suite with FT_GROUPS, the others (SUITE=all) with vanilla (if trained) and staircase
   for s in $EVAL_SUITES; do
