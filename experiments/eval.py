@@ -84,11 +84,17 @@ def define_flags() -> None:
                      "(1: the flow's prior; 0: deterministic readouts)")
   flags.DEFINE_string("out", None, "result JSON path")
 
+  register_run_validators(min_level=0)
+
+
+def register_run_validators(min_level: int) -> None:
+  """Parse-time checks of the flags that eval and sweep share (sweep's --level starts at 1)."""
   flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
   flags.register_validator("noise_scale", lambda v: 0 <= v < math.inf,
                            "--noise_scale must be finite and >= 0")
-  flags.register_validator("level", lambda v: 0 <= v <= 3, "--level must be in 0..3")
-  flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0")
+  flags.register_validator("level", lambda v: min_level <= v <= 3, f"--level must be in {min_level}..3")
+  flags.register_validator("batch_size", lambda v: v >= 0, "--batch_size must be >= 0 (0: all at once)")
+  flags.register_validator("max_steps", lambda v: v >= 0, "--max_steps must be >= 0 (0: the suite's)")
   flags.register_validator("n_steps", lambda v: v is None or v >= 1, "--n_steps must be >= 1")
   flags.register_validator("bench_calls", lambda v: v >= 1, "--bench_calls must be >= 1")
 

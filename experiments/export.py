@@ -44,6 +44,15 @@ _BENCH_ITERS = flags.DEFINE_integer("bench_iters", 200, "timed chunks of --bench
 _OUT = flags.DEFINE_string("out", None, "output directory")
 
 flags.register_validator("batch_size", lambda v: v >= 1, "--batch_size must be >= 1")
+flags.register_validator("bench_iters", lambda v: v >= 1, "--bench_iters must be >= 1")
+
+
+@flags.validator("platforms")
+def _check_platforms(value) -> bool:
+  from sjax import export  # pylint: disable=g-import-not-at-top
+  if value and not set(value) <= set(export.PLATFORMS):
+    raise flags.ValidationError(f"--platforms={','.join(value)}: entries are from {export.PLATFORMS}")
+  return True
 
 
 def export_workdir(workdir: str, schedule: str, out_dir: str, *, batch_size: int = 1,

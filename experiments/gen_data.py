@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import time
+import zipfile
 
 from absl import app, flags, logging
 
@@ -131,11 +132,18 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
     path = dataset.shard_path(out, index)
     env = suite_envs[s]
     if os.path.exists(path):
-      with np.load(path) as z:
-        successes.append(z["success"])
-        first_frames.append(z["images"][0, 0])
-      logging.info("shard %d (%s) exists: skipped", index, name)
-      continue
+      try:
+        with np.load(path) as z:
+          success, first_frame = z["success"], z["images"][0, 0]
+      except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
+        # Shards are written atomically, so this one was damaged afterwards; its seed is its index,
+        # so regenerating it gives the same episodes.
+        logging.warning("shard %d (%s) at %s is corrupt (%s): regenerating it", index, name, path, err)
+      else:
+        successes.append(success)
+        first_frames.append(first_frame)
+        logging.info("shard %d (%s) exists: skipped", index, name)
+        continue
     cache_key = (s, dynamic, image_size, env.max_steps, perturbation, level, exec_noise, expert)
     if cache_key not in rollouts:
       ex = EXPERTS[expert](env)

@@ -50,8 +50,11 @@ def main(argv):
       preset=FLAGS.preset, data=FLAGS.data, workdir=FLAGS.workdir, steps=FLAGS.steps,
       encoder_fraction=FLAGS.encoder_fraction, batch_size=FLAGS.batch_size, lr=FLAGS.lr,
       warmup_steps=FLAGS.warmup_steps, seed=FLAGS.seed, save_every=FLAGS.save_every,
-      log_every=FLAGS.log_every, overrides=cli.parse_overrides(FLAGS.override))
-  rows = pretrain.run_pretraining(cfg)
+      log_every=FLAGS.log_every, overrides=cli.checked_overrides(FLAGS.preset, FLAGS.override))
+  try:
+    rows = pretrain.run_pretraining(cfg)
+  except ValueError as err:  # DatasetError, CheckpointError, a bad --override: one line
+    raise SystemExit(f"pretrain: {err}") from None
   if rows:
     logging.info("final: %s", rows[-1])
 

@@ -89,9 +89,6 @@ def define_flags() -> None:
   flags.DEFINE_float("noise_scale", 1.0, "diagnostic: chunks start from noise_scale * N(0, I); "
                      "names get _noise{X} (not with the latency group)")
   flags.DEFINE_integer("episodes_per_task", 50, "episodes per task")
-  flags.register_validator("n_steps", lambda v: v is None or v >= 1, "--n_steps must be >= 1")
-  flags.register_validator("noise_scale", lambda v: 0 <= v < math.inf,
-                           "--noise_scale must be finite and >= 0")
   flags.DEFINE_string("suite", None, "task suite (default: the training data's)")
   flags.DEFINE_integer("level", 2, "perturbation level (1..3) for the perturbations group")
   flags.DEFINE_integer("seed", 0, "evaluation seed")
@@ -107,11 +104,12 @@ def define_flags() -> None:
   flags.DEFINE_enum("latency_rounding", "round", ["round", "ceil", "substep"],
                     "latency group: ms -> control steps (experiments.eval_latency --latency_rounding)")
 
+  from experiments import eval as eval_lib  # pylint: disable=g-import-not-at-top
+  eval_lib.register_run_validators(min_level=1)
   flags.register_validator("groups", lambda v: all(g in GROUPS for g in v), f"--groups must be from {GROUPS}")
   flags.register_validator("workdirs", lambda v: all("=" in x for x in v), "--workdirs entries are NAME=W")
   flags.register_validator("host_workdirs", lambda v: all("=" in x for x in v),
                            "--host_workdirs entries are HOST=W")
-  flags.register_validator("episodes_per_task", lambda v: v >= 1, "--episodes_per_task must be >= 1")
   flags.register_validator("vanilla_h_exec", lambda v: bool(v) and all(x.isdigit() and int(x) >= 1 for x in v),
                            "--vanilla_h_exec entries are positive integers")
   flags.register_validator("staircase_h_exec", lambda v: all(x.isdigit() and int(x) >= 1 for x in v),

@@ -68,7 +68,7 @@ def main(argv):
   runtime.enable_compilation_cache()
   cli.quiet_orbax()
   run = loop.RunConfig(preset=FLAGS.preset, objective=FLAGS.schedule, data=FLAGS.data,
-                       workdir=FLAGS.workdir, overrides=cli.parse_overrides(FLAGS.override),
+                       workdir=FLAGS.workdir, overrides=cli.checked_overrides(FLAGS.preset, FLAGS.override),
                        pretrained=FLAGS.pretrained, init_from=FLAGS.init_from,
                        eval_every=FLAGS.eval_every, save_every=FLAGS.save_every,
                        log_every=FLAGS.log_every,
@@ -78,7 +78,10 @@ def main(argv):
                                 decay_steps=FLAGS.decay_steps, weight_decay=FLAGS.weight_decay,
                                 ema_decay=FLAGS.ema_decay, seed=FLAGS.seed,
                                 boundary_jitter=FLAGS.boundary_jitter, refresh_only=FLAGS.refresh_only)
-  rows = loop.run_training(run, train)
+  try:
+    rows = loop.run_training(run, train)
+  except ValueError as err:  # DatasetError, CheckpointError, a bad --override: one line
+    raise SystemExit(f"train: {err}") from None
   if rows:
     logging.info("final: %s", rows[-1])
 

@@ -47,7 +47,7 @@ def parse_schedule(spec: str) -> tuple[str, dict]:
   denoiser passes as the staircase, 5); 'vanilla10x10' -> 10 Euler steps; 'staircase' / 'gated' ->
   (name, {})."""
   m = _SPEC.match(spec)
-  if not m or (m.group(3) is not None and int(m.group(3)) < 1):
+  if not m or (m.group(3) is not None and int(m.group(3)) < 1) or (m.group(2) and int(m.group(2)) < 1):
     raise ValueError(f"bad schedule spec {spec!r}: use vanillaN or vanillaNxS (N = H_exec, S = Euler "
                      f"steps, default K), staircase or gated")
   if m.group(1):

@@ -104,6 +104,10 @@ def flatten_params(params) -> tuple[list[str], list[np.ndarray], Any]:
   return keys, [np.asarray(leaf) for _, leaf in leaves], treedef
 
 
+# The lowering platforms jax.export accepts.
+PLATFORMS = ("cpu", "cuda", "rocm", "tpu")
+
+
 def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping[str, Any],
                 step_args: Mapping[str, Any], out_dir: str, *, platforms: Sequence[str] | None = None,
                 meta: Mapping[str, Any] | None = None,
@@ -125,6 +129,10 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
   Returns:
     The signature dict written to signature.json.
   """
+  if platforms and not set(platforms) <= set(PLATFORMS):
+    raise ValueError(f"export_pair: platforms {list(platforms)} must be from {PLATFORMS}")
+  if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+    raise ValueError(f"export_pair: out_dir {out_dir!r} exists and is not a directory")
   keys, arrays, treedef = flatten_params(params)
   flat_specs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in arrays]
   init_specs = [jax.ShapeDtypeStruct(np.shape(v), v.dtype) for v in init_args.values()]

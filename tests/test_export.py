@@ -102,6 +102,17 @@ def test_load_names_missing_files(tmp_path):
     export.load(str(tmp_path))
 
 
+def test_export_refuses_unknown_platforms_and_a_file_as_out_dir(tmp_path):
+  # before lowering: an artifact for platform "foo" would fail only when the user calls it
+  args = dict(init_fn=lambda p, x: x, step_fn=lambda p, c, x: (c, x), params={"w": np.zeros(2)},
+              init_args={"x": np.zeros(2)}, step_args={"x": np.zeros(2)})
+  with pytest.raises(ValueError, match=r"platforms \['foo'\] must be from"):
+    export.export_pair(**args, out_dir=str(tmp_path / "e"), platforms=["foo"])
+  (tmp_path / "f").write_text("")
+  with pytest.raises(ValueError, match="exists and is not a directory"):
+    export.export_pair(**args, out_dir=str(tmp_path / "f"))
+
+
 def test_exported_staircase_policy_matches_the_in_process_policy(tmp_path, staircase_tiny):
   """The real tiny policy (staircase, un-normalised) through export and a sjax-free loader."""
   cfg, params, pol, init, step = staircase_tiny

@@ -51,6 +51,19 @@ def test_gen_data_resumes_from_the_first_missing_shard(generated):
   assert dataset.load(out).num_episodes == 2 * len(GOAL_TASKS)
 
 
+def test_gen_data_regenerates_a_corrupt_shard_on_resume(generated):
+  out, _, cache = generated
+  want = dataset.load(out).actions
+  before = {i: os.path.getmtime(dataset.shard_path(out, i)) for i in range(len(GOAL_TASKS))}
+  with open(dataset.shard_path(out, 4), "wb") as f:
+    f.write(b"garbage")
+  gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=80,
+                    _cache=cache)
+  after = {i: os.path.getmtime(dataset.shard_path(out, i)) for i in range(len(GOAL_TASKS))}
+  assert all(after[i] == before[i] for i in before if i != 4)
+  np.testing.assert_array_equal(dataset.load(out).actions, want)  # seeded by index: the same episodes
+
+
 def test_corrupt_shard_is_named_in_the_error(generated, tmp_path):
   out = generated[0]
   import shutil

@@ -90,7 +90,7 @@ def test_schedule_specs_name_the_horizon_and_the_euler_steps():
   assert bench.parse_schedule("vanilla10x10") == ("vanilla", {"h_exec": 10, "n_steps": 10})
   assert bench.parse_schedule("vanilla50x5") == ("vanilla", {"h_exec": 50, "n_steps": 5})
   assert bench.parse_schedule("gated") == ("gated", {})
-  for bad in ("vanilla", "vanilla10x0", "vanilla10x", "stair"):
+  for bad in ("vanilla", "vanilla0", "vanilla10x0", "vanilla10x", "stair"):
     with pytest.raises(ValueError, match="vanillaNxS"):
       bench.parse_schedule(bad)
 

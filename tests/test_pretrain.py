@@ -72,3 +72,9 @@ def test_pretrain_workdir_is_not_a_training_workdir(pretrained, tmp_path):
   os.makedirs(tmp_path / "w")
   with pytest.raises(ckpt.CheckpointError, match="config.json is missing"):
     pretrain.restore_pretrained(str(tmp_path / "w"), config_lib.get_preset("tiny"))
+
+
+def test_a_pretraining_workdir_is_refused_as_a_policy(pretrained):
+  # eval, export, sweep and train --init_from restore through restore_for_eval
+  with pytest.raises(ckpt.CheckpointError, match="pretraining workdir"):
+    ckpt.restore_for_eval(pretrained[0])

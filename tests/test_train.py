@@ -293,3 +293,11 @@ def test_init_from_starts_every_parameter_at_the_source_checkpoints_ema(dataset,
                          overrides={"G": 5, "H": 25}, init_from=str(src))
   with pytest.raises(ckpt.CheckpointError, match="init_from"):
     loop.run_training(other, train, host_factory=fake_factory)
+
+
+def test_an_inconsistent_override_fails_before_training_naming_the_flag():
+  from absl import app  # pylint: disable=g-import-not-at-top
+  from sjax.train import cli  # pylint: disable=g-import-not-at-top
+  with pytest.raises(app.UsageError, match=r"--override=K=3: .*K \* G must equal H"):
+    cli.checked_overrides("tiny", ["K=3"])
+  assert cli.checked_overrides("tiny", ["G=5", "H=25"]) == {"G": 5, "H": 25}

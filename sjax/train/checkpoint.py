@@ -165,6 +165,9 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   if which not in ("best", "latest"):
     raise ValueError(f"restore_for_eval: which={which!r} must be 'best' or 'latest'")
   cfg_json = read_config(workdir)
+  if cfg_json.get("kind") == "pretrain" or "objective" not in cfg_json:
+    raise CheckpointError(f"{workdir!r} is a pretraining workdir (experiments.pretrain), not a policy: "
+                          "pass it as --pretrained to experiments.train")
   cfg = model_config_from(cfg_json)
   if not os.path.isdir(checkpoint_dir(workdir)):
     raise CheckpointError(f"{checkpoint_dir(workdir)} is missing: no checkpoint was saved")

@@ -36,6 +36,17 @@ def parse_overrides(items: list[str]) -> dict:
   return out
 
 
+def checked_overrides(preset: str, items: list[str]) -> dict:
+  """parse_overrides, then builds the preset with them so that an inconsistent one (K * G != H,
+  an image size the encoder cannot take) fails now, naming --override, not deep in training."""
+  overrides = parse_overrides(items)
+  try:
+    config_lib.get_preset(preset, **overrides)
+  except ValueError as err:
+    raise app.UsageError(f"--override={','.join(items)}: {err}") from None
+  return overrides
+
+
 def quiet_orbax() -> None:
   """Keeps orbax's per-save INFO chatter out of the progress log (warnings still show)."""
   logging.get_absl_handler().addFilter(

@@ -21,6 +21,8 @@ import time
 
 from absl import app, flags, logging
 
+from sjax.train import cli
+
 FLAGS = flags.FLAGS
 flags.DEFINE_string("preset", "tiny", "Model preset.")
 flags.DEFINE_integer("batch_size", 8, "Global batch.", lower_bound=1)
@@ -29,6 +31,7 @@ flags.DEFINE_string("data", None, "Dataset directory (default: a synthetic one).
 flags.DEFINE_string("out", None, "Write the results as JSON here (atomically).")
 flags.DEFINE_bool("flops_only", False, "Count FLOPs without compiling or timing (the count does not "
                   "depend on the device, so a CPU gives a GPU-sized model's count in seconds).")
+flags.register_validator("preset", cli.check_preset)
 
 
 def main(argv):
