@@ -486,6 +486,11 @@ def main(argv):
   if "train" in FLAGS.stages:
     if not FLAGS.data:
       raise app.UsageError("--data is required to train")
+    from envs import dataset  # pylint: disable=g-import-not-at-top
+    try:  # here, not in every training subprocess
+      dataset.load_meta(FLAGS.data)
+    except dataset.DatasetError as err:
+      raise app.UsageError(f"--data: {err}") from None
     os.makedirs(root, exist_ok=True)
     if milestones:
       train_and_evaluate(root, milestones, plan_at, batch_sizes, dict(
