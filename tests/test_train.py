@@ -139,6 +139,29 @@ def test_missing_or_corrupt_checkpoint_raises_naming_the_path(staircase_run, tmp
     ckpt.restore_for_eval(str(broken), "latest")
 
 
+def test_a_truncated_checkpoint_gives_one_error_not_orphaned_read_tracebacks(staircase_run, tmp_path,
+                                                                               monkeypatch):
+  import shutil  # pylint: disable=g-import-not-at-top
+  import sys  # pylint: disable=g-import-not-at-top
+  import time  # pylint: disable=g-import-not-at-top
+  import types  # pylint: disable=g-import-not-at-top
+  reported = []
+  monkeypatch.setattr(sys, "unraisablehook", lambda u: reported.append(u.exc_value))
+  broken = tmp_path / "truncated"
+  shutil.copytree(staircase_run[0], broken)
+  for root, _, files in os.walk(os.path.join(ckpt.checkpoint_dir(str(broken)), "40", "ema", "d")):
+    for name in files:  # every array file cut to half: the first failed read orphans the others
+      path = os.path.join(root, name)
+      os.truncate(path, os.path.getsize(path) // 2)
+  with pytest.raises(ckpt.CheckpointError, match="corrupt or incompatible"):
+    ckpt.restore_for_eval(str(broken), "latest")
+  time.sleep(0.5)  # the orphaned reads finish and report
+  sys.unraisablehook(types.SimpleNamespace(exc_value=RuntimeError("Event loop is closed")))
+  assert not reported
+  sys.unraisablehook(types.SimpleNamespace(exc_value=RuntimeError("something else")))
+  assert [str(e) for e in reported] == ["something else"]  # any other still reaches the old hook
+
+
 def test_workdir_of_another_objective_refuses_to_resume(dataset, staircase_run):
   with pytest.raises(ckpt.CheckpointError, match="objective"):
     run(dataset, staircase_run[0], "vanilla", steps=41)

@@ -11,6 +11,7 @@ on the validation metric (lower is better); W/best.json marks the best step (ato
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any, NamedTuple
 
 import jax
@@ -26,6 +27,32 @@ VAL_METRIC = "val_readout_mse"
 
 class CheckpointError(ValueError):
   """A workdir or checkpoint is missing, corrupt or incompatible; the message names the path."""
+
+
+def _quiet_orphaned_reads() -> None:
+  """Silences tensorstore's reads orphaned by a failed restore (idempotent; call before restoring).
+
+  When one read of a damaged checkpoint fails, orbax closes its event loop while tensorstore's other
+  reads are still in flight; each then reports `RuntimeError('Event loop is closed')` as an
+  unraisable exception, a screen of tracebacks around the one-line CheckpointError. Only those are
+  silenced; every other unraisable exception still reaches the previous hook.
+  """
+  previous = sys.unraisablehook
+  if getattr(previous, "sjax_orphaned_reads", False):
+    return
+
+  def hook(unraisable):
+    exc = unraisable.exc_value
+    if not (isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"):
+      previous(unraisable)
+
+  hook.sjax_orphaned_reads = True
+  sys.unraisablehook = hook
+
+
+def _corrupt(path: str, err: Exception) -> CheckpointError:
+  first = str(err).splitlines()[0] if str(err) else ""
+  return CheckpointError(f"checkpoint {path} is corrupt or incompatible: {type(err).__name__}: {first}")
 
 
 def checkpoint_dir(workdir: str) -> str:
@@ -72,10 +99,11 @@ def save(manager: ocp.CheckpointManager, workdir: str, step: int, state, meta: d
 
 def read_meta(manager: ocp.CheckpointManager, step: int) -> dict[str, Any]:
   path = os.path.join(str(manager.directory), str(step))
+  _quiet_orphaned_reads()
   try:
     return manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
   except Exception as err:  # orbax raises many types for a damaged directory
-    raise CheckpointError(f"checkpoint {path} is corrupt: {type(err).__name__}") from None
+    raise _corrupt(path, err) from None
 
 
 def best_step(manager: ocp.CheckpointManager) -> tuple[int, float] | None:
@@ -95,6 +123,7 @@ def best_step(manager: ocp.CheckpointManager) -> tuple[int, float] | None:
 def restore_state(manager: ocp.CheckpointManager, step: int, abstract_state) -> tuple[Any, dict]:
   """(state, meta) at `step`, restored into the structure/shardings of abstract_state."""
   path = os.path.join(str(manager.directory), str(step))
+  _quiet_orphaned_reads()
   try:
     out = manager.restore(step, args=ocp.args.Composite(
         params=ocp.args.StandardRestore(abstract_state.params),
@@ -102,8 +131,7 @@ def restore_state(manager: ocp.CheckpointManager, step: int, abstract_state) -> 
         opt_state=ocp.args.StandardRestore(abstract_state.opt_state),
         meta=ocp.args.JsonRestore()))
   except Exception as err:  # orbax raises many types for a damaged directory
-    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible: {type(err).__name__}: "
-                          f"{str(err).splitlines()[0] if str(err) else ''}") from None
+    raise _corrupt(path, err) from None
   state = abstract_state.replace(step=np.int32(step), params=out.params, ema=out.ema,
                                  opt_state=out.opt_state)
   return state, out.meta
@@ -180,12 +208,12 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
     best = best_step(manager)
     step = best[0] if best is not None else step
   path = os.path.join(checkpoint_dir(workdir), str(step))
+  _quiet_orphaned_reads()
   try:
     out = manager.restore(step, args=ocp.args.Composite(
         ema=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()))
   except Exception as err:  # orbax raises many types for a damaged directory
-    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible: {type(err).__name__}: "
-                          f"{str(err).splitlines()[0] if str(err) else ''}") from None
+    raise _corrupt(path, err) from None
   norm = data_lib.Norm.from_json(out.meta["norm"])
   # Restored without a target, so any host's pytree comes back as saved (numpy leaves, host-side).
   params = jax.tree.map(np.asarray, out.ema)
