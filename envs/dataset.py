@@ -104,12 +104,18 @@ class Dataset:
     return int(self.length.shape[0])
 
 
+# The process umask, read once at import (os.umask can only be read by setting it).
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
 def atomic_write(path: str, write_fn) -> None:
   """Calls write_fn(file) on a temp file next to path, fsyncs, then renames it onto path."""
   directory = os.path.dirname(os.path.abspath(path))
   os.makedirs(directory, exist_ok=True)
   fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.basename(path))
   try:
+    os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp's 0600 would hide shared datasets and exports
     with os.fdopen(fd, "wb") as f:
       write_fn(f)
       f.flush()

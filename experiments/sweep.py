@@ -222,15 +222,25 @@ def _program(kw: dict) -> tuple:
   return (family,) + rest
 
 
-def _done(path: str, n_steps: int | None) -> bool:
-  """A complete result at path that ran the requested Euler steps (a vanilla-family result from
-  before the default became K took 10: rerun, not skipped, when K is asked for)."""
+def _done(path: str, common: dict) -> bool:
+  """A complete result at path that ran this launch's settings; one that ran others (fewer
+  episodes, another seed or step limit, or a vanilla-family result from before the default became
+  K Euler steps) is rerun and replaced, not skipped."""
   from sjax import results  # pylint: disable=g-import-not-at-top
   if not results.is_complete(path):
     return False
   c = results.load(path)["config"]
-  steps = results.euler_steps(c)
-  return steps is None or steps == (int(c.get("K", 5)) if n_steps is None else n_steps)
+  n_steps, steps = common.get("n_steps"), results.euler_steps(c)
+  want = {k: common[k] for k in ("episodes_per_task", "seed") if k in common}
+  if common.get("max_steps"):  # 0: the suite's limit, which the result records resolved
+    want["max_steps"] = common["max_steps"]
+  stale = {k: (c.get(k), v) for k, v in want.items() if c.get(k) != v}
+  if steps is not None and steps != (int(c.get("K", 5)) if n_steps is None else n_steps):
+    stale["Euler steps"] = (steps, n_steps or c.get("K", 5))
+  if stale:
+    logging.info("%s ran other settings (%s): rerunning it", os.path.basename(path),
+                 ", ".join(f"{k} {was} -> {now}" for k, (was, now) in stale.items()))
+  return not stale
 
 
 def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
@@ -247,7 +257,7 @@ def run_sweep(jobs, out_dir: str, **common) -> dict[str, str]:
   t0 = time.perf_counter()
   pending = []
   for name, kw in jobs:
-    if _done(os.path.join(out_dir, f"{name}.json"), common.get("n_steps")):
+    if _done(os.path.join(out_dir, f"{name}.json"), common):
       status[name] = "skipped"
     else:
       pending.append((name, kw))

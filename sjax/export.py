@@ -186,11 +186,17 @@ def export_pair(init_fn: Callable, step_fn: Callable, params, init_args: Mapping
       "meta": dict(meta or {}),
   }
   os.makedirs(out_dir, exist_ok=True)
+  # signature.json goes first and comes back last: a re-export into an old directory that is
+  # killed part-way leaves no signature, which load refuses, instead of new functions under the
+  # old signature.
+  sig_path = os.path.join(out_dir, "signature.json")
+  if os.path.exists(sig_path):
+    os.remove(sig_path)
   for name, (blob, _) in blobs.items():
     atomic_write(os.path.join(out_dir, f"{name}.jaxexp"), lambda f, b=blob: f.write(b))
   atomic_write(os.path.join(out_dir, "params.npz"),
                 lambda f: np.savez(f, **{k: _storable(a) for k, a in zip(keys, arrays)}))
-  write_json(os.path.join(out_dir, "signature.json"), signature)
+  write_json(sig_path, signature)
   return signature
 
 

@@ -193,3 +193,12 @@ def test_merge_refuses_datasets_that_cannot_share_windows(tmp_path):
       {"name": "task0", "instruction": "something else"},) + mb.tasks[1:]))
   with pytest.raises(dataset_lib.DatasetError, match="task 'task0' has instruction"):
     dataset_lib.merge([a, b], str(tmp_path / "out"))
+
+
+def test_atomic_writes_get_the_umask_permissions_not_mkstemps_0600(tmp_path):
+  umask = os.umask(0o022)
+  os.umask(umask)
+  path = str(tmp_path / "x.json")
+  dataset_lib.write_json(path, {"a": 1})
+  assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask  # others can read a shared dataset
+  assert os.listdir(tmp_path) == ["x.json"]  # no temp file left

@@ -196,6 +196,12 @@ def test_sweep_resumes_by_skipping_complete_results_and_groups_settings_into_one
   sweep_lib.run_sweep(jobs, str(tmp_path))
   assert calls == [[10]]  # redone at the K steps asked for, not skipped
   assert sweep_lib.run_sweep(jobs, str(tmp_path), n_steps=10)["vanilla_h10"] == "done"
+  # A result of other settings is rerun, not kept under this launch's name.
+  calls.clear()
+  assert sweep_lib.run_sweep(jobs[:1], str(tmp_path), n_steps=10, episodes_per_task=3) == {"vanilla_h10": "done"}
+  assert results.load(str(tmp_path / "vanilla_h10.json"))["config"]["episodes_per_task"] == 3
+  assert sweep_lib.run_sweep(jobs[:1], str(tmp_path), n_steps=10, episodes_per_task=3) == {
+      "vanilla_h10": "skipped"} and calls == [[10]]
   # A bad setting fails alone: its program-mates are retried one by one and still land.
   def picky(variants, **kw):
     if any(v.get("h_exec") == 60 for v in variants):

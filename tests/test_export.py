@@ -190,3 +190,25 @@ def test_exported_split_path_replays_the_step_and_says_when_to_plan(tmp_path, ti
     assert (m["calls_per_chunk"], m["h_exec"], m["schedule"]) == (cfg.K, cfg.H, "staircase")
     assert 0 < m["ttfa_ms"] <= m["latency_ms_p50"]
     assert m["actions_per_second"] == pytest.approx(cfg.H / (m["latency_ms_p50"] / 1e3))
+
+
+def test_a_re_export_killed_part_way_leaves_no_signature(tmp_path, monkeypatch):
+  args = dict(init_fn=lambda p, x: x, step_fn=lambda p, c, x: (c, x), params={"w": np.zeros(2)},
+              init_args={"x": np.zeros(2)}, step_args={"x": np.zeros(2)})
+  out = str(tmp_path / "e")
+  export.export_pair(**args, out_dir=out)
+  export.load(out)
+  writes = []
+
+  def dies_on_the_second_file(path, write_fn):
+    writes.append(path)
+    if len(writes) == 2:
+      raise KeyboardInterrupt  # as a kill between two files
+    return real(path, write_fn)
+
+  real = export.atomic_write
+  monkeypatch.setattr(export, "atomic_write", dies_on_the_second_file)
+  with pytest.raises(KeyboardInterrupt):
+    export.export_pair(**args, out_dir=out)
+  with pytest.raises(ValueError, match="lacks.*signature.json"):
+    export.load(out)  # not the new init beside the old signature

@@ -121,6 +121,18 @@ def test_best_checkpoint_is_the_lowest_validation_step_and_is_marked(staircase_r
     assert json.load(f)["flops_per_step"] > 0
 
 
+def test_a_resume_restores_a_best_json_that_a_kill_lost(dataset, staircase_run, tmp_path):
+  import shutil  # pylint: disable=g-import-not-at-top
+  copy = tmp_path / "w"
+  shutil.copytree(staircase_run[0], copy)
+  with open(os.path.join(copy, "best.json")) as f:
+    want = json.load(f)
+  os.remove(os.path.join(copy, "best.json"))  # killed between the last save and best.json
+  run(dataset, copy, steps=40)  # already at step 40: resumes, trains nothing
+  with open(os.path.join(copy, "best.json")) as f:
+    assert json.load(f) == want
+
+
 def test_missing_or_corrupt_checkpoint_raises_naming_the_path(staircase_run, tmp_path):
   with pytest.raises(ckpt.CheckpointError, match="does not exist"):
     ckpt.restore_for_eval(str(tmp_path / "none"))

@@ -92,7 +92,13 @@ def save(manager: ocp.CheckpointManager, workdir: str, step: int, state, meta: d
       metrics=metrics, force=True)
   manager.wait_until_finished()
   if val is not None:
-    best = best_step(manager)
+    write_best(manager, workdir)
+
+
+def write_best(manager: ocp.CheckpointManager, workdir: str) -> None:
+  """W/best.json from the checkpoints' own metrics (nothing when none was evaluated)."""
+  best = best_step(manager)
+  if best is not None:
     dataset_lib.write_json(best_path(workdir), {"step": best[0], "metric": VAL_METRIC,
                                                 "value": best[1]})
 

@@ -241,6 +241,7 @@ def run_training(run: RunConfig, train: state_lib.TrainConfig, *, host_factory: 
     if val is not None or done % run.save_every == 0 or done == train.steps:
       ckpt.save(manager, run.workdir, done, state, save_meta,
                 None if val is None else val[ckpt.VAL_METRIC])
+  ckpt.write_best(manager, run.workdir)  # again: a kill after the last save may have missed it
   manager.close()
   logging.info("trained %s to step %d in %.1fs", run.workdir, train.steps, time.perf_counter() - t_start)
   return log.rows
