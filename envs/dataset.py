@@ -243,6 +243,10 @@ def load_meta(directory: str) -> DatasetMeta:
   return DatasetMeta.from_json(read_json(path), path)
 
 
+# What np.load raises for a damaged .npz.
+UNREADABLE = (zipfile.BadZipFile, ValueError, OSError, EOFError)
+
+
 def read_shard(directory: str, index: int, meta: DatasetMeta) -> dict[str, np.ndarray]:
   """Shard `index` of a dataset, checked against its meta; DatasetError names the file and field."""
   path = shard_path(directory, index)
@@ -251,7 +255,7 @@ def read_shard(directory: str, index: int, meta: DatasetMeta) -> dict[str, np.nd
   try:
     with np.load(path) as z:
       arrays = {k: z[k] for k in z.files}
-  except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+  except UNREADABLE as err:
     raise DatasetError(f"{path} is corrupt: {err}") from None
   validate_arrays(arrays, path)
   expect = (len(meta.cameras), meta.image_size, meta.image_size, 3)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import time
-import zipfile
 
 from absl import app, flags, logging
 
@@ -135,7 +134,7 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
       try:
         with np.load(path) as z:
           success, first_frame = z["success"], z["images"][0, 0]
-      except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as err:
+      except dataset.UNREADABLE + (KeyError,) as err:  # KeyError: an array missing
         # Shards are written atomically, so this one was damaged afterwards; its seed is its index,
         # so regenerating it gives the same episodes.
         logging.warning("shard %d (%s) at %s is corrupt (%s): regenerating it", index, name, path, err)

@@ -230,13 +230,14 @@ def _done(path: str, common: dict) -> bool:
   if not results.is_complete(path):
     return False
   c = results.load(path)["config"]
-  n_steps, steps = common.get("n_steps"), results.euler_steps(c)
   want = {k: common[k] for k in ("episodes_per_task", "seed") if k in common}
   if common.get("max_steps"):  # 0: the suite's limit, which the result records resolved
     want["max_steps"] = common["max_steps"]
   stale = {k: (c.get(k), v) for k, v in want.items() if c.get(k) != v}
-  if steps is not None and steps != (int(c.get("K", 5)) if n_steps is None else n_steps):
-    stale["Euler steps"] = (steps, n_steps or c.get("K", 5))
+  steps = results.euler_steps(c)
+  want_steps = int(c.get("K", 5)) if common.get("n_steps") is None else common["n_steps"]
+  if steps is not None and steps != want_steps:
+    stale["Euler steps"] = (steps, want_steps)
   if stale:
     logging.info("%s ran other settings (%s): rerunning it", os.path.basename(path),
                  ", ".join(f"{k} {was} -> {now}" for k, (was, now) in stale.items()))

@@ -50,9 +50,17 @@ def _quiet_orphaned_reads() -> None:
   sys.unraisablehook = hook
 
 
-def _corrupt(path: str, err: Exception) -> CheckpointError:
-  first = str(err).splitlines()[0] if str(err) else ""
-  return CheckpointError(f"checkpoint {path} is corrupt or incompatible: {type(err).__name__}: {first}")
+def restore_items(manager: ocp.CheckpointManager, step: int, **items):
+  """manager.restore of `items` (name -> ocp.args) at `step`; CheckpointError naming the step's
+  directory when orbax fails (it raises many types for a damaged directory)."""
+  _quiet_orphaned_reads()
+  try:
+    return manager.restore(step, args=ocp.args.Composite(**items))
+  except Exception as err:  # pylint: disable=broad-except
+    first = str(err).splitlines()[0] if str(err) else ""
+    path = os.path.join(str(manager.directory), str(step))
+    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible: {type(err).__name__}: "
+                          f"{first}") from None
 
 
 def checkpoint_dir(workdir: str) -> str:
@@ -104,12 +112,7 @@ def write_best(manager: ocp.CheckpointManager, workdir: str) -> None:
 
 
 def read_meta(manager: ocp.CheckpointManager, step: int) -> dict[str, Any]:
-  path = os.path.join(str(manager.directory), str(step))
-  _quiet_orphaned_reads()
-  try:
-    return manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
-  except Exception as err:  # orbax raises many types for a damaged directory
-    raise _corrupt(path, err) from None
+  return restore_items(manager, step, meta=ocp.args.JsonRestore()).meta
 
 
 def best_step(manager: ocp.CheckpointManager) -> tuple[int, float] | None:
@@ -128,16 +131,10 @@ def best_step(manager: ocp.CheckpointManager) -> tuple[int, float] | None:
 
 def restore_state(manager: ocp.CheckpointManager, step: int, abstract_state) -> tuple[Any, dict]:
   """(state, meta) at `step`, restored into the structure/shardings of abstract_state."""
-  path = os.path.join(str(manager.directory), str(step))
-  _quiet_orphaned_reads()
-  try:
-    out = manager.restore(step, args=ocp.args.Composite(
-        params=ocp.args.StandardRestore(abstract_state.params),
-        ema=ocp.args.StandardRestore(abstract_state.ema),
-        opt_state=ocp.args.StandardRestore(abstract_state.opt_state),
-        meta=ocp.args.JsonRestore()))
-  except Exception as err:  # orbax raises many types for a damaged directory
-    raise _corrupt(path, err) from None
+  out = restore_items(manager, step, params=ocp.args.StandardRestore(abstract_state.params),
+                 ema=ocp.args.StandardRestore(abstract_state.ema),
+                 opt_state=ocp.args.StandardRestore(abstract_state.opt_state),
+                 meta=ocp.args.JsonRestore())
   state = abstract_state.replace(step=np.int32(step), params=out.params, ema=out.ema,
                                  opt_state=out.opt_state)
   return state, out.meta
@@ -199,9 +196,12 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   if which not in ("best", "latest"):
     raise ValueError(f"restore_for_eval: which={which!r} must be 'best' or 'latest'")
   cfg_json = read_config(workdir)
-  if cfg_json.get("kind") == "pretrain" or "objective" not in cfg_json:
+  if cfg_json.get("kind") == "pretrain":
     raise CheckpointError(f"{workdir!r} is a pretraining workdir (experiments.pretrain), not a policy: "
                           "pass it as --pretrained to experiments.train")
+  if "objective" not in cfg_json:
+    raise CheckpointError(f"{config_path(workdir)} names no objective: {workdir!r} is not a "
+                          "training workdir of experiments.train")
   cfg = model_config_from(cfg_json)
   if not os.path.isdir(checkpoint_dir(workdir)):
     raise CheckpointError(f"{checkpoint_dir(workdir)} is missing: no checkpoint was saved")
@@ -213,13 +213,7 @@ def restore_for_eval(workdir: str, which: str = "best") -> Restored:
   if which == "best":
     best = best_step(manager)
     step = best[0] if best is not None else step
-  path = os.path.join(checkpoint_dir(workdir), str(step))
-  _quiet_orphaned_reads()
-  try:
-    out = manager.restore(step, args=ocp.args.Composite(
-        ema=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()))
-  except Exception as err:  # orbax raises many types for a damaged directory
-    raise _corrupt(path, err) from None
+  out = restore_items(manager, step, ema=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore())
   norm = data_lib.Norm.from_json(out.meta["norm"])
   # Restored without a target, so any host's pytree comes back as saved (numpy leaves, host-side).
   params = jax.tree.map(np.asarray, out.ema)

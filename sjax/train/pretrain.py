@@ -202,9 +202,5 @@ def restore_pretrained(workdir: str, cfg: config_lib.ModelConfig) -> dict[str, A
     raise ckpt.CheckpointError(f"{workdir}: pretraining stopped at step {step} of {saved['steps']}; "
                                f"re-run experiments.pretrain to finish it")
   import orbax.checkpoint as ocp  # pylint: disable=g-import-not-at-top
-  try:
-    out = manager.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore()))
-  except Exception as err:  # orbax raises many types for a damaged directory
-    raise ckpt.CheckpointError(f"checkpoint {ckpt.checkpoint_dir(workdir)}/{step} is corrupt: "
-                               f"{type(err).__name__}") from None
+  out = ckpt.restore_items(manager, step, params=ocp.args.StandardRestore())
   return {k: jax.tree.map(jnp.asarray, out.params[k]) for k in PRETRAINED_KEYS}
