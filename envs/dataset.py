@@ -104,6 +104,8 @@ class Dataset:
     return int(self.length.shape[0])
 
 
+TEMP_PREFIX = ".tmp-"  # atomic_write's temp names; readers skip them
+
 # The process umask, read once at import (os.umask can only be read by setting it).
 _UMASK = os.umask(0o022)
 os.umask(_UMASK)
@@ -113,7 +115,7 @@ def atomic_write(path: str, write_fn) -> None:
   """Calls write_fn(file) on a temp file next to path, fsyncs, then renames it onto path."""
   directory = os.path.dirname(os.path.abspath(path))
   os.makedirs(directory, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.basename(path))
+  fd, tmp = tempfile.mkstemp(dir=directory, prefix=TEMP_PREFIX, suffix=os.path.basename(path))
   try:
     os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp's 0600 would hide shared datasets and exports
     with os.fdopen(fd, "wb") as f:
@@ -125,6 +127,20 @@ def atomic_write(path: str, write_fn) -> None:
     if os.path.exists(tmp):
       os.remove(tmp)
     raise
+
+
+def remove_stale_temps(directory: str) -> list[str]:
+  """Deletes atomic_write's temp files left in directory by a killed writer; returns their names.
+
+  atomic_write removes its temp file on any exception, so one that remains was orphaned by SIGKILL
+  or a crash (a half-written shard can be ~100 MB). Call it only where no other writer is running.
+  """
+  if not os.path.isdir(directory):
+    return []
+  stale = sorted(n for n in os.listdir(directory) if n.startswith(TEMP_PREFIX))
+  for name in stale:
+    os.remove(os.path.join(directory, name))
+  return stale
 
 
 def write_json(path: str, obj: Any) -> None:
@@ -198,7 +214,7 @@ def write_shard(directory: str, index: int, arrays: dict[str, np.ndarray]) -> st
 
 def link_or_copy(src: str, dst: str) -> None:
   """dst <- src atomically (a hard link where the filesystem allows, else a copy)."""
-  tmp = os.path.join(os.path.dirname(dst), ".tmp-" + os.path.basename(dst))
+  tmp = os.path.join(os.path.dirname(dst), TEMP_PREFIX + os.path.basename(dst))
   if os.path.exists(tmp):
     os.remove(tmp)
   try:

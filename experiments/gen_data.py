@@ -126,6 +126,9 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
                     "on trust", out)
   else:
     dataset.write_json(record, settings)
+  stale = dataset.remove_stale_temps(out)  # one writer per --out: these are a killed run's
+  if stale:
+    logging.warning("removed %d partial file(s) a killed run left in %s: %s", len(stale), out, stale)
   successes, first_frames, start = [], [], time.time()
   for index, (s, task_index, name) in enumerate(items):
     path = dataset.shard_path(out, index)

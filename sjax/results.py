@@ -63,7 +63,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from envs.dataset import write_json
+from envs.dataset import TEMP_PREFIX, write_json
 
 FORMAT = "sjax.eval/1"
 REQUIRED_FIELDS = ("format", "per_task", "per_task_ci", "per_task_episodes", "per_suite", "per_suite_ci",
@@ -407,7 +407,7 @@ def load_dir(directory: str) -> dict[str, dict[str, Any]]:
   out = {}
   for root, _, files in os.walk(directory):
     for name in sorted(files):
-      if not name.endswith(".json") or name.startswith(".tmp-"):
+      if not name.endswith(".json") or name.startswith(TEMP_PREFIX):
         continue
       path = os.path.join(root, name)
       try:

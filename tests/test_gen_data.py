@@ -64,6 +64,17 @@ def test_gen_data_regenerates_a_corrupt_shard_on_resume(generated):
   np.testing.assert_array_equal(dataset.load(out).actions, want)  # seeded by index: the same episodes
 
 
+def test_gen_data_resume_removes_a_killed_runs_partial_shard(generated):
+  out, _, cache = generated
+  partial = os.path.join(out, dataset.TEMP_PREFIX + "abc123shard-00001.npz")  # mkstemp's name form
+  with open(partial, "wb") as f:
+    f.write(b"half a shard")
+  gen_data.generate(suite="goal", episodes_per_task=2, out=out, seed=0, image_size=16, max_steps=80,
+                    _cache=cache)
+  assert not [n for n in os.listdir(out) if n.startswith(dataset.TEMP_PREFIX)]
+  assert dataset.load(out).num_episodes == 2 * len(GOAL_TASKS)
+
+
 def test_corrupt_shard_is_named_in_the_error(generated, tmp_path):
   out = generated[0]
   import shutil
