@@ -93,6 +93,14 @@ def test_act_loss_alone_trains_predictor_and_z_head_but_not_encoder(host, params
   assert norm(grads["latent"]) == 0.0  # q is a frozen target
 
 
+def test_latent_teacher_gets_no_gradient_from_its_own_loss(host, params):
+  """L_z's target q is detached in the loss itself, not only frozen by the optimiser's mask."""
+  batch = make_batch()
+  for fn in (losses.streaming_loss, losses.vanilla_loss):
+    g = jax.grad(lambda p: fn(host, p, batch, jax.random.key(1), K=K, beta=1.0).loss)(params)
+    assert float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g["latent"]))) == 0.0, fn.__name__
+
+
 def test_future_loss_is_mean_mse_of_self_prediction_against_next_boundary(host, params):
   batch = make_batch()
   t = losses.streaming_terms(host, params, batch, jnp.zeros((B, H, A)), K=K)

@@ -73,6 +73,14 @@ def test_async_vanilla_ignores_the_previous_chunk(tiny):
   np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_first_chunk_is_not_guided_toward_a_previous_chunk_that_does_not_exist(tiny):
+  cfg, host, params, obs, tokens = tiny
+  key = jax.random.PRNGKey(2)
+  out = [_one_chunk(rtc.make_rtc_schedule(host, cfg, n_steps=3, h_exec=20, delay=4, guided=g),
+                    params, obs, tokens, key)[1] for g in (True, False)]
+  np.testing.assert_allclose(np.asarray(out[0]), np.asarray(out[1]), atol=1e-5)
+
+
 def test_prefix_weights_are_one_on_the_delay_then_decay_to_zero_after_the_overlap():
   H, s, d = 50, 20, 5
   w = rtc.prefix_weights(H, s, d)
@@ -81,6 +89,9 @@ def test_prefix_weights_are_one_on_the_delay_then_decay_to_zero_after_the_overla
   soft = w[d:H - s]
   assert np.all(soft > 0) and np.all(soft < 1) and np.all(np.diff(soft) < 0)
   np.testing.assert_array_equal(w[H - s:], 0.0)
+  for k in (d, 12, H - s - 1):  # the decay is RTC's: W_k = c (e^c - 1) / (e - 1), c = (H-s-k)/(H-s-d+1)
+    c = (H - s - k) / (H - s - d + 1)
+    np.testing.assert_allclose(w[k], c * np.expm1(c) / np.expm1(1.0), rtol=1e-6)
   with pytest.raises(ValueError, match="delay=30"):
     rtc.prefix_weights(H, s, 30)
 

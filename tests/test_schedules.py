@@ -103,6 +103,35 @@ def test_vanilla_equals_hand_written_euler_loop(noise_scale):
   assert info["did_plan"].tolist() == [[True] + [False] * 4] * B
 
 
+def _reads_everything(cfg):
+  """fake_host whose expert reads x, tau, h and f_hat, so a wrong Euler step of the buffer or a stale
+  f_hat reaches the readout (the analytic field's readout is exact whatever x is)."""
+  def velocity(params, x, tau, h, f_hat, e):
+    return (jnp.sin(x) * (1.0 + tau[:, None, None]) + params["A"] + h.mean((1, 2))[:, None, None]
+            + 0.5 * jnp.tanh(f_hat.mean((1, 2)))[:, None, None])
+  return fake_host(cfg)._replace(velocity=velocity)
+
+
+def test_staircase_equals_a_hand_written_algorithm_1_loop():
+  cfg = _cfg()
+  params, obs = _params(cfg), _obs_seq(jax.random.PRNGKey(21), cfg.K)
+  key = jax.random.PRNGKey(22)
+  got, _ = schedules.run_chunk(schedules.make_schedule("staircase", _reads_everything(cfg), cfg),
+                               params, obs, TOKENS, key)
+  _, x = schedules.chunk_noise(schedules.example_keys(key, B), cfg.H, A)
+  x, tau, want = np.asarray(x, np.float64), 0.0, []
+  prop, a = np.asarray(obs["proprio"], np.float64), np.asarray(params["A"], np.float64)
+  z = prop[:, 0, :2].sum(-1)[:, None, None]  # z from o_0, fixed for the chunk
+  for j in range(cfg.K):
+    h = prop[:, j][:, None, :]  # h_j = E(o_j)
+    f_hat = 2.0 * h + z  # f_hat_j = g(h_j, z), refreshed before the expert pass
+    v = (np.sin(x) * (1.0 + tau) + a + h.mean((1, 2))[:, None, None]
+         + 0.5 * np.tanh(f_hat.mean((1, 2)))[:, None, None])
+    want.append((x + (1.0 - tau) * v)[:, j * cfg.G:(j + 1) * cfg.G])  # read out sub-chunk j
+    x, tau = x + v / cfg.K, tau + 1.0 / cfg.K  # one Euler step for the whole buffer
+  np.testing.assert_allclose(got, np.concatenate(want, 1), rtol=1e-4, atol=1e-4)
+
+
 def test_backbone_runs_once_per_chunk_and_expert_K_times_when_jitted():
   cfg = _cfg()
   counter = {"plan": 0, "velocity": 0}
@@ -288,6 +317,17 @@ def test_gate_never_ends_a_chunk_before_the_minimum_commit(min_commit):
   assert np.flatnonzero(np.asarray(info["did_plan"][0])).tolist() == [0, 5, 10]
 
 
+def test_gate_needs_delta_strictly_above_the_threshold():
+  """A perfect prediction (delta = 0) at threshold 0 ends no chunk: the rule is delta_j > threshold."""
+  cfg = _cfg()
+  obs = jax.tree.map(jnp.zeros_like, _obs_seq(jax.random.PRNGKey(28), 2 * cfg.K))  # delta = 0
+  s = schedules.make_schedule("gated", fake_host(cfg), cfg, threshold=0.0, min_commit=1)._replace(
+      calls_per_chunk=2 * cfg.K)
+  _, info = schedules.run_chunk(s, _params(cfg), obs, TOKENS, jax.random.PRNGKey(0))
+  assert float(np.abs(np.asarray(info["delta"])).max()) == 0.0
+  assert np.flatnonzero(np.asarray(info["did_plan"][0])).tolist() == [0, cfg.K]
+
+
 def test_same_key_same_actions_regardless_of_batch_size():
   cfg = _cfg()
   host = fake_host(cfg, nonlinear=True)
@@ -320,6 +360,19 @@ def test_vanilla_emission_rule():
   for h_exec, emit, calls in ((50, 10, 5), (10, 10, 1), (25, 25, 1), (7, 7, 1)):
     s = schedules.make_schedule("vanilla", host, cfg, h_exec=h_exec)
     assert (s.emit, s.calls_per_chunk, s.h_exec) == (emit, calls, h_exec)
+
+
+def test_vanilla_emit_changes_the_calls_not_the_executed_actions():
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  params, key = _params(cfg), jax.random.PRNGKey(26)
+  all_obs, out = _obs_seq(jax.random.PRNGKey(27), 10), {}
+  for emit in (10, 5, 25):
+    s = schedules.make_schedule("vanilla", host, cfg, n_steps=3, h_exec=50, emit=emit)
+    obs = jax.tree.map(lambda v: v[:, :s.calls_per_chunk], all_obs)  # vanilla reads call 0's only
+    out[emit] = np.asarray(schedules.run_chunk(s, params, obs, TOKENS, key)[0])
+  np.testing.assert_allclose(out[5], out[10], atol=1e-6)
+  np.testing.assert_allclose(out[25], out[10], atol=1e-6)
 
 
 @pytest.mark.parametrize("kw,match", [
@@ -355,6 +408,23 @@ def _calls(sched, params, obs, knobs=None):
     return jax.lax.scan(body, c, jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), o))[1]
   acts, plans = jax.jit(loop)(params, obs)
   return np.asarray(jnp.moveaxis(acts, 0, 1).reshape(B, -1, A)), np.asarray(plans).T
+
+
+def test_consecutive_chunks_and_the_examples_of_a_batch_draw_fresh_noise():
+  cfg = _cfg()
+  host = fake_host(cfg, nonlinear=True)
+  params = _params(cfg)
+  same = jax.tree.map(lambda v: jnp.repeat(v, 2 * cfg.K, axis=1), _obs_seq(jax.random.PRNGKey(23), 1))
+  for name, kw in (("staircase", {}), ("vanilla", dict(n_steps=3))):  # two chunks, one observation
+    acts, _ = _calls(schedules.make_schedule(name, host, cfg, **kw), params, same)
+    assert acts.shape[1] == 2 * cfg.H
+    assert np.abs(acts[:, :cfg.H] - acts[:, cfg.H:]).min() > 1e-6, name
+  # identical examples in one batch: only their per-example noise can tell them apart
+  one = {"A": jnp.broadcast_to(_params(cfg, b=1)["A"], (B, cfg.H, A))}
+  o = jax.tree.map(lambda v: jnp.repeat(v[:1], B, axis=0), _obs_seq(jax.random.PRNGKey(24), cfg.K))
+  acts = np.asarray(schedules.run_chunk(schedules.make_schedule("staircase", host, cfg), one, o, TOKENS,
+                                        jax.random.PRNGKey(25))[0])
+  assert all(np.abs(acts[0] - acts[i]).min() > 1e-6 for i in range(1, B))
 
 
 def test_per_episode_knobs_reproduce_each_settings_own_program():
