@@ -132,9 +132,9 @@ def best_step(manager: ocp.CheckpointManager) -> tuple[int, float] | None:
 def restore_state(manager: ocp.CheckpointManager, step: int, abstract_state) -> tuple[Any, dict]:
   """(state, meta) at `step`, restored into the structure/shardings of abstract_state."""
   out = restore_items(manager, step, params=ocp.args.StandardRestore(abstract_state.params),
-                 ema=ocp.args.StandardRestore(abstract_state.ema),
-                 opt_state=ocp.args.StandardRestore(abstract_state.opt_state),
-                 meta=ocp.args.JsonRestore())
+                      ema=ocp.args.StandardRestore(abstract_state.ema),
+                      opt_state=ocp.args.StandardRestore(abstract_state.opt_state),
+                      meta=ocp.args.JsonRestore())
   state = abstract_state.replace(step=np.int32(step), params=out.params, ema=out.ema,
                                  opt_state=out.opt_state)
   return state, out.meta
