@@ -202,3 +202,29 @@ def test_atomic_writes_get_the_umask_permissions_not_mkstemps_0600(tmp_path):
   dataset_lib.write_json(path, {"a": 1})
   assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask  # others can read a shared dataset
   assert os.listdir(tmp_path) == ["x.json"]  # no temp file left
+
+
+def test_every_start_of_every_training_episode_is_drawn_and_none_past_its_end(data):
+  """Windows are uniform over the valid (episode, start) pairs: each is reachable, and no start lies
+  at or past its episode's end (which would repeat that episode's last window in place of the next
+  episode's first)."""
+  sampler, length = data.train, data.dataset.length
+  seen = set()
+  for i in range(200):
+    ep, start = sampler.indices(i)
+    assert np.all((start >= 0) & (start < length[ep])), i
+    seen.update(zip(ep.tolist(), start.tolist()))
+  want = {(e, s) for e in sampler.episodes.tolist() for s in range(int(length[e]))}
+  assert sampler.num_windows == len(want)
+  assert seen == want
+
+
+def test_boundary_jitter_shifts_every_later_boundary_each_way(tmp_path):
+  d = str(tmp_path / "ds")
+  testing.write_synthetic_dataset(d, episodes=12, steps=24, image_size=8, failed=2)
+  jit = data_lib.load_data(d, H=H, K=K, batch_size=64, seed=3, tokenize=testing.simple_tokenize,
+                           boundary_jitter=1)
+  shift = jit.train.jitter(0)
+  assert shift.shape == (64, K + 1) and np.all(shift[:, 0] == 0)
+  for j in range(1, K + 1):  # boundary K too: a frame there that never moves is a copycat cue
+    assert set(np.unique(shift[:, j]).tolist()) == {-1, 0, 1}, j

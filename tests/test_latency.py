@@ -348,3 +348,34 @@ def test_eval_latency_end_to_end_on_the_turntable_names_horizon_and_delays():
   # The provenance fields of eval.py's results, here of an untrained init (no seed, no data).
   assert {k: c[k] for k in ("objective", "checkpoint_step", "train_seed", "train_exec_noise")} == {
       "objective": "init", "checkpoint_step": 0, "train_seed": None, "train_exec_noise": None}
+
+
+def test_only_the_staircase_family_charges_its_non_planning_calls_the_refresh_latency(tiny):
+  # Vanilla's calls between plans only slice its buffer: they take no time, whatever d_refresh is.
+  delays = latency.Delays(3, 2, 1, 4)
+  for schedule, other in (("vanilla", (0, 0)), ("staircase", (2, 4)), ("gated", (2, 4))):
+    lp = latency.make_latency_policy(tiny, schedule, delays, n_steps=2, h_exec=10 if schedule == "vanilla" else None)
+    assert (lp.other_delay, lp.other_sub) == other, schedule
+    assert lp.delays == delays and lp.execution == latency.EXECUTION[schedule]
+
+
+def test_measure_call_ms_times_a_chunks_first_call_as_the_plan_and_the_rest_as_refreshes(tiny, monkeypatch):
+  from sjax import bench  # pylint: disable=g-import-not-at-top
+  cfg, params, _ = tiny
+  seen = []
+
+  def scripted(rung, host, cfg_, schedule, **kw):  # chunk i: plan (i + 1) ms, then refreshes of 1 ms + i us
+    seen.append((rung, schedule))
+    count = iter(range(1000))
+
+    def run(p, obs, tokens, key):
+      i = next(count)
+      return None, [1e-3 * (i + 1)] + [1e-3 + 1e-6 * i] * (cfg.K - 1)
+    return run
+  monkeypatch.setattr(bench, "make_chunk_runner", scripted)
+  # warm-up chunks 0-1 do not count; timed chunks 2-6: plan p50 5 ms, refresh p50 1.004 ms
+  st = latency.measure_call_ms(cfg, params, "staircase", warmup=2, iters=5)
+  assert st["plan_ms"] == pytest.approx(5.0) and st["refresh_ms"] == pytest.approx(1.004)
+  van = latency.measure_call_ms(cfg, params, "vanilla", n_steps=2, h_exec=10, warmup=2, iters=5)
+  assert van == {"plan_ms": pytest.approx(5.0), "refresh_ms": 0.0}  # buffer calls cost nothing
+  assert seen == [("fused", "staircase"), ("fused", "vanilla")]  # the bench protocol's fused rung

@@ -247,3 +247,57 @@ def test_bad_observation_raises_a_one_line_error_naming_the_field(tiny_lawam, ti
     host.encode(params, dict(obs, images=obs["images"][:, :1]))
   with pytest.raises(ValueError, match=r"obs\['proprio'\]"):
     host.encode(params, dict(obs, proprio=obs["proprio"][:, :3]))
+
+
+def _scripted_runner(warm, timed):
+  """A chunk runner whose per-call seconds are scripted: `warm` lists for the warm-up chunks, then
+  `timed` ones; it records how often it was called."""
+  chunks, calls = iter(list(warm) + list(timed)), []
+
+  def run(params, obs, tokens, key):
+    calls.append(1)
+    return None, list(next(chunks))
+  return run, calls
+
+
+def test_measure_is_the_p50_of_the_timed_chunks_and_ttfa_their_first_calls():
+  # Warm-up chunks are slow (compiles) and must not count; a chunk's latency is the sum of its
+  # calls, TTFA its first call, both the median over the timed chunks (not the mean, not p90).
+  timed = [(0.001, 0.010), (0.002, 0.020), (0.003, 0.030), (0.004, 0.040), (0.050, 0.950)]
+  run, calls = _scripted_runner([(9.0, 9.0)] * 3, timed)
+  m = bench.measure(run, None, None, None, None, h_exec=10, warmup=3, iters=len(timed))
+  assert len(calls) == 3 + len(timed)  # every warm-up and timed chunk ran, once
+  assert m["latency_ms_p50"] == pytest.approx(33.0)  # median of 11, 22, 33, 44, 1000 ms
+  assert m["actions_per_second"] == pytest.approx(10 / 0.033)  # H_exec / p50 latency
+  assert m["ttfa_ms"] == pytest.approx(3.0)  # median of the first calls 1, 2, 3, 4, 50 ms
+
+
+class _Pending:
+  """A stand-in for an array still being computed: block_until_ready waits `seconds`."""
+
+  def __init__(self, seconds):
+    self.seconds = seconds
+
+  def block_until_ready(self):
+    import time  # pylint: disable=g-import-not-at-top
+    time.sleep(self.seconds)
+    return self
+
+
+def test_a_timed_call_waits_for_its_inputs_before_and_its_outputs_inside_the_clock():
+  # Asynchronous dispatch returns before the device is done: the time of a call is only its
+  # compute if the clock stops after its outputs are ready and starts after its inputs are.
+  _, dt = bench._timed(lambda x: _Pending(0.2), 0)  # pylint: disable=protected-access
+  assert dt >= 0.2
+  _, dt = bench._timed(lambda x: 0, _Pending(0.3))  # pylint: disable=protected-access
+  assert dt < 0.15  # the input's wait is not the call's
+
+
+def test_run_bench_divides_each_schedules_own_h_exec_by_its_chunk_latency(tiny_lawam):
+  cfg, _, params = tiny_lawam
+  out = bench.run_bench(cfg, ["vanilla10", "staircase"], rungs=("fused",), warmup=1, iters=2, params=params)
+  for spec, h_exec in (("vanilla10", 10), ("staircase", cfg.H)):
+    e = out["schedules"][spec]
+    assert e["h_exec"] == h_exec and set(e["rungs"]) == {"fused"}
+    assert e["actions_per_second"] == pytest.approx(h_exec / (e["latency_ms_p50"] / 1e3))
+    assert 0 < e["ttfa_ms"] <= e["latency_ms_p50"]

@@ -560,3 +560,26 @@ def test_refresh_table_pairs_each_checkpoint_and_horizon_and_pools_the_runs():
   assert old_50.endswith(f"+17.5 (z {z:.1f}, n 40) |"), old_50  # files before the outcomes: unpaired only
   assert rows["30"].startswith("| 30 | +0.0 | +40.0 | +20.0 ")
   assert report.refresh_table({"only": rs["r1_50"]}) is None
+
+
+def test_suite_rate_is_the_mean_of_its_task_rates_and_its_ci_pools_the_episodes():
+  # Task a: 2 of 2 solved, task b: 0 of 8, one suite: 50 % (macro, as the paper's tables), not 20 %.
+  task_id = np.array([0] * 2 + [1] * 8)
+  success = task_id == 0
+  r = results.summarize(["a", "b"], ["s", "s"], task_id, success, np.full(10, 50), np.ones(10), np.ones(10),
+                        np.zeros(10, bool), None, config={})
+  assert r["per_task"] == {"a": 1.0, "b": 0.0} and r["per_task_episodes"] == {"a": 2, "b": 8}
+  assert r["per_suite"]["s"] == pytest.approx(0.5) and r["mean_sr"] == pytest.approx(0.5)
+  assert r["per_suite_ci"]["s"] == pytest.approx(list(results.wilson_interval(2, 10)))
+  assert r["mean_sr_ci"] == pytest.approx(list(results.wilson_interval(2, 10)))
+
+
+def test_results_with_another_episode_count_for_a_task_do_not_pair():
+  def one(success):
+    success = np.asarray(success, bool)
+    return results.summarize(["a"], ["s"], np.zeros(len(success), int), success, np.full(len(success), 50),
+                             np.ones(len(success)), np.ones(len(success)), np.zeros(len(success), bool), None,
+                             config={"seed": 0, "split": "test"})
+  full, part = one([1, 0, 1, 1]), one([0, 0])  # the second stopped after two episodes
+  assert results.paired_counts(full, one([0, 0, 1, 0])) == (2, 0)
+  assert results.paired_counts(full, part) is None and results.paired_counts(part, full) is None

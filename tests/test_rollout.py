@@ -172,3 +172,46 @@ def test_bad_rollout_inputs_fail_with_one_line_errors(env, expert):
     rollout_lib.rollout(env, expert, {}, np.asarray([0, 5]), keys)
   with pytest.raises(ValueError, match="3 keys for 2"):
     rollout_lib.rollout(env, expert, {}, np.asarray([0, 1]), jax.random.split(jax.random.key(0), 3))
+
+
+def test_counters_and_deltas_stop_at_each_episodes_own_end(env):
+  """In a batch whose episodes end at different calls, an ended episode counts no further calls
+  and records no further delta_j while the others run on."""
+  def step(params, carry, obs):
+    b = obs["proprio"].shape[0]
+    plan = carry["i"] % 2 == 0
+    right = obs["proprio"][:, 0] > 0  # NaN actions: these episodes go unstable at their first step
+    a = jnp.zeros((b, 5, 7)).at[..., 0].set(jnp.where(right, jnp.nan, 0.0)[:, None])
+    info = {"did_plan": jnp.broadcast_to(plan, (b,)), "expert_calls": jnp.ones((b,), jnp.int32),
+            "delta": jnp.full((b,), 0.5)}
+    return {"i": carry["i"] + 1, "b": carry["b"]}, a, info
+  pol = _chunk_policy(emit=5, plan_every=2)._replace(step=step)
+  keys = jax.random.split(jax.random.key(5), 8)
+  out = rollout_lib.rollout(env, pol, {}, np.zeros(8, np.int32), keys)
+  bad = out["unstable"]
+  assert 0 < bad.sum() < 8  # both kinds in one batch
+  np.testing.assert_array_equal(out["steps"], np.where(bad, 1, 30))
+  np.testing.assert_array_equal(out["expert_calls"], np.where(bad, 1, 6))
+  np.testing.assert_array_equal(out["backbone_calls"], np.where(bad, 1, 3))
+  assert np.isnan(out["delta"][bad]).all()  # call 0 planned; the calls after the end have no delta
+  assert np.all(out["delta"][~bad][:, 1::2] == 0.5) and np.isnan(out["delta"][~bad][:, ::2]).all()
+
+
+def test_a_step_limit_that_emit_does_not_divide_runs_every_step_and_none_past_it(env):
+  """max_steps 12 with 5 actions a call: all 12 steps run (3 calls, the last one cut), and a success
+  at step 13, past the limit, is no success."""
+  def step(s, action):
+    nxt = env.step(s, action)
+    late = (nxt.t >= 13) & ~s.done  # this env declares success at its 13th step
+    return nxt.replace(success=nxt.success | late, done=nxt.done | late)
+  late_env = types.SimpleNamespace(**{**vars(env), "step": step})
+  pol = _chunk_policy(emit=5, plan_every=1)
+  keys = jax.random.split(jax.random.key(2), 4)
+  out = rollout_lib.rollout(late_env, pol, {"speed": jnp.float32(0.0)}, np.zeros(4, np.int32), keys,
+                            max_steps=12)
+  np.testing.assert_array_equal(out["steps"], 12)
+  np.testing.assert_array_equal(out["expert_calls"], 3)
+  assert not out["success"].any()
+  out = rollout_lib.rollout(late_env, pol, {"speed": jnp.float32(0.0)}, np.zeros(4, np.int32), keys,
+                            max_steps=13)
+  assert out["success"].all() and np.all(out["steps"] == 13)

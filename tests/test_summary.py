@@ -320,3 +320,39 @@ def test_speed_claims_take_one_file_and_one_rung_and_test_both_paper_factors():
 def test_speed_claims_name_a_file_that_is_no_bench_output():
   with pytest.raises(ValueError, match=r"sr\.json: not an experiments\.bench output"):
     summary.speed_claims(("sr.json", {"4": {"staircase": {}}}))
+
+
+def test_two_proportion_z_pools_the_episodes_of_unequal_sides():
+  # 9/10 against 50/100: the pooled rate is 59/110, not the mean of the two rates (0.7).
+  p = 59 / 110
+  want = (0.9 - 0.5) / np.sqrt(p * (1 - p) * (1 / 10 + 1 / 100))
+  assert summary.two_proportion_z(9, 10, 50, 100) == pytest.approx(want, rel=1e-9)
+  assert summary.two_proportion_z(50, 100, 9, 10) == pytest.approx(-want, rel=1e-9)
+
+
+def test_a_key_averages_its_suites_even_when_their_episode_counts_differ():
+  files = {}
+  for suite, n, (a, b, c) in (("spatial", 100, (90, 40, 80)), ("goal", 20, (18, 4, 2))):
+    files[f"{suite}/v10.json"] = _result("vanilla", a, n=n, h_exec=10, suite=suite)
+    files[f"{suite}/v50.json"] = _result("vanilla", b, n=n, suite=suite)
+    files[f"{suite}/st.json"] = _result("staircase", c, n=n, suite=suite)
+  st = summary.build_summary(files)["libero_staircase50"]
+  assert st["ours"] == 45.0  # (80 % + 10 %) / 2, the paper's mean over suites; pooled would be 68.3
+  assert (st["successes"], st["n"]) == (82, 120)  # the CI and the z-test pool the episodes
+
+
+def test_a_claim_with_one_ordering_met_and_one_reversed_holds_partly():
+  # The staircase beats vanilla(50) significantly but is significantly worse than vanilla(10).
+  files = {"v10": _result("vanilla", 95, h_exec=10), "v50": _result("vanilla", 40),
+           "st": _result("staircase", 65)}
+  s = summary.build_summary(files)
+  assert s["libero_staircase50"]["holds"] == "partly"
+  assert s["hosts_lawam"]["holds"] == "partly"
+
+
+def test_convergence_compares_at_the_numerically_last_common_milestone():
+  e = lambda s: {"sr": 2.0 * s, "successes": s, "episodes": 50, "ci": [0.0, 100.0], "source": "f"}
+  sr = {"4": {p: {"2000": e(10), "10000": e(k)}
+              for p, k in (("staircase", 45), ("vanilla_h50", 5), ("vanilla_h10", 20))}}
+  c = summary.convergence_claims(sr)["convergence_b4"]
+  assert c["step"] == 10000 and c["ours"] == 80.0  # 10000 > 2000 although "10000" < "2000" as text

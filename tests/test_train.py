@@ -336,3 +336,79 @@ def test_an_inconsistent_override_fails_before_training_naming_the_flag():
   with pytest.raises(app.UsageError, match=r"--override=K=3: .*K \* G must equal H"):
     cli.checked_overrides("tiny", ["K=3"])
   assert cli.checked_overrides("tiny", ["G=5", "H=25"]) == {"G": 5, "H": 25}
+
+
+def test_a_train_step_counts_itself_and_moves_the_ema_by_the_warm_up_decay(dataset):
+  from sjax.train import data as data_lib  # pylint: disable=g-import-not-at-top
+  d = data_lib.load_data(dataset, H=10, K=5, batch_size=4, seed=0, tokenize=testing.simple_tokenize)
+  host = testing.make_fake_host(10, 7, 2)
+  cfg = state_lib.TrainConfig(steps=10, batch_size=4, lr=1e-2, warmup_steps=0, ema_decay=0.999)
+  params = host.init(jax.random.key(0))
+  tx = state_lib.make_optimizer(cfg, params)
+  mesh = state_lib.make_mesh(jax.devices()[:1])
+  step = state_lib.make_train_step(host, "staircase", cfg, tx, K=5, mesh=mesh)
+  state = jax.device_put(state_lib.init_state(params, tx), state_lib.replicated(mesh))
+  batch = state_lib.shard_batch(d.train.batch(0), mesh)
+  for t in range(3):
+    before = jax.device_get(state.ema)  # the step donates its state
+    state, _ = step(state, batch, state_lib.step_key(0, t))
+    assert int(state.step) == t + 1
+    decay = min(0.999, (1 + t) / (10 + t))  # the warm-up decay at the step the update is made
+    for e0, p1, e1 in zip(*(jax.tree.leaves(x) for x in (before, jax.device_get(state.params),
+                                                          jax.device_get(state.ema)))):
+      np.testing.assert_allclose(e1, decay * e0 + (1 - decay) * p1, rtol=1e-5, atol=1e-7)
+  assert float(state_lib.ema_decay_at(jax.numpy.int32(10 ** 6), 0.999)) == pytest.approx(0.999)
+
+
+def test_frozen_subtrees_get_zero_updates_even_with_gradients_and_weight_decay():
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  params = {"encoder": {"w": jnp.ones(3)}, "latent": {"w": jnp.ones(2)}, "expert": {"w": jnp.ones(4)}}
+  cfg = state_lib.TrainConfig(steps=10, lr=1e-2, warmup_steps=0, weight_decay=0.1)
+  tx = state_lib.make_optimizer(cfg, params)
+  opt = tx.init(params)
+  for _ in range(2):
+    updates, opt = tx.update(jax.tree.map(jnp.ones_like, params), opt, params)
+    for k in ("encoder", "latent"):  # E and q: exactly no update, not even the decay
+      np.testing.assert_array_equal(updates[k]["w"], 0.0)
+    assert np.all(np.asarray(updates["expert"]["w"]) < 0)
+  with pytest.raises(ValueError, match="frozen subtrees"):
+    state_lib.make_optimizer(state_lib.TrainConfig(frozen=("vision",)), params)
+
+
+def test_lr_warms_up_then_decays_over_the_cosine_horizon_not_the_run():
+  sched = state_lib.lr_schedule(state_lib.TrainConfig(steps=100, lr=1.0, lr_min=0.0, warmup_steps=4,
+                                                      decay_steps=24))
+  assert float(sched(0)) == 0.0 and float(sched(2)) == pytest.approx(0.5) and float(sched(4)) == pytest.approx(1.0)
+  assert float(sched(14)) == pytest.approx(0.5, abs=1e-6)  # half-way down the cosine
+  assert float(sched(24)) == pytest.approx(0.0, abs=1e-7) and float(sched(60)) == pytest.approx(0.0, abs=1e-7)
+  whole = state_lib.lr_schedule(state_lib.TrainConfig(steps=100, lr=1.0, lr_min=0.1, warmup_steps=4))
+  assert float(whole(52)) == pytest.approx(0.55, abs=1e-6) and float(whole(100)) == pytest.approx(0.1)
+
+
+def test_validation_metrics_are_those_of_the_ema_weights(dataset, staircase_run):
+  from sjax import models  # pylint: disable=g-import-not-at-top
+  from sjax.train import data as data_lib  # pylint: disable=g-import-not-at-top
+  workdir, rows = staircase_run
+  restored = ckpt.restore_for_eval(str(workdir), "latest")  # the EMA weights at the last step
+  cfg = restored.config
+  d = data_lib.load_data(dataset, H=cfg.H, K=cfg.K, batch_size=4, seed=1,
+                         tokenize=models.Tokenizer(cfg.vocab_size, cfg.max_tokens).encode,
+                         norm=data_lib.load_norm(data_lib.norm_path(str(workdir))))
+  mesh = state_lib.make_mesh()
+  eval_step = state_lib.make_eval_step(fake_factory(cfg), "staircase", K=cfg.K, mesh=mesh)
+  vals = [eval_step(restored.params, state_lib.shard_batch(d.val.batch(i), mesh), jax.random.key(i))
+          for i in range(2)]  # RunConfig's default val_batches
+  last = rows[-1]
+  assert last["step"] == restored.step == 40
+  for k in ("val_loss", "val_readout_mse"):
+    np.testing.assert_allclose(last[k], np.mean([float(v[k]) for v in vals]), rtol=1e-5, err_msg=k)
+
+
+def test_each_step_draws_its_own_key_from_the_seed_and_the_step(dataset, tmp_path, monkeypatch):
+  # Step t's noise comes from step_key(seed, t): a resumed run redraws exactly what it would have,
+  # and no two steps share their flow-matching noise and tau.
+  used = []
+  real = state_lib.step_key
+  monkeypatch.setattr(state_lib, "step_key", lambda seed, step: used.append((seed, step)) or real(seed, step))
+  run(dataset, tmp_path / "w", steps=3, eval_every=3, save_every=3, log_every=1)
+  assert used[-3:] == [(1, 0), (1, 1), (1, 2)]
