@@ -167,6 +167,29 @@ def test_fixed_delay_advances_the_world_exactly_d_steps_per_call_with_the_robot_
   np.testing.assert_array_equal(out["backbone_calls"], calls)
 
 
+
+def test_counters_stop_at_each_episodes_own_end_under_latency(env):
+  """Task 1's episodes succeed at step 7, inside their first call (3 held steps, then actions);
+  task 0's run to the limit. An ended episode counts no further calls, delays or observations."""
+  def step(s, action, prior=None, prior_substeps=0):
+    nxt = env.step(s, action, prior, prior_substeps)
+    early = (s.task_id == 1) & (nxt.t >= 7) & ~s.done
+    return nxt.replace(success=nxt.success | early, done=nxt.done | early)
+  early_env = types.SimpleNamespace(**{**vars(env), "step": step})
+  d, emit = 3, 5
+  lp = latency.LatencyPolicy(_tagged_policy(emit, 1), "hold", latency.Delays(d, 0), emit, 0)
+  task_ids = np.asarray([0, 1, 0, 1])
+  out = latency.latency_rollout(early_env, lp, {}, task_ids, _keys(4), max_steps=LIMIT)
+  early, calls = task_ids == 1, math.ceil(LIMIT / (d + emit))
+  np.testing.assert_array_equal(out["success"], early)
+  np.testing.assert_array_equal(out["steps"], np.where(early, 7, LIMIT))
+  for k in ("backbone_calls", "expert_calls"):
+    np.testing.assert_array_equal(out[k], np.where(early, 1, calls), err_msg=k)
+  for k in ("delay_steps", "held_steps"):
+    np.testing.assert_array_equal(out[k], np.where(early, d, calls * d), err_msg=k)
+  np.testing.assert_array_equal(out["t_obs"][early][:, 1:calls], -1)
+  assert np.all(out["t_obs"][~early][:, :calls] >= 0)
+
 def test_hold_and_pipelined_execute_every_action_once_in_order(env):
   """Sync vanilla holds d_plan per call; the staircase holds only max(0, d_refresh - G) a boundary."""
   G, K = 5, 3
