@@ -212,3 +212,16 @@ def test_a_re_export_killed_part_way_leaves_no_signature(tmp_path, monkeypatch):
     export.export_pair(**args, out_dir=out)
   with pytest.raises(ValueError, match="lacks.*signature.json"):
     export.load(out)  # not the new init beside the old signature
+
+
+def test_load_views_bfloat16_params_back_and_extra_names_may_not_clash(tmp_path):
+  params = {"b": np.arange(3).astype(jnp.bfloat16), "w": np.ones((2, 3), np.float32)}
+  args = dict(init_fn=lambda p, x: x, step_fn=lambda p, c, x: (c, x), params=params,
+              init_args={"x": np.zeros(2)}, step_args={"x": np.zeros(2)})
+  export.export_pair(**args, out_dir=str(tmp_path / "e"))
+  _, _, flat, sig = export.load(str(tmp_path / "e"))
+  assert sig["params"]["order"] == ["['b']", "['w']"]
+  assert flat[0].dtype == jnp.bfloat16 and flat[1].dtype == np.float32
+  np.testing.assert_array_equal(np.asarray(flat[0], np.float32), [0, 1, 2])
+  with pytest.raises(ValueError, match="clash with the signature's keys"):
+    export.export_pair(**args, out_dir=str(tmp_path / "f"), extra={"carry": args["step_fn"]})

@@ -136,3 +136,45 @@ def test_backbone_runs_once_per_chunk_in_the_closed_loop(tiny, pixel_env, schedu
     full = out["steps"] == pixel_env.max_steps
     assert np.all(out["backbone_calls"][full] == 2)
     assert np.isfinite(out["delta"]).sum() == np.sum(-(-out["steps"] // pol.emit) - out["backbone_calls"])
+
+
+def test_schedule_settings_on_the_boundaries_are_accepted_and_bad_emit_or_stats_refused(tiny):
+  """The edges the checks must let through (h_exec = H or G, min_commit = K, noise_scale 0) and the
+  settings they must refuse before anything is traced (an emit that does not divide h_exec, proprio
+  stats of the wrong width)."""
+  cfg, params, norm = tiny
+  check = lambda schedule, **kw: policy_lib.check_schedule(
+      cfg, schedule, **dict(dict(h_exec=None, n_steps=10, threshold=1.0, min_commit=4), **kw))
+  assert check("vanilla", h_exec=cfg.H) == cfg.H
+  assert check("staircase", h_exec=cfg.G) == cfg.G
+  assert check("gated", min_commit=cfg.K) == cfg.H
+  assert policy_lib.make_policy(tiny, "staircase", noise_scale=0.0).settings["noise_scale"] == 0.0
+  with pytest.raises(policy_lib.PolicyError, match="emit=4 needs the vanilla schedule and must divide h_exec=10"):
+    policy_lib.make_policy(tiny, "vanilla", h_exec=10, emit=4)
+  with pytest.raises(policy_lib.PolicyError, match="norm proprio stats have shapes"):
+    policy_lib.make_policy((cfg, params, dict(norm, proprio_mean=np.zeros(3, np.float32),
+                                              proprio_std=np.ones(3, np.float32))), "staircase")
+
+
+def test_the_split_path_normalises_proprio_as_the_step_does(tiny):
+  """start and proceed see (proprio - mean) / std like step (with proprio stats in the norm), so
+  they emit the step's actions call by call across a chunk (random weights let proprio matter)."""
+  cfg, params, norm = tiny
+  leaves, tree = jax.tree.flatten(params)
+  rng = np.random.default_rng(3)
+  noisy = jax.tree.unflatten(tree, [a + 0.1 * rng.normal(size=a.shape).astype(a.dtype) for a in leaves])
+  with_p = dict(norm, proprio_mean=np.linspace(0.1, 0.7, 7).astype(np.float32),
+                proprio_std=np.full(7, 0.05, np.float32))
+  pol = policy_lib.make_policy((cfg, noisy, with_p), "staircase")
+  init, step, start, proceed = (jax.jit(f) for f in (pol.init, pol.step, pol.start, pol.proceed))
+  tokens = np.ones((2, cfg.max_tokens), np.int32)
+  keys = jax.random.split(jax.random.key(4), 2)
+  obs = _obs(cfg, 2, 5)
+  ref = carry = init(noisy, obs, tokens, keys)
+  next_plans = True
+  for i in range(cfg.K + 1):
+    obs = _obs(cfg, 2, 10 + i)
+    ref, a_ref, _ = step(noisy, ref, obs)
+    carry, a, info = (start if next_plans else proceed)(noisy, carry, obs)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(a_ref), rtol=1e-4, atol=1e-4)
+    next_plans = bool(np.all(info["next_plans"]))

@@ -412,3 +412,43 @@ def test_each_step_draws_its_own_key_from_the_seed_and_the_step(dataset, tmp_pat
   monkeypatch.setattr(state_lib, "step_key", lambda seed, step: used.append((seed, step)) or real(seed, step))
   run(dataset, tmp_path / "w", steps=3, eval_every=3, save_every=3, log_every=1)
   assert used[-3:] == [(1, 0), (1, 1), (1, 2)]
+
+
+def test_hand_made_saves_keep_the_best_mark_it_and_restore_it(tmp_path):
+  """Checkpoint bookkeeping without training: the best step (lowest val, latest on ties) survives
+  beyond the newest `keep`, each save marks it in best.json, and the restore errors name the cause."""
+  import types  # pylint: disable=g-import-not-at-top
+  w = str(tmp_path / "w")
+  os.makedirs(w)
+  with pytest.raises(ckpt.CheckpointError, match="config.json is missing"):
+    ckpt.restore_for_eval(w)
+  with open(ckpt.config_path(w), "w") as f:
+    json.dump({"model": {"preset": "tiny"}}, f)
+  with pytest.raises(ckpt.CheckpointError, match="names no objective"):
+    ckpt.restore_for_eval(w)
+  with open(ckpt.config_path(w), "w") as f:
+    json.dump({"model": {"preset": "tiny"}, "objective": "staircase"}, f)
+  with pytest.raises(ckpt.CheckpointError, match="no checkpoint was saved"):
+    ckpt.restore_for_eval(w)
+  with pytest.raises(ValueError, match="must be 'best' or 'latest'"):
+    ckpt.restore_for_eval(w, "newest")
+  os.makedirs(ckpt.checkpoint_dir(w))
+  with pytest.raises(ckpt.CheckpointError, match="holds no complete checkpoint"):
+    ckpt.restore_for_eval(w)
+  manager = ckpt.make_manager(w, keep=2)
+  meta = {"norm": {"mean": [0.0] * 7, "std": [1.0] * 7}}
+  for step, val in ((1, 2.0), (2, 1.0), (3, 1.0)):  # a tie: the later step is the best
+    state = types.SimpleNamespace(params={"x": np.full(2, step, np.float32)},
+                                  ema={"x": np.full(2, step, np.float32)}, opt_state={"m": np.zeros(1)})
+    ckpt.save(manager, w, step, state, meta, val=val)
+  assert ckpt.best_step(manager) == (3, 1.0)
+  for step, val in ((4, 3.0), (5, 4.0)):  # worse than step 3, which the newest two no longer hold
+    state = types.SimpleNamespace(params={"x": np.full(2, step, np.float32)},
+                                  ema={"x": np.full(2, step, np.float32)}, opt_state={"m": np.zeros(1)})
+    ckpt.save(manager, w, step, state, meta, val=val)
+    with open(ckpt.best_path(w)) as f:
+      assert json.load(f) == {"step": 3, "metric": ckpt.VAL_METRIC, "value": 1.0}
+  assert sorted(manager.all_steps()) == [3, 4, 5]
+  best, latest = ckpt.restore_for_eval(w, "best"), ckpt.restore_for_eval(w, "latest")
+  assert (best.step, latest.step) == (3, 5)
+  np.testing.assert_array_equal(best.params["x"], [3, 3])
