@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from flax import struct
 
+from sjax import bench
 from sjax import config as config_lib
 from sjax import latency
 from sjax import models
@@ -167,7 +168,6 @@ def test_fixed_delay_advances_the_world_exactly_d_steps_per_call_with_the_robot_
   np.testing.assert_array_equal(out["backbone_calls"], calls)
 
 
-
 def test_counters_stop_at_each_episodes_own_end_under_latency(env):
   """Task 1's episodes succeed at step 7, inside their first call (3 held steps, then actions);
   task 0's run to the limit. An ended episode counts no further calls, delays or observations."""
@@ -189,6 +189,7 @@ def test_counters_stop_at_each_episodes_own_end_under_latency(env):
     np.testing.assert_array_equal(out[k], np.where(early, d, calls * d), err_msg=k)
   np.testing.assert_array_equal(out["t_obs"][early][:, 1:calls], -1)
   assert np.all(out["t_obs"][~early][:, :calls] >= 0)
+
 
 def test_hold_and_pipelined_execute_every_action_once_in_order(env):
   """Sync vanilla holds d_plan per call; the staircase holds only max(0, d_refresh - G) a boundary."""
@@ -383,7 +384,6 @@ def test_only_the_staircase_family_charges_its_non_planning_calls_the_refresh_la
 
 
 def test_measure_call_ms_times_a_chunks_first_call_as_the_plan_and_the_rest_as_refreshes(tiny, monkeypatch):
-  from sjax import bench  # pylint: disable=g-import-not-at-top
   cfg, params, _ = tiny
   seen = []
 

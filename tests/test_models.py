@@ -1,6 +1,7 @@
 """Hosts at the tiny size, presets, tokenizer, prompt-cache exactness and the bench ladder."""
 
 import dataclasses
+import time
 
 import jax
 import jax.numpy as jnp
@@ -279,7 +280,6 @@ class _Pending:
     self.seconds = seconds
 
   def block_until_ready(self):
-    import time  # pylint: disable=g-import-not-at-top
     time.sleep(self.seconds)
     return self
 

@@ -11,12 +11,16 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from sjax import models
 from sjax.train import checkpoint as ckpt
+from sjax.train import data as data_lib
 from sjax.train import loop
 from sjax.train import state as state_lib
 from sjax.train import testing
@@ -289,9 +293,6 @@ def test_two_device_sharded_step_matches_the_one_device_computation(dataset):
 
 def test_flop_count_falls_back_to_the_cpu_cost_model_where_a_backend_gives_none():
   # The CUDA plugin returns no cost for a lowered program (an H100 run wrote 0 FLOPs before this).
-  import jax
-  import jax.numpy as jnp
-
   lowered = jax.jit(lambda a, b: a @ b).lower(jnp.ones((64, 32)), jnp.ones((32, 16)))
   assert state_lib.lowered_flops(lowered) == 2 * 64 * 32 * 16
 
@@ -339,7 +340,6 @@ def test_an_inconsistent_override_fails_before_training_naming_the_flag():
 
 
 def test_a_train_step_counts_itself_and_moves_the_ema_by_the_warm_up_decay(dataset):
-  from sjax.train import data as data_lib  # pylint: disable=g-import-not-at-top
   d = data_lib.load_data(dataset, H=10, K=5, batch_size=4, seed=0, tokenize=testing.simple_tokenize)
   host = testing.make_fake_host(10, 7, 2)
   cfg = state_lib.TrainConfig(steps=10, batch_size=4, lr=1e-2, warmup_steps=0, ema_decay=0.999)
@@ -357,11 +357,10 @@ def test_a_train_step_counts_itself_and_moves_the_ema_by_the_warm_up_decay(datas
     for e0, p1, e1 in zip(*(jax.tree.leaves(x) for x in (before, jax.device_get(state.params),
                                                           jax.device_get(state.ema)))):
       np.testing.assert_allclose(e1, decay * e0 + (1 - decay) * p1, rtol=1e-5, atol=1e-7)
-  assert float(state_lib.ema_decay_at(jax.numpy.int32(10 ** 6), 0.999)) == pytest.approx(0.999)
+  assert float(state_lib.ema_decay_at(jnp.int32(10 ** 6), 0.999)) == pytest.approx(0.999)
 
 
 def test_frozen_subtrees_get_zero_updates_even_with_gradients_and_weight_decay():
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   params = {"encoder": {"w": jnp.ones(3)}, "latent": {"w": jnp.ones(2)}, "expert": {"w": jnp.ones(4)}}
   cfg = state_lib.TrainConfig(steps=10, lr=1e-2, warmup_steps=0, weight_decay=0.1)
   tx = state_lib.make_optimizer(cfg, params)
@@ -386,8 +385,6 @@ def test_lr_warms_up_then_decays_over_the_cosine_horizon_not_the_run():
 
 
 def test_validation_metrics_are_those_of_the_ema_weights(dataset, staircase_run):
-  from sjax import models  # pylint: disable=g-import-not-at-top
-  from sjax.train import data as data_lib  # pylint: disable=g-import-not-at-top
   workdir, rows = staircase_run
   restored = ckpt.restore_for_eval(str(workdir), "latest")  # the EMA weights at the last step
   cfg = restored.config
@@ -417,7 +414,6 @@ def test_each_step_draws_its_own_key_from_the_seed_and_the_step(dataset, tmp_pat
 def test_hand_made_saves_keep_the_best_mark_it_and_restore_it(tmp_path):
   """Checkpoint bookkeeping without training: the best step (lowest val, latest on ties) survives
   beyond the newest `keep`, each save marks it in best.json, and the restore errors name the cause."""
-  import types  # pylint: disable=g-import-not-at-top
   w = str(tmp_path / "w")
   os.makedirs(w)
   with pytest.raises(ckpt.CheckpointError, match="config.json is missing"):
@@ -437,15 +433,14 @@ def test_hand_made_saves_keep_the_best_mark_it_and_restore_it(tmp_path):
     ckpt.restore_for_eval(w)
   manager = ckpt.make_manager(w, keep=2)
   meta = {"norm": {"mean": [0.0] * 7, "std": [1.0] * 7}}
+  state_at = lambda step: types.SimpleNamespace(params={"x": np.full(2, step, np.float32)},
+                                                ema={"x": np.full(2, step, np.float32)},
+                                                opt_state={"m": np.zeros(1)})
   for step, val in ((1, 2.0), (2, 1.0), (3, 1.0)):  # a tie: the later step is the best
-    state = types.SimpleNamespace(params={"x": np.full(2, step, np.float32)},
-                                  ema={"x": np.full(2, step, np.float32)}, opt_state={"m": np.zeros(1)})
-    ckpt.save(manager, w, step, state, meta, val=val)
+    ckpt.save(manager, w, step, state_at(step), meta, val=val)
   assert ckpt.best_step(manager) == (3, 1.0)
   for step, val in ((4, 3.0), (5, 4.0)):  # worse than step 3, which the newest two no longer hold
-    state = types.SimpleNamespace(params={"x": np.full(2, step, np.float32)},
-                                  ema={"x": np.full(2, step, np.float32)}, opt_state={"m": np.zeros(1)})
-    ckpt.save(manager, w, step, state, meta, val=val)
+    ckpt.save(manager, w, step, state_at(step), meta, val=val)
     with open(ckpt.best_path(w)) as f:
       assert json.load(f) == {"step": 3, "metric": ckpt.VAL_METRIC, "value": 1.0}
   assert sorted(manager.all_steps()) == [3, 4, 5]
