@@ -20,6 +20,7 @@ DATA_EPISODES=${DATA_EPISODES:-50} PRETRAIN_STEPS=${PRETRAIN_STEPS:-1500}
 # (WHICH): best.json picks vanilla's step by its sampled-chunk MSE, which stops falling long
 # before the flow-matching loss does (fifth session: step 2000 of 5000).
 VANILLA_STEPS=${VANILLA_STEPS:-3800} STAIRCASE_STEPS=${STAIRCASE_STEPS:-2000} BATCH=${BATCH:-64}
+PRETRAIN_BATCH=${PRETRAIN_BATCH:-32}
 WHICH=${WHICH:-latest}
 EVAL_EPISODES=${EVAL_EPISODES:-50} MAX_STEPS=${MAX_STEPS:-0} SPEED=${SPEED:-1}
 # NONE=0 skips the synchronous latency rows (the fifth session measured them within 0.8 points of
@@ -106,7 +107,7 @@ tr="--preset=$PRESET $model_overrides --data=$data --pretrained=$pre --batch_siz
 run data $data_limit $PY -m experiments.gen_data --suite=$SUITE $scenes --episodes_per_task=$DATA_EPISODES \
     --image_size=$image --out=$data ${TASKS:+--tasks=$TASKS} $gen_max \
   && run pretrain $(steps_limit 200 75 $PRETRAIN_STEPS) $PY -m experiments.pretrain --preset=$PRESET $model_overrides --data=$data --workdir=$pre \
-    --steps=$PRETRAIN_STEPS --batch_size=32 --save_every=1000 \
+    --steps=$PRETRAIN_STEPS --batch_size=$PRETRAIN_BATCH --save_every=1000 \
   && run train_vanilla $(steps_limit 330 100 $VANILLA_STEPS) $PY -m experiments.train $tr --schedule=vanilla --workdir=$van --steps=$VANILLA_STEPS
 # Vanilla's rows of the first suite as soon as vanilla is trained, so that a lease that ends while
 # the staircase trains still brings back half of the static comparison (the eighth session's lease
