@@ -279,6 +279,12 @@ def _leaves(events) -> list[tuple[str, float]]:
   return out
 
 
+def _is_stream_line(name: str) -> bool:
+  """Whether a GPU device plane's line holds a stream's kernels and copies: not the "XLA Modules" /
+  "XLA Ops" summaries (that would count every kernel twice), nor steps, name scopes or launch stats."""
+  return not (name.startswith("XLA") or name in ("Steps", "Framework Name Scope", "Launch Stats"))
+
+
 def _trace_events(xplane_path: str) -> list[tuple[str, float]]:
   """(name, duration ns) of every op the device ran: on a GPU the device planes' kernels (one
   line per stream; the "XLA Modules" / "XLA Ops" summary lines are left out so nothing counts twice),
@@ -289,7 +295,7 @@ def _trace_events(xplane_path: str) -> list[tuple[str, float]]:
   for plane in planes:
     if plane.name.startswith("/device:") and "CUSTOM" not in plane.name:
       for line in plane.lines:
-        if not (line.name.startswith("XLA") or line.name in ("Steps", "Framework Name Scope")):
+        if _is_stream_line(line.name):
           events += _leaves(line.events)
   if events:
     return events
@@ -302,6 +308,66 @@ def _trace_events(xplane_path: str) -> list[tuple[str, float]]:
   return events
 
 
+def _device_timeline(xplane_path: str) -> tuple[list[tuple[str, int, int]], list[tuple[int, int]]]:
+  """GPU traces only: every kernel as (name, start ns, end ns) on the stream lines, and every
+  executed module as its (start ns, end ns) window on the "XLA Modules" line. Both empty on a CPU,
+  whose trace has no device plane."""
+  kernels, windows = [], []
+  for plane in jax.profiler.ProfileData.from_file(xplane_path).planes:
+    if not plane.name.startswith("/device:") or "CUSTOM" in plane.name:
+      continue
+    for line in plane.lines:
+      if line.name == "XLA Modules":
+        windows += [(e.start_ns, e.end_ns) for e in line.events]
+      elif _is_stream_line(line.name):
+        kernels += [(e.name, e.start_ns, e.end_ns) for e in line.events]
+  return kernels, windows
+
+
+def call_timeline(kernels: list[tuple[str, int, int]], windows: list[tuple[int, int]],
+                  top: int = 5) -> dict | None:
+  """Where a call's device time goes between its kernels, from a GPU trace.
+
+  `kernels`: (name, start ns, end ns); `windows`: one (start, end) per executed call (module), the
+  kernels of a call being those that start inside its window. Per call, `span` is the first
+  kernel's start to the last one's end, `busy` the union of the kernels' intervals (overlapping
+  streams count once) and `idle` = span - busy, the device waiting inside the call; p50s in ms
+  over the calls. `top_gaps`: the kernels most often followed by the longest waits, as {after: name,
+  us: mean wait a call, count: a call}; `gaps`: waits a call. A call whose span is its wall time but whose busy time is a
+  third of it is bound by launches or dependencies on the device; a span far below the wall is host
+  time before or after the device runs. None when no window holds a kernel.
+  """
+  ks = sorted(kernels, key=lambda k: k[1])
+  starts = np.array([k[1] for k in ks], dtype=np.int64)
+  spans, busy, idle, n = [], [], [], 0
+  gaps: dict[str, list] = {}
+  for w0, w1 in windows:
+    lo, hi = np.searchsorted(starts, w0, "left"), np.searchsorted(starts, w1, "left")
+    call = ks[lo:hi]
+    if not call:
+      continue
+    n += 1
+    covered, end, last = 0, call[0][1], call[0][0]  # `last`: the kernel that ends at `end`
+    for name, a, b in call:
+      if a > end:  # the device waits from the latest end so far to this start
+        g = gaps.setdefault(last, [0, 0])
+        g[0] += a - end
+        g[1] += 1
+      covered += max(0, b - max(a, end))
+      if b > end:
+        end, last = b, name
+    span = end - call[0][1]
+    spans.append(span)
+    busy.append(covered)
+    idle.append(span - covered)
+  if not n:
+    return None
+  ranked = sorted(gaps.items(), key=lambda kv: -kv[1][0])[:top]
+  return {"calls": n, "span_ms": float(np.median(spans)) / 1e6, "busy_ms": float(np.median(busy)) / 1e6,
+          "idle_ms": float(np.median(idle)) / 1e6, "gaps": sum(c for _, c in gaps.values()) / n,
+          "top_gaps": [{"after": k[:120], "us": t / 1e3 / n, "count": c / n} for k, (t, c) in ranked]}
+
+
 def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 12,
                    schedule: str = "staircase", calls: dict | None = None) -> dict[str, dict]:
   """Where each stage's time goes on the device, from a jax.profiler trace of `iters` calls.
@@ -309,8 +375,9 @@ def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 
   Per stage: `wall_ms` (p50 of the traced calls, blocking), `busy_ms` (the device's summed op
   time a call: the compute; wall - busy is launch and idle time), `ops` (op events a call) and the
   `top` ops by time as {name, ms a call, count a call}. A stage whose busy time is far below its wall
-  time is launch-bound, one whose busy time is its wall time is bound by its kernels. `calls`: as
-  stage_times'.
+  time is launch-bound, one whose busy time is its wall time is bound by its kernels. On a GPU also
+  `timeline` (see call_timeline): the device's span of a call, its waits between kernels and the
+  kernels they follow, which tell host time from device-side waits. `calls`: as stage_times'.
   """
   import tempfile
   out = {}
@@ -324,6 +391,7 @@ def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 
       if not paths:
         raise RuntimeError(f"jax.profiler.trace wrote no .xplane.pb under {d}")
       events = _trace_events(paths[0])
+      timeline = call_timeline(*_device_timeline(paths[0]))
     total: dict[str, list] = {}
     for ev, ns in events:
       t = total.setdefault(ev, [0.0, 0])
@@ -335,6 +403,8 @@ def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 
                  "ops": len(events) / iters,
                  "top": [{"name": n[:120], "ms": t / 1e6 / iters, "count": c / iters}
                          for n, (t, c) in ranked]}
+    if timeline is not None:
+      out[name]["timeline"] = timeline
   return out
 
 
@@ -397,22 +467,41 @@ def measure(run: Callable, params, obs, tokens, key, h_exec: int, warmup: int = 
           "ttfa_ms": 1e3 * float(np.median(first))}
 
 
-def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | None) -> None:
+def command_buffers_off(xla_flags: str | None = None) -> bool:
+  """Whether XLA_FLAGS (or `xla_flags`) turns XLA:GPU's command buffers off: the flag
+  `--xla_gpu_enable_command_buffer` given with an empty list, its last occurrence winning."""
+  flags = os.environ.get("XLA_FLAGS", "") if xla_flags is None else xla_flags
+  values = re.findall(r"--xla_gpu_enable_command_buffer=(\S*)", flags)
+  return bool(values) and values[-1] in ("", "''", '""')
+
+
+def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | None,
+                          xla_flags: str | None = None) -> None:
   """Adds `traced_fraction` (ops seen in the trace / kernels in the compiled program) to each stage
   and warns when the trace missed most of them. On a GPU, kernels launched inside a command buffer
   (a CUDA graph, XLA's default for fusions and cuBLAS calls) are not traced one by one, so busy_ms
   then counts only the ops outside the graphs (eleventh session: 66 of 1308 for the lawam-2.3b plan,
-  0.23 ms busy in a 6.9 ms call), which says nothing about launch- vs kernel-bound."""
+  0.23 ms busy in a 6.9 ms call), which says nothing about launch- vs kernel-bound. With command
+  buffers off the trace still saw only 444 of the plan's 1308 (forty-third session, H200), with
+  per-call counts such as 29.85 of a kernel that runs 30 times: the profiler drops events, and
+  `kernel_count` counts instructions, some of which may launch nothing. busy_ms is then a lower
+  bound, and the warning says that instead of naming the flag."""
   if not kernels:
     return
+  off = command_buffers_off(xla_flags)
   for name, prof in profiles.items():
     if kernels.get(name):
       prof["traced_fraction"] = prof["ops"] / kernels[name]
       if prof["traced_fraction"] < 0.5:
-        logging.warning("profile of %s saw %.0f of its %d kernels: command buffers hide their kernels "
-                        "from the trace, so busy_ms undercounts; rerun with "
-                        "XLA_FLAGS=--xla_gpu_enable_command_buffer= for a full trace",
-                        name, prof["ops"], kernels[name])
+        if off:
+          logging.warning("profile of %s saw %.0f of its %d counted kernels with command buffers off: "
+                          "the trace dropped events or the count includes instructions that launch "
+                          "nothing, so busy_ms is a lower bound", name, prof["ops"], kernels[name])
+        else:
+          logging.warning("profile of %s saw %.0f of its %d kernels: command buffers hide their "
+                          "kernels from the trace, so busy_ms undercounts; rerun with "
+                          "XLA_FLAGS=--xla_gpu_enable_command_buffer= for a fuller trace",
+                          name, prof["ops"], kernels[name])
 
 
 def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS, warmup: int = 20,
@@ -463,6 +552,12 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
     _check_trace_coverage(out["stages_profile"], out.get("stages_kernels"))
     logging.info("stages (device busy ms / wall ms): %s", {
         k: (round(v["busy_ms"], 3), round(v["wall_ms"], 3)) for k, v in out["stages_profile"].items()})
+    for k, v in out["stages_profile"].items():
+      if "timeline" in v:
+        t = v["timeline"]
+        logging.info("timeline of %s: span %.3f ms, busy %.3f, idle %.3f in %.0f waits; longest after %s",
+                     k, t["span_ms"], t["busy_ms"], t["idle_ms"], t["gaps"],
+                     [(g["after"][:40], round(g["us"], 1)) for g in t["top_gaps"][:3]])
     if on_update is not None:
       on_update(out)
   for spec, name, kw in parsed:

@@ -186,11 +186,47 @@ def test_trace_coverage_flags_a_trace_that_missed_the_graphs_kernels(caplog):
   bench._check_trace_coverage(prof, None)
   assert "traced_fraction" not in prof["plan_cached"]
   with caplog.at_level("WARNING"):
-    bench._check_trace_coverage(prof, {"plan_cached": 1308, "velocity": 655})
+    bench._check_trace_coverage(prof, {"plan_cached": 1308, "velocity": 655}, xla_flags="")
   assert prof["plan_cached"]["traced_fraction"] == 66.0 / 1308
   assert abs(prof["velocity"]["traced_fraction"] - 650 / 655) < 1e-12
   warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
   assert len(warned) == 1 and "plan_cached" in warned[0] and "command_buffer" in warned[0]
+  # With command buffers already off, the advice to turn them off would be wrong (forty-third
+  # session: 444 of 1308 traced): the warning must call busy_ms a lower bound instead.
+  caplog.clear()
+  with caplog.at_level("WARNING"):
+    bench._check_trace_coverage(prof, {"plan_cached": 1308},
+                                xla_flags="--xla_foo=1 --xla_gpu_enable_command_buffer=")
+  warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+  assert len(warned) == 1 and "lower bound" in warned[0] and "rerun" not in warned[0]
+
+
+def test_call_timeline_splits_a_call_into_kernels_and_waits():
+  # Two calls of three kernels (ns). Call 1: a [0,100), b [150,250) on one stream and c [200,400)
+  # on another, overlapping b: span 400, busy = union 350, one wait of 50 after a. Call 2: a
+  # [1000,1100), b [1300,1400), c [1400,1500): span 500, busy 300, one wait of 200 after a. A
+  # kernel outside every window (a stray launch) and a window with no kernel must not count.
+  kernels = [("b", 150, 250), ("a", 0, 100), ("c", 200, 400), ("a", 1000, 1100), ("b", 1300, 1400),
+             ("c", 1400, 1500), ("stray", 5000, 5100)]
+  windows = [(0, 400), (1000, 1500), (9000, 9100)]
+  t = bench.call_timeline(kernels, windows)
+  assert t["calls"] == 2 and t["gaps"] == 1.0
+  assert t["span_ms"] == 450e-6 and t["busy_ms"] == 325e-6 and t["idle_ms"] == 125e-6
+  assert t["top_gaps"] == [{"after": "a", "us": (50 + 200) / 1e3 / 2, "count": 1.0}]
+  # A wait is charged to the kernel that ended last, not to the one launched last: c ends at 400
+  # after d starts at 300 and ends at 350, so the wait to e is after c.
+  t = bench.call_timeline([("c", 0, 400), ("d", 300, 350), ("e", 450, 500)], [(0, 500)])
+  assert t["top_gaps"] == [{"after": "c", "us": 0.05, "count": 1.0}] and t["idle_ms"] == 50e-6
+  assert bench.call_timeline(kernels, [(9000, 9100)]) is None
+
+
+def test_command_buffers_off_reads_the_last_flag():
+  assert bench.command_buffers_off("--xla_gpu_enable_command_buffer=")
+  assert bench.command_buffers_off("--a=1 --xla_gpu_enable_command_buffer='' --b=2")
+  assert not bench.command_buffers_off("")
+  assert not bench.command_buffers_off("--xla_gpu_enable_command_buffer=FUSION,CUBLAS")
+  assert not bench.command_buffers_off(
+      "--xla_gpu_enable_command_buffer= --xla_gpu_enable_command_buffer=FUSION")
 
 
 def test_preset_parameter_counts_are_within_ten_percent_of_nominal():
