@@ -228,3 +228,66 @@ def test_boundary_jitter_shifts_every_later_boundary_each_way(tmp_path):
   assert shift.shape == (64, K + 1) and np.all(shift[:, 0] == 0)
   for j in range(1, K + 1):  # boundary K too: a frame there that never moves is a copycat cue
     assert set(np.unique(shift[:, j]).tolist()) == {-1, 0, 1}, j
+
+
+def test_an_interrupted_atomic_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
+  path = str(tmp_path / "meta.json")
+  dataset_lib.write_json(path, {"a": 1})
+
+  def killed(f):  # a writer that dies half way
+    f.write(b'{"a": ')
+    raise RuntimeError("killed")
+  with pytest.raises(RuntimeError, match="killed"):
+    dataset_lib.atomic_write(path, killed)
+  assert dataset_lib.read_json(path) == {"a": 1}  # readers never see a half-written file
+  assert os.listdir(tmp_path) == ["meta.json"]
+
+
+def test_pack_episodes_ends_each_episode_at_its_first_done_and_pads_with_its_last_frame():
+  E, T = 2, 5
+  step = np.broadcast_to(np.arange(T, dtype=np.float32)[None, :, None], (E, T, 3))
+  done = np.zeros((E, T), bool)
+  done[0, 1:] = True  # episode 0 ends after its second action; episode 1 never
+  traj = {"images": np.broadcast_to(step[..., None, None, None, :1].astype(np.uint8), (E, T, 1, 2, 2, 3)),
+          "proprio": step, "actions": step, "states": step, "done": done}
+  arrays = dataset_lib.pack_episodes(traj, [True, False], task_index=2, t_max=6, nq_max=5)
+  dataset_lib.validate_arrays(arrays, "packed")
+  np.testing.assert_array_equal(arrays["length"], [2, 5])
+  np.testing.assert_array_equal(arrays["actions"][:, :, 0], [[0, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 4]])
+  np.testing.assert_array_equal(arrays["images"][:, :, 0, 0, 0, 0], arrays["actions"][:, :, 0])
+  assert arrays["states"].shape == (E, 6, 5)  # zero columns up to the widest suite's qpos
+  np.testing.assert_array_equal(arrays["states"][..., :3], arrays["proprio"])
+  np.testing.assert_array_equal(arrays["states"][..., 3:], 0.0)
+  np.testing.assert_array_equal(arrays["task_id"], [2, 2])
+  np.testing.assert_array_equal(arrays["success"], [True, False])
+
+
+def test_damaged_or_inconsistent_files_are_refused_naming_them(tmp_path):
+  d = str(tmp_path / "ds")
+  meta = testing.write_synthetic_dataset(d, episodes=3, steps=12, image_size=8, tasks=2)
+  good = dataset_lib.read_shard(d, 0, meta)
+  path = dataset_lib.shard_path(d, 0)
+  raw = open(path, "rb").read()
+
+  def refused(match, arrays=None, data=None, meta_fields=None):
+    with open(path, "wb") as f:
+      if arrays is not None:
+        np.savez(f, **{**good, **arrays})
+      else:
+        f.write(raw if data is None else data)
+    if meta_fields:
+      dataset_lib.write_json(os.path.join(d, "meta.json"), {**meta.to_json(), **meta_fields})
+    with pytest.raises(dataset_lib.DatasetError, match=match):
+      dataset_lib.load(d)
+    dataset_lib.write_meta(d, meta)
+
+  refused(r"shard-00000.npz is corrupt", data=raw[:len(raw) // 2])  # torn by a kill mid-write
+  refused(r"'length' outside \[1, 12\]", arrays={"length": np.array([3, 13, 5], np.int32)})
+  refused(r"array 'actions' is float64", arrays={"actions": good["actions"].astype(np.float64)})
+  refused(r"actions have dim 6, meta says 7", arrays={"actions": good["actions"][..., :6]})
+  refused(r"task_id outside \[0, 2\)", arrays={"task_id": np.array([0, 1, 2], np.int32)})
+  refused(r"meta.json says 4 episodes, shards hold 3", meta_fields={"episodes": 4})
+  refused(r"format_version 2", meta_fields={"format_version": 2})
+  with open(path, "wb") as f:
+    f.write(raw)
+  assert dataset_lib.load(d).num_episodes == 3

@@ -1,5 +1,7 @@
 """Env API, success predicates, perturbations, turntable and input errors (tiny shapes, shared jits)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -50,11 +52,17 @@ def test_state_and_observation_shapes_and_dtypes(goal_env, goal_fns, goal_state)
   assert len(np.unique(np.asarray(obs["images"][0]).reshape(-1, 3), axis=0)) > 3
 
 
-def test_same_key_gives_same_episode_and_different_keys_differ(goal_fns, goal_state):
+def test_same_key_gives_same_episode_and_different_keys_differ(goal_env, goal_fns, goal_state):
   again = goal_fns["reset"](jax.random.PRNGKey(0), jnp.int32(0), perturb.identity())
   other = goal_fns["reset"](jax.random.PRNGKey(1), jnp.int32(0), perturb.identity())
   np.testing.assert_array_equal(goal_state.data.qpos, again.data.qpos)
   assert not np.allclose(goal_state.data.qpos, other.data.qpos)
+  # the key reaches every draw: each object's placement and the hand's start differ between keys
+  tb = goal_env.tables
+  for adr in tb["obj_qadr"]:
+    assert not np.allclose(goal_state.data.qpos[adr:adr + 2], other.data.qpos[adr:adr + 2]), adr
+  hand = tb["hand_qadr"][:4]
+  assert not np.allclose(goal_state.data.qpos[hand], other.data.qpos[hand])
   a = jnp.array([0.5, -0.5, -1.0, 0, 0, 0.3, 1.0])
   s1, s2 = goal_fns["step"](goal_state, a), goal_fns["step"](again, a)
   np.testing.assert_array_equal(s1.data.qpos, s2.data.qpos)
@@ -66,6 +74,24 @@ def test_action_moves_the_hand_in_its_direction(goal_fns, goal_state):
     s = goal_fns["step"](s, jnp.array([1.0, 0, 0, 0, 0, 0, -1]))
   assert s.proprio[0] - goal_state.proprio[0] > 0.03  # 3 steps at 0.02 m each, minus PD lag
   assert abs(float(s.proprio[1] - goal_state.proprio[1])) < 0.01
+
+
+def test_actions_clip_to_one_only_yaw_rotates_and_plus_one_closes(goal_env, goal_fns, goal_state):
+  """The action contract (envs.core): clipped to [-1, 1]; of the rotation only z (yaw) acts; the
+  gripper command -1 opens, +1 closes; proprio is the hand's (x, y, z, 0, 0, yaw, opening)."""
+  step = lambda a: goal_fns["step"](goal_state, jnp.asarray(a, jnp.float32))
+  q = lambda st: np.asarray(st.data.qpos)
+  np.testing.assert_array_equal(q(step([5.0, 0, 0, 0, 0, 0, -1])), q(step([1.0, 0, 0, 0, 0, 0, -1])))
+  still = step([0.0, 0, 0, 0, 0, 0, -1])
+  np.testing.assert_array_equal(q(step([0.0, 0, 0, 1, -1, 0, -1])), q(still))  # roll, pitch: ignored
+  turned = step([0.0, 0, 0, 0, 0, 1, -1])
+  assert float(turned.proprio[5] - still.proprio[5]) > 0.01  # +yaw turns the hand
+  assert float(envs.core.finger_command(still.data)) == pytest.approx(scene.FINGER_OPEN)
+  assert float(envs.core.finger_command(step([0.0, 0, 0, 0, 0, 0, 1]).data)) == 0.0
+  hand = np.asarray(goal_state.data.qpos)[goal_env.tables["hand_qadr"][:4]]
+  p = np.asarray(goal_state.proprio)
+  np.testing.assert_allclose(p[:6], [hand[0], hand[1], hand[2], 0.0, 0.0, hand[3]], atol=1e-6)
+  assert p[6] == pytest.approx(1.0)  # reset opens the fingers all the way
 
 
 def test_an_action_arriving_mid_step_runs_the_prior_command_first(goal_env, goal_fns, goal_state):
@@ -118,6 +144,22 @@ def test_nan_physics_ends_episode_as_unstable_never_success(goal_fns, goal_state
   assert bool(after.unstable) and bool(after.done) and not bool(after.success)
   assert float(after.metrics["unstable"]) == 1.0
   assert np.all(np.isfinite(np.asarray(after.data.qpos)))
+
+
+def test_success_needs_every_stage_latched_and_stable_physics_and_time_runs_out(goal_env, goal_fns,
+                                                                                goal_state):
+  # a stage done at an earlier step stays done (two-stage tasks): success reads the latch, not
+  # whether the predicate still holds; NaN physics is never a success, even with every stage done
+  latched = goal_state.replace(info={**goal_state.info, "stage_done": jnp.ones(2, bool)})
+  after = goal_fns["step"](latched, jnp.zeros(7))
+  assert bool(after.success) and bool(after.done) and float(after.reward) == 1.0
+  bad = latched.replace(data=latched.data.replace(qvel=latched.data.qvel.at[0].set(jnp.nan)))
+  after = goal_fns["step"](bad, jnp.zeros(7))
+  assert bool(after.unstable) and bool(after.done) and not bool(after.success)
+  # the step limit: the step that makes t == max_steps ends the episode, the one before does not
+  near = goal_state.replace(t=jnp.int32(goal_env.max_steps - 2))
+  once = goal_fns["step"](near, jnp.zeros(7))
+  assert not bool(once.done) and bool(goal_fns["step"](once, jnp.zeros(7)).done)
 
 
 @pytest.fixture(scope="session")
@@ -190,6 +232,58 @@ def test_success_predicate_on_constructed_positive_and_negative_states(suite_env
     assert bool(latched["released"])
 
 
+def test_predicates_hold_just_past_their_thresholds_and_not_short_of_them(goal_env):
+  """BUILD_NOTES' numbers: place within 0.8 of the container's radius (in xy, whichever way the
+  object is off) and resting; push within 3.5 cm of the marker; drawer open > 10 cm; lift 8 cm."""
+  env, tb = goal_env, goal_env.tables
+  obj = [o.name for o in env.spec.objects].index("red_cube")
+  fix = lambda n: [f.name for f in env.spec.fixtures].index(n)  # noqa: E731
+  adr, rest = int(tb["obj_qadr"][obj]), float(tb["obj_rest"][obj])
+
+  def holds(task, edit):
+    return bool(env.stage_success(_native_data(env, edit), tasks.task_index(env.spec, task))[0])
+
+  def at(target, reach, angle, frac):
+    def edit(m, d):
+      mujoco.mj_forward(m, d)
+      goal = d.xpos[tb["fix_body"][fix(target)]].copy()
+      d.qpos[adr:adr + 3] = (goal[0] + frac * reach * np.cos(angle), goal[1] + frac * reach * np.sin(angle),
+                             goal[2] + rest)
+    return edit
+  place = scene.PLACE_REACH * scene.CONTAINER_RADIUS["bowl"]
+  for angle in (0.0, np.pi / 2, 3 * np.pi / 4, -np.pi / 2):
+    assert holds("red_cube_in_bowl", at("bowl", place, angle, 0.9)), angle
+    assert not holds("red_cube_in_bowl", at("bowl", place, angle, 1.1)), angle
+    assert holds("push_red_cube_to_marker", at("marker", 0.035, angle, 0.9)), angle
+    assert not holds("push_red_cube_to_marker", at("marker", 0.035, angle, 1.1)), angle
+
+  def set_q(i, value):
+    def edit(m, d):
+      d.qpos[i] = value
+    return edit
+  drawer = int(tb["drawer_qadr"])
+  assert holds("open_drawer", set_q(drawer, 0.11)) and not holds("open_drawer", set_q(drawer, 0.09))
+  assert holds("lift_red_cube", set_q(adr + 2, rest + 0.09))
+  assert not holds("lift_red_cube", set_q(adr + 2, rest + 0.07))
+
+
+def test_every_task_names_what_its_stages_move_and_where():
+  # the instruction is what a policy reads and the stages what scores it: a stage on another
+  # object or target would score a policy that follows the words as failing
+  for s in tasks.SUITES:
+    suite = tasks.get_suite(s)
+    words = {o.name: o.description for o in suite.objects}
+    for t in suite.tasks:
+      assert len(set(t.stages)) == len(t.stages), f"{s}/{t.name}: a stage repeated"
+      for kind, obj, target in t.stages:
+        if obj and "both" not in t.instruction.split():
+          assert words[obj] in t.instruction, (s, t.name, obj)
+        if target:
+          assert target in t.instruction, (s, t.name, target)
+        if kind == "place":
+          assert target in t.name, (s, t.name, target)
+
+
 def test_every_suite_has_enough_tasks_with_instructions():
   for s in tasks.SUITES:
     suite = tasks.get_suite(s)
@@ -232,6 +326,15 @@ def test_noise_perturbs_observations_only(goal_fns, goal_state):
   np.testing.assert_array_equal(goal_state.proprio, base["proprio"])
 
 
+def test_sensor_noise_is_drawn_afresh_each_step_and_seeded(goal_fns, goal_state):
+  p = perturb.sample("noise", jax.random.PRNGKey(1), 3)
+  now = goal_fns["observe"](goal_state, p)
+  later = goal_fns["observe"](goal_state.replace(t=goal_state.t + 1), p)  # the same scene, next step
+  assert np.any(np.asarray(now["images"]) != np.asarray(later["images"]))
+  assert not np.allclose(now["proprio"], later["proprio"])
+  np.testing.assert_array_equal(goal_fns["observe"](goal_state, p)["images"], now["images"])
+
+
 @pytest.mark.parametrize("family", ["robot_init", "layout"])
 def test_reset_perturbation_moves_initial_state(goal_fns, goal_state, goal_env, family):
   p = perturb.sample(family, jax.random.PRNGKey(2), 3)
@@ -267,6 +370,46 @@ def test_displace_moves_the_task_object_once_at_its_step(goal_fns, goal_state, g
                              rtol=1e-5)
 
 
+def test_displace_leaves_a_carried_object_alone(goal_fns, goal_state, goal_env):
+  # only an object still resting on the table jumps: one the gripper has lifted stays in its grip
+  obj = int(goal_env.tables["stage_obj"][0][0])
+  adr = int(goal_env.tables["obj_qadr"][obj])
+  raised = goal_state.replace(data=goal_state.data.replace(qpos=goal_state.data.qpos.at[adr + 2].add(0.1)))
+  up = goal_fns["step"](raised, jnp.zeros(7))  # t = 1, positions now say it is 10 cm up
+  p = up.info["perturb"].replace(displace_t=jnp.float32(1.0), displace_xy=jnp.array([0.03, -0.02]))
+  jumped = goal_fns["step"](up.replace(info={**up.info, "perturb": p}), jnp.zeros(7))
+  np.testing.assert_array_equal(jumped.data.qpos, goal_fns["step"](up, jnp.zeros(7)).data.qpos)
+
+
+# The Perturb fields each family draws (the others stay the identity's).
+FAMILY_FIELDS = {
+    "camera": {"cam_pos", "cam_rot"}, "robot_init": {"robot_init"}, "language": set(),
+    "light": {"light_dir", "light_scale", "ambient_scale"},
+    "background": {"table_rgb", "floor_rgb", "background_mix"}, "noise": {"image_noise", "proprio_noise"},
+    "layout": {"layout_scale", "distractors", "distractor_gap", "distractor_u", "distractor_yaw"},
+    "displace": {"displace_t", "displace_xy"},
+}
+
+
+def test_each_family_perturbs_its_own_fields_and_none_at_level_zero():
+  assert set(FAMILY_FIELDS) == set(perturb.FAMILIES)
+  base = perturb.identity()
+  names = [f.name for f in dataclasses.fields(base)]
+  for family in perturb.FAMILIES:
+    for seed in range(3):
+      key = jax.random.PRNGKey(seed)
+      zero = perturb.sample(family, key, 0)
+      # level 0 is the identity field by field (displace included: it acts in step), but for the
+      # background colours, which a background_mix of 0 leaves unused
+      for n in set(names) - {"table_rgb", "floor_rgb"}:
+        np.testing.assert_array_equal(getattr(zero, n), getattr(base, n), err_msg=f"{family}.{n}")
+      top = perturb.sample(family, key, 3)
+      changed = {n for n in names if not np.array_equal(getattr(top, n), getattr(base, n))}
+      assert changed == FAMILY_FIELDS[family], (family, changed)
+      if family == "background":  # table and floor drawn apart, not one colour
+        assert not np.allclose(top.table_rgb, top.floor_rgb)
+
+
 def test_perturbations_are_vmappable_and_seeded():
   keys = jax.random.split(jax.random.PRNGKey(0), 4)
   batch = jax.vmap(lambda k, l: perturb.sample("camera", k, l))(keys, jnp.array([0, 1, 2, 3]))
@@ -282,6 +425,43 @@ def test_paraphrase_is_deterministic_and_level_dependent():
   assert perturb.paraphrase(text, 7, 3) == perturb.paraphrase(text, 7, 3)
   assert len({perturb.paraphrase(text, k, 3) for k in range(10)}) > 1
   assert len(perturb.paraphrase(text, 7, 3).split()) > len(text.split())
+  # level 2 puts a filler before the verb, level 3 also a clause after the object; 0..3 only
+  verbs = ("pick up", "grab", "lift up", "take")
+  for k in range(5):
+    assert perturb.paraphrase(text, k, 1).startswith(verbs)
+    assert not perturb.paraphrase(text, k, 2).startswith(verbs)
+    assert perturb.paraphrase(text, k, 2).endswith(("bowl", "dish", "basin"))
+    assert not perturb.paraphrase(text, k, 3).endswith(("bowl", "dish", "basin"))
+  for level in (-1, perturb.LEVELS):
+    with pytest.raises(ValueError, match="level"):
+      perturb.paraphrase(text, 7, level)
+
+
+def test_objects_touch_the_support_and_the_pads_but_not_each_other(suite_envs):
+  """scene.py's collision filter: objects meet the table and the finger pads, never each other;
+  distractors meet nothing (no contacts: their physics cost is zero)."""
+  for s, env in suite_envs.items():
+    m = env.model
+    gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
+    touch = lambda a, b: bool((m.geom_contype[a] & m.geom_conaffinity[b])  # noqa: E731
+                              | (m.geom_contype[b] & m.geom_conaffinity[a]))
+    objs = [gid(o.name) for o in env.spec.objects]
+    for a in objs:
+      assert touch(a, gid("table_collision")) and touch(a, gid("pad_left")) and touch(a, gid("pad_right")), s
+      assert not any(touch(a, b) for b in objs if b != a), s
+    for o in scene.DISTRACTORS:
+      assert not any(touch(gid(o.name), g) for g in range(m.ngeom)), (s, o.name)
+
+
+def test_a_turntable_container_off_its_support_is_refused():
+  spec = tasks.get_suite("spatial")
+  tx, ty = spec.turntable_xy
+  build = lambda xy: scene.build_xml(scene.SceneSpec(  # noqa: E731
+      spec.objects, (scene.FixtureSpec("bowl", "bowl", xy, on_turntable=True),), spec.turntable_xy, True))
+  assert "turntable" in build((tx + 0.07, ty))  # on the support's axis, inside its length
+  for xy in ((tx + 0.07, ty + 0.03), (tx + 0.1, ty)):  # off the axis; past the support's end
+    with pytest.raises(ValueError, match="off the turntable support"):
+      build(xy)
 
 
 @pytest.fixture(scope="session")
@@ -488,9 +668,29 @@ def test_executed_action_noise_keeps_clean_labels_and_the_expert_corrects_it():
   np.testing.assert_array_equal(e[..., -1], a[..., -1])  # the gripper command stays clean
   free = np.abs(e[..., :6]) < 1.0  # not clipped
   assert 0.25 < float((e - a)[..., :6][free].std()) < 0.35
+  moved = np.abs(np.diff(e - a, axis=1)[..., :3]) > 1e-6  # drawn afresh each step, not one offset
+  assert moved.mean() > 0.9, moved.mean()
   np.testing.assert_array_equal(np.asarray(run(keys, ids)[1]["executed"]), e)  # seeded
   with pytest.raises(ValueError, match="exec_noise"):
     expert.rollout(env, ex, keys[0], task, exec_noise=-0.1)
+
+
+def test_expert_transit_noise_is_drawn_afresh_each_step_and_seeded(goal_env, goal_state):
+  # the seeded noise that makes demonstrations differ is a new draw each step, not one offset held
+  # over the whole approach; the same expert state gives the same action
+  ex = expert.make(goal_env)
+  act = jax.jit(ex.act)
+  tb = goal_env.tables
+  cube = goal_state.data.xpos[tb["obj_body"][int(tb["stage_obj"][0][0])]]  # task 0: red cube, bowl
+  near = jnp.array([cube[0] + 0.02, cube[1], expert.TRAVEL_Z])  # approaching, 2 cm off: noise on
+  d = goal_state.data
+  st = goal_state.replace(data=d.replace(qpos=d.qpos.at[tb["hand_qadr"][:3]].set(near),
+                                         ctrl=d.ctrl.at[:3].set(near)))
+  es = ex.init(jax.random.PRNGKey(0), st)
+  es1, a1 = act(es, st)
+  _, a2 = act(es1, st)  # the same state one step on
+  assert not np.allclose(a1[1:3], a2[1:3]), (a1, a2)
+  np.testing.assert_array_equal(act(es, st)[1], a1)
 
 
 def test_expert_suites_cover_every_suite():

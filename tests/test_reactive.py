@@ -85,6 +85,16 @@ def test_reactive_label_is_a_function_of_the_state(spatial):
   _, a = act(es0, at(obj_pos.at[2].set(grasp_z) + jnp.array([0.05, 0.0, 0.0]), closed=True, fingers=0.0))
   assert a[6] == -1.0
   assert bool(quiet.finished(es0, jnp.int32(task)))  # no phases: never loses track
+  # held, over the target but above the release height: keep holding (let go only low over it)
+  tgt_xy = state.data.xpos[int(tb["fix_body"][int(tb["stage_target"][task, 0])]), :2]
+  high = at(jnp.concatenate([tgt_xy, jnp.array([0.12])]), closed=True, fingers=0.019)
+  high = high.replace(data=high.data.replace(xpos=high.data.xpos.at[int(tb["obj_body"][obj])].set(
+      jnp.concatenate([tgt_xy, jnp.array([0.12])]))))
+  assert act(es0, high)[1][6] == 1.0
+  # a push task is the script's, action for action
+  push = [t.name for t in env.tasks].index("push_left_cube_to_marker")
+  pushed = jax.jit(env.reset)(jax.random.PRNGKey(1), jnp.int32(push))
+  np.testing.assert_array_equal(act(es0, pushed)[1], script(es0, pushed)[1])
   from sjax import dagger  # pylint: disable=g-import-not-at-top
   lab = dagger.labeller(env, "reactive")  # the DAgger labeller: this controller, made once per env
   assert lab is dagger.labeller(env, "reactive") and lab is not dagger.labeller(env, "script")

@@ -238,3 +238,29 @@ def test_warp_backend_without_warp_says_so(scene):
     pytest.skip("warp-lang is installed here")
   with pytest.raises(RuntimeError, match="warp-lang is not importable"):
     rd.warp_context(scene["m"], ("third",), image_size=R, batch=1)
+
+
+def test_a_camera_offset_renders_as_the_camera_moved_by_it_in_its_own_frame(scene):
+  # the third camera is tilted, so an offset along its own axes differs from one along the world's
+  cam, off = scene["cams"][0], jnp.array([0.05, -0.03, 0.2])
+  p = scene["params"]
+  shifted = np.asarray(scene["draw"](scene["data"], p.replace(cam_pos=p.cam_pos.at[0].set(off))))
+  moved = scene["data"].replace(cam_xpos=scene["data"].cam_xpos.at[cam].add(scene["data"].cam_xmat[cam] @ off))
+  want = np.asarray(scene["draw"](moved, p))
+  assert (shifted[0] != scene["image"][0]).any()
+  assert np.abs(shifted.astype(int) - want.astype(int)).max() <= 1
+
+
+def test_only_the_light_direction_matters_not_its_length(scene):
+  p = scene["params"]
+  np.testing.assert_array_equal(np.asarray(scene["draw"](scene["data"], p.replace(light_dir=2 * p.light_dir))),
+                                scene["image"])
+
+
+def test_a_lit_surface_with_nothing_above_it_keeps_its_light_with_shadows_on(scene):
+  # a shadow ray starts off its own surface (toward the light), so it never shades the surface itself
+  p = scene["params"].replace(light_dir=jnp.array([0.0, 0.0, -1.0]))
+  lit = np.asarray(scene["draw"](scene["data"], p))
+  shaded = np.asarray(scene["draw_shadow"](scene["data"], p))
+  top = (slice(R // 2 - 1, R // 2 + 1),) * 2  # the red box's top in the wrist view
+  np.testing.assert_array_equal(shaded[1][top], lit[1][top])
