@@ -34,7 +34,7 @@ _KIND = {k: i for i, k in enumerate(tasks_lib.KINDS)}
 DISTRACTOR_AREA = ((-0.29, -0.2), (0.29, 0.33))
 PUSH_PATH_HALF_WIDTH = 0.035
 PUSH_PATH_BEHIND = 0.08
-PUSH_REACH = 0.035  # m: a push stage holds once its object is this close to its marker (xy)
+PUSH_REACH = 0.035  # m: a push stage holds once its object rests this close to its marker (xy)
 PROGRESS_FLAGS = ("lifted", "over_goal", "released")  # State.info["progress"], Env.progress
 # Around a task object the keep-out is at least the open gripper's reach from its centre (the pads'
 # outer faces, 5.7 cm), so the descending pads never pass through a distractor.
@@ -283,7 +283,7 @@ class Env:
     radius = jnp.asarray(tb["fix_radius"])[target]
     resting = (pos[2] < goal[2] + rest + 0.015) & (pos[2] > goal[2] + rest - 0.02)
     place = (dxy < scene_lib.PLACE_REACH * radius) & resting
-    push = dxy < PUSH_REACH
+    push = (dxy < PUSH_REACH) & resting  # on the marker, not carried over it
     drawer = data.qpos[tb["drawer_qadr"]] > 0.1 if tb["drawer_qadr"] >= 0 else jnp.bool_(False)
     lift = pos[2] > rest + 0.08
     return jnp.select([kind == _KIND["place"], kind == _KIND["push"], kind == _KIND["drawer"],

@@ -234,7 +234,8 @@ def test_success_predicate_on_constructed_positive_and_negative_states(suite_env
 
 def test_predicates_hold_just_past_their_thresholds_and_not_short_of_them(goal_env):
   """BUILD_NOTES' numbers: place within 0.8 of the container's radius (in xy, whichever way the
-  object is off) and resting; push within 3.5 cm of the marker; drawer open > 10 cm; lift 8 cm."""
+  object is off) and resting; push within 3.5 cm of the marker and resting; drawer open > 10 cm;
+  lift 8 cm."""
   env, tb = goal_env, goal_env.tables
   obj = [o.name for o in env.spec.objects].index("red_cube")
   fix = lambda n: [f.name for f in env.spec.fixtures].index(n)  # noqa: E731
@@ -256,6 +257,13 @@ def test_predicates_hold_just_past_their_thresholds_and_not_short_of_them(goal_e
     assert not holds("red_cube_in_bowl", at("bowl", place, angle, 1.1)), angle
     assert holds("push_red_cube_to_marker", at("marker", 0.035, angle, 0.9)), angle
     assert not holds("push_red_cube_to_marker", at("marker", 0.035, angle, 1.1)), angle
+
+  # A cube carried over the marker is not pushed there: a grasping policy would otherwise score
+  # a push by lifting the cube over it (the reactive controller did, forty-third session).
+  def above_marker(m, d):
+    at("marker", 0.035, 0.0, 0.0)(m, d)
+    d.qpos[adr + 2] += 0.1
+  assert not holds("push_red_cube_to_marker", above_marker)
 
   def set_q(i, value):
     def edit(m, d):
