@@ -86,6 +86,233 @@ def test_changing_observation_j_changes_sub_chunks_from_j_on_only(tiny_lawam, ti
     assert not np.allclose(base[:, k * g:(k + 1) * g], changed[:, k * g:(k + 1) * g]), k
 
 
+def _apply_backbone(cfg, params, fn, *args):
+  """fn(backbone module, *args) under the backbone's params: reaches its submodules directly."""
+  return models.backbone.Backbone(cfg).apply({"params": params["backbone"]}, *args, method=fn)
+
+
+def test_cached_plan_equals_one_joint_pass_over_text_and_observation(tiny_lawam, tiny_inputs):
+  # plan == plan_cached(prefix) holds by construction; the claim worth checking is that the split
+  # computes what ONE pass over [text | vision | proprio | queries] with the block mask computes
+  # (text causal over non-pad text, the rest over non-pad text and itself), pad tokens included.
+  cfg, host, params = tiny_lawam
+  obs, _ = tiny_inputs
+  tok = models.Tokenizer(cfg.vocab_size, cfg.max_tokens)
+  tokens = jnp.asarray(tok.encode(["pick up", "the red block"] * (B // 2)))  # padded
+
+  def joint(m, images, proprio, tokens):
+    l, t = tokens.shape[1], cfg.num_vision_tokens + 1 + cfg.n_queries
+    keep = tokens != 0
+    text = m.embed(tokens) + m.text_pos[None, :l]
+    rest = jnp.concatenate([m.vision_tokens(images), m.proprio(proprio)[:, None],
+                            jnp.broadcast_to(m.queries[None], (B, cfg.n_queries, cfg.d_model))], 1)
+    tt = (jnp.tril(jnp.ones((l, l), bool))[None] & keep[:, None]) | jnp.eye(l, dtype=bool)[None]
+    top = jnp.concatenate([tt, jnp.zeros((B, l, t), bool)], 2)
+    bottom = jnp.concatenate([jnp.broadcast_to(keep[:, None], (B, t, l)), jnp.ones((B, t, t), bool)], 2)
+    x, _ = m.llm(jnp.concatenate([text, rest], 1), jnp.concatenate([top, bottom], 1))
+    return m.norm(x[:, :l]), m.norm(x[:, l:])
+
+  run = lambda fn: jax.jit(lambda p, o, k: _apply_backbone(cfg, p, fn, o["images"], o["proprio"], k))(
+      params, obs, tokens)
+  for a, b in zip(run("full"), run(joint)):
+    np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_text_states_are_causal_and_padding_leaves_the_plan_unchanged(tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, _ = tiny_inputs
+  tok = models.Tokenizer(cfg.vocab_size, cfg.max_tokens)
+  words = ["pick up the red block and place it", "pick up the red block and push it"]
+  states = jax.jit(host.prefix)(params, jnp.asarray(tok.encode(words))).states
+  j = 7  # the first token that differs ("place" / "push"): earlier text states cannot see it
+  np.testing.assert_array_equal(states[0, :j], states[1, :j])
+  assert not np.allclose(states[0, j], states[1, j])
+  # The same instruction padded to 8 or to max_tokens: pad tokens are invisible to the plan. pi05's
+  # e holds the pad states themselves, so only its z is padding-free. (pi05's params are lawam's:
+  # the heads have the same shapes; pi05 has no latent teacher.)
+  short = models.Tokenizer(cfg.vocab_size, 8).encode(["pick up the block"] * B)
+  long = np.pad(short, ((0, 0), (0, cfg.max_tokens - 8)))
+  pi05 = models.make_host(config.get_preset("tiny", host="pi05"))
+  for h, p in ((host, params), (pi05, dict(params, latent={}))):
+    plan = jax.jit(h.plan)
+    (e8, z8), (e12, z12) = plan(p, obs, jnp.asarray(short)), plan(p, obs, jnp.asarray(long))
+    np.testing.assert_allclose(z8, z12, atol=1e-5, err_msg=h.name)
+    if h.name == "lawam":
+      np.testing.assert_allclose(e8, e12, atol=1e-5)
+
+
+def test_patch_merging_keeps_each_merged_token_one_square_of_patches():
+  # vit_merge = 2 (the GPU presets): merged token k of a camera is the 2 x 2 block of patches at
+  # block row k // 2, column k % 2, so a change inside one such block reaches that token only.
+  cfg = config.get_preset("tiny", patch_size=4, vit_merge=2)  # a 4 x 4 patch grid -> 2 x 2 tokens
+  bb = models.backbone.Backbone(cfg)
+  shape = (1, cfg.num_cameras, 16, 16, 3)
+  img = jax.random.randint(jax.random.PRNGKey(0), shape, 0, 256).astype(jnp.uint8)
+  pro, tok = jnp.zeros((1, cfg.proprio_dim)), jnp.ones((1, cfg.max_tokens), jnp.int32)
+  p = jax.jit(lambda k: bb.init(k, img, pro, tok, method="full"))(jax.random.PRNGKey(1))
+  vis = jax.jit(lambda i: bb.apply(p, i, method="vision_tokens"))
+  base = vis(img)
+  assert base.shape == (1, cfg.num_vision_tokens, cfg.d_model) and cfg.num_vision_tokens == 2 * 4
+  moved = vis(img.at[0, 1, 8:16, 0:8].set(255 - img[0, 1, 8:16, 0:8]))  # camera 1, block (1, 0)
+  changed = np.abs(np.asarray(moved - base)).max(-1)[0] > 1e-6
+  assert changed.tolist() == [False] * 4 + [False, False, True, False]
+
+
+def test_expert_at_init_is_zero_and_its_blocks_are_identities():
+  # adaLN-zero (DiT): a fresh expert outputs v = 0, and with every gate, shift and scale at zero its
+  # blocks are identities: even with a live output layer, v reads x (through the residual stream)
+  # and nothing else (not tau, not the context).
+  expert = models.expert.Expert(H=6, width=16, n_layers=2, heads=2)
+  ks = jax.random.split(jax.random.PRNGKey(2), 5)
+  x, tau = jax.random.normal(ks[0], (B, 6, 3)), jnp.full((B,), 0.3)
+  h, e = jax.random.normal(ks[1], (B, 5, 8)), jax.random.normal(ks[2], (B, 4, 12))
+  p = jax.jit(expert.init)(ks[3], x, tau, h, h, e)
+  vel = jax.jit(expert.apply)
+  np.testing.assert_array_equal(vel(p, x, tau, h, h, e), 0.0)
+  final = p["params"]["final"]
+  kernel = jax.random.normal(ks[4], final["kernel"].shape)
+  live = {"params": dict(p["params"], final=dict(final, kernel=kernel))}
+  v = vel(live, x, tau, h, h, e)
+  assert not np.allclose(v, vel(live, 0.5 * x, tau, h, h, e))
+  for other in (vel(live, x, tau + 0.5, h, h, e), vel(live, x, tau, 2 * h, -h, 2 * e)):
+    np.testing.assert_allclose(other, v, atol=1e-5)
+
+
+def test_trained_expert_reads_tau_each_context_part_and_the_action_positions(tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, tokens = tiny_inputs
+  e, z = jax.jit(host.plan)(params, obs, tokens)
+  h = jax.jit(host.encode)(params, obs)
+  f_hat = jax.jit(host.predict)(params, h, z)
+  x, tau = jnp.zeros((B, cfg.H, cfg.action_dim)), jnp.full((B,), 0.3)
+  vel = jax.jit(host.velocity)
+  v = vel(params, x, tau, h, f_hat, e)
+  for name, other in (("tau", vel(params, x, tau + 0.1, h, f_hat, e)),
+                      ("h", vel(params, x, tau, h + 1.0, f_hat, e)),
+                      ("f_hat", vel(params, x, tau, h, f_hat + 1.0, e)),
+                      ("e", vel(params, x, tau, h, f_hat, e + 1.0))):
+    assert not np.allclose(other, v, atol=1e-4), name
+  # With the same x at every step, only the position embedding tells the H actions apart.
+  assert np.abs(np.asarray(v - v[:, :1])).max() > 1e-4
+
+
+def test_tau_embedding_resolves_a_hundred_step_euler_grid():
+  # tau in [0, 1] is scaled to DiT's [0, 1000] before the frequencies: otherwise neighbouring
+  # Euler taus share an embedding almost exactly and the expert cannot tell the steps apart.
+  emb = models.layers.sinusoidal(jnp.linspace(0.0, 1.0, 101), 256)
+  gaps = np.linalg.norm(np.asarray(emb[1:] - emb[:-1]), axis=-1)
+  assert gaps.min() > 1.0, gaps.min()
+
+
+def test_images_are_scaled_to_unit_range_and_normalised_per_rgb_channel():
+  img = np.zeros((1, 1, 2, 2, 3), np.uint8)
+  img[..., 0, 0, :] = 255  # white pixel; the rest black
+  img[..., 1, 1, 0] = 255  # a pure red pixel
+  out = np.asarray(models.preprocess_images(jnp.asarray(img)))
+  mean, std = np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])  # ImageNet, RGB
+  np.testing.assert_allclose(out[0, 0, 0, 0], (1 - mean) / std, rtol=1e-5)
+  np.testing.assert_allclose(out[0, 0, 0, 1], -mean / std, rtol=1e-5)
+  np.testing.assert_allclose(out[0, 0, 1, 1], (np.array([1, 0, 0]) - mean) / std, rtol=1e-5)
+  # float frames are in [0, 1] already: the same picture either way
+  np.testing.assert_allclose(models.preprocess_images(jnp.asarray(img / 255, jnp.float32)), out, atol=1e-6)
+
+
+def test_patchify_patches_are_row_major_squares():
+  img = np.random.RandomState(0).rand(1, 2, 8, 8, 3).astype(np.float32)
+  out = np.asarray(models.layers.patchify(jnp.asarray(img), 4))
+  assert out.shape == (1, 2, 4, 48)
+  for k in range(4):
+    r, c = divmod(k, 2)
+    np.testing.assert_array_equal(out[0, 1, k], img[0, 1, 4 * r:4 * r + 4, 4 * c:4 * c + 4].reshape(-1))
+
+
+def test_layer_norm_rows_have_zero_mean_and_unit_variance():
+  x = 3.0 + 2.0 * jax.random.normal(jax.random.PRNGKey(0), (4, 32))
+  y = np.asarray(models.layers.layer_norm(x, jnp.ones(32), jnp.zeros(32)))
+  np.testing.assert_allclose(y.mean(-1), 0.0, atol=1e-5)
+  np.testing.assert_allclose(y.var(-1), 1.0, atol=1e-4)
+
+
+def test_transformer_blocks_are_residual():
+  # With the attention and MLP output projections at zero every block passes x through unchanged.
+  stack = models.layers.TransformerStack(2, 2, 64)
+  x = jax.random.normal(jax.random.PRNGKey(0), (1, 5, 16))
+  p = stack.init(jax.random.PRNGKey(1), x, None)["params"]
+  p = {k: jnp.zeros_like(v) if k.startswith(("out", "down")) else v for k, v in p.items()}
+  np.testing.assert_allclose(stack.apply({"params": p}, x, None)[0], x, atol=1e-6)
+
+
+def test_encoder_tells_cameras_and_patch_positions_apart(tiny_lawam, tiny_inputs):
+  # Attention is permutation-equivariant: without camera and position embeddings, swapping the
+  # cameras or two patches would only permute h's tokens, leaving its token mean unchanged.
+  cfg, host, params = tiny_lawam
+  obs, _ = tiny_inputs
+  img = obs["images"]
+  enc = jax.jit(lambda i: host.encode(params, dict(obs, images=i)).mean(1))
+  base = enc(img)
+  p = cfg.enc_patch
+  patches = img.at[:, 0, :p, :p].set(img[:, 0, :p, p:2 * p]).at[:, 0, :p, p:2 * p].set(img[:, 0, :p, :p])
+  for name, other in (("cameras", img[:, ::-1]), ("patches", patches)):
+    assert not np.allclose(enc(other), base, atol=1e-4), name
+
+
+def test_predictor_reads_z_and_is_a_residual_update_of_h(tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, tokens = tiny_inputs
+  h = jax.jit(host.encode)(params, obs)
+  _, z = jax.jit(host.plan)(params, obs, tokens)
+  pred = jax.jit(host.predict)
+  assert not np.allclose(pred(params, h, z), pred(params, h, z + 1.0), atol=1e-4)
+  out = params["predictor"]["out"]
+  zero = dict(params, predictor=dict(params["predictor"], out=jax.tree.map(jnp.zeros_like, out)))
+  np.testing.assert_allclose(pred(zero, h, z), h, atol=1e-6)  # g starts from h, not from scratch
+
+
+def test_latent_target_reads_what_changed_over_the_window(tiny_lawam, tiny_inputs):
+  cfg, host, params = tiny_lawam
+  obs, _ = tiny_inputs
+  h = jax.jit(host.encode)(params, obs)
+  seq = h[:, None] + 0.5 * jax.random.normal(jax.random.PRNGKey(5), (B, cfg.K + 1) + h.shape[1:])
+  target = jax.jit(host.latent_target)
+  base = target(params, seq)
+  for name, other in (("last frame", seq.at[:, -1].add(1.0)), ("order", seq[:, ::-1])):
+    assert not np.allclose(target(params, other), base, atol=1e-4), name
+
+
+def test_query_heads_read_z_from_the_plan_queries_only():
+  cfg = config.get_preset("tiny")
+  n, t = cfg.n_queries, cfg.num_vision_tokens + 1 + cfg.n_queries
+  ks = jax.random.split(jax.random.PRNGKey(0), 2)
+  text, rest = jnp.zeros((B, cfg.max_tokens, cfg.d_model)), jax.random.normal(ks[0], (B, t, cfg.d_model))
+  mask = jnp.ones((B, cfg.max_tokens), bool)
+  other = rest.at[:, :-n].add(jax.random.normal(ks[1], (B, t - n, cfg.d_model)))  # not the queries
+  for e_from in ("queries", "rest"):
+    heads = models.hosts.QueryHeads(cfg, e_from)
+    p = heads.init(jax.random.PRNGKey(1), text, rest, mask)
+    (e, z), (e2, z2) = heads.apply(p, text, rest, mask), heads.apply(p, text, other, mask)
+    np.testing.assert_array_equal(z, z2)
+    assert np.array_equal(e, e2) == (e_from == "queries")
+
+
+def test_bf16_hosts_keep_float32_params_and_outputs():
+  # DESIGN.md: bf16 compute with f32 params on the GPU presets; what leaves a host is float32.
+  for host_name in ("lawam", "pi05"):
+    cfg = config.get_preset("tiny", host=host_name, dtype="bfloat16")
+    host = models.make_host(cfg)
+    obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(0), B)
+
+    def all_fns(key):
+      p = host.init(key)
+      e, z = host.plan(p, obs, tokens)
+      h = host.encode(p, obs)
+      f_hat = host.predict(p, h, z)
+      v = host.velocity(p, jnp.zeros((B, cfg.H, cfg.action_dim)), jnp.zeros((B,)), h, f_hat, e)
+      return p, (e, z, h, f_hat, v, host.latent_target(p, jnp.stack([h] * (cfg.K + 1), 1)))
+    p, outs = jax.eval_shape(all_fns, jax.random.PRNGKey(0))
+    assert {a.dtype for a in jax.tree.leaves(p)} == {jnp.dtype("float32")}
+    assert [a.dtype for a in outs] == [jnp.dtype("float32")] * 6, host_name
+
+
 def test_schedule_specs_name_the_horizon_and_the_euler_steps():
   assert bench.parse_schedule("vanilla10") == ("vanilla", {"h_exec": 10})  # K steps: make_schedule's default
   assert bench.parse_schedule("vanilla10x10") == ("vanilla", {"h_exec": 10, "n_steps": 10})
@@ -266,6 +493,36 @@ def test_fused_attention_is_checked_before_it_can_fail_deep_in_xla():
       jax.eval_shape(models.make_host(cfg).init, jax.random.PRNGKey(0))
 
 
+def test_config_rejects_bad_sizes_naming_the_field():
+  for bad, match in ((dict(expert_width=30, expert_heads=4), "expert_width/expert_heads"),
+                     (dict(vit_merge=3), "patch_size\\*vit_merge=24"),
+                     (dict(n_layers=0), "n_layers=0 must be >= 1"),
+                     (dict(max_tokens=1), "max_tokens=1 must be >= 2")):
+    with pytest.raises(ValueError, match=match):
+      config.get_preset("tiny", **bad)
+  assert config.get_preset("tiny", vit_layers=0).vit_layers == 0  # no ViT is allowed
+
+
+def test_count_params_by_component_covers_every_params_key():
+  cfg = config.get_preset("tiny")
+  shapes = jax.eval_shape(models.make_host(cfg).init, jax.random.PRNGKey(0))
+  counts = config.count_params(cfg, by_component=True)
+  assert set(counts) == set(shapes) and all(counts[k] > 0 for k in ("encoder", "backbone", "expert"))
+  assert sum(counts.values()) == config.count_params(cfg) == sum(a.size for a in jax.tree.leaves(shapes))
+
+
+def test_a_registered_host_is_accepted_by_the_config():
+  name = "lawam_copy_for_test"
+  models.register_host(name, lambda cfg: models.make_standard_host(
+      cfg, models.hosts.QueryHeads(cfg, "queries"), True))
+  try:
+    cfg = config.get_preset("tiny", host=name)
+    assert models.make_host(cfg).name == name
+  finally:
+    models.hosts._REGISTRY.pop(name)  # pylint: disable=protected-access
+    config.HOSTS.remove(name)
+
+
 def test_tokenizer_is_deterministic_padded_and_bos_first():
   tok = models.Tokenizer(256, 8)
   a = tok.encode(["Pick up the red block", "pick up the red block", "??", ""])
@@ -277,6 +534,19 @@ def test_tokenizer_is_deterministic_padded_and_bos_first():
   assert ((a >= 0) & (a < 256)).all()
 
 
+def test_tokenizer_ids_are_pinned_words_never_special_and_long_text_fills_every_slot():
+  tok = models.Tokenizer(256, 8)
+  # Pinned ids: a checkpoint trained on these ids must read the same instruction the same way in any
+  # process (a salted hash() would not).
+  assert tok.encode(["pick up the red block", "put block 2 on 3"]).tolist() == [
+      [1, 107, 175, 18, 211, 222, 0, 0], [1, 42, 222, 169, 183, 104, 0, 0]]
+  # Digits are words ("block 2" is not "block 3"), not the unknown token.
+  assert tok.word_id("2") not in (tok.word_id("3"), 2)
+  # A word never takes pad, BOS or the unknown id, whatever it hashes to.
+  assert min(tok.word_id(f"w{i}") for i in range(2000)) >= 3
+  assert (tok.encode(["a b c d e f g h i j"]) != 0).all()  # truncated, not padded
+
+
 def test_bad_observation_raises_a_one_line_error_naming_the_field(tiny_lawam, tiny_inputs):
   cfg, host, params = tiny_lawam
   obs, _ = tiny_inputs
@@ -284,6 +554,8 @@ def test_bad_observation_raises_a_one_line_error_naming_the_field(tiny_lawam, ti
     host.encode(params, dict(obs, images=obs["images"][:, :1]))
   with pytest.raises(ValueError, match=r"obs\['proprio'\]"):
     host.encode(params, dict(obs, proprio=obs["proprio"][:, :3]))
+  with pytest.raises(ValueError, match=r"obs\['proprio'\] must have shape \(2, 7\)"):
+    host.encode(params, dict(obs, proprio=obs["proprio"][:1]))  # batch differs from the images'
 
 
 def _scripted_runner(warm, timed):
