@@ -26,20 +26,27 @@ def _jitter(params, key, scale=0.05):
   return tree.unflatten([p + scale * jax.random.normal(k, p.shape) for p, k in zip(leaves, keys)])
 
 
-@pytest.mark.parametrize("host_name", ["lawam", "pi05", "flower"])
-def test_every_host_function_has_the_protocol_shapes(host_name, tiny_inputs):
-  cfg = config.get_preset("tiny", host=host_name)
-  host = models.make_host(cfg)
-  obs, tokens = tiny_inputs
-  def all_fns(key):
+def _every_host_fn(host, obs, tokens):
+  """key -> (params, (e, z, h, f_hat, v, latent target)): every protocol function once, for
+  jax.eval_shape (shapes and dtypes without compiling)."""
+  cfg = host.cfg
+
+  def run(key):
     p = host.init(key)
     e, z = host.plan(p, obs, tokens)
     h = host.encode(p, obs)
     f_hat = host.predict(p, h, z)
     v = host.velocity(p, jnp.zeros((B, cfg.H, cfg.action_dim)), jnp.zeros((B,)), h, f_hat, e)
-    zt = host.latent_target(p, jnp.stack([h] * (cfg.K + 1), 1))
-    return e, z, h, f_hat, v, zt
-  e, z, h, f_hat, v, zt = jax.eval_shape(all_fns, jax.random.PRNGKey(0))
+    return p, (e, z, h, f_hat, v, host.latent_target(p, jnp.stack([h] * (cfg.K + 1), 1)))
+  return run
+
+
+@pytest.mark.parametrize("host_name", ["lawam", "pi05", "flower"])
+def test_every_host_function_has_the_protocol_shapes(host_name, tiny_inputs):
+  cfg = config.get_preset("tiny", host=host_name)
+  host = models.make_host(cfg)
+  obs, tokens = tiny_inputs
+  _, (e, z, h, f_hat, v, zt) = jax.eval_shape(_every_host_fn(host, obs, tokens), jax.random.PRNGKey(0))
   assert z.shape == zt.shape == (B, cfg.d_z)
   assert h.shape == f_hat.shape == (B, cfg.num_h_tokens, cfg.enc_width)
   assert v.shape == (B, cfg.H, cfg.action_dim)
@@ -300,15 +307,7 @@ def test_bf16_hosts_keep_float32_params_and_outputs():
     cfg = config.get_preset("tiny", host=host_name, dtype="bfloat16")
     host = models.make_host(cfg)
     obs, tokens = bench.dummy_inputs(cfg, jax.random.PRNGKey(0), B)
-
-    def all_fns(key):
-      p = host.init(key)
-      e, z = host.plan(p, obs, tokens)
-      h = host.encode(p, obs)
-      f_hat = host.predict(p, h, z)
-      v = host.velocity(p, jnp.zeros((B, cfg.H, cfg.action_dim)), jnp.zeros((B,)), h, f_hat, e)
-      return p, (e, z, h, f_hat, v, host.latent_target(p, jnp.stack([h] * (cfg.K + 1), 1)))
-    p, outs = jax.eval_shape(all_fns, jax.random.PRNGKey(0))
+    p, outs = jax.eval_shape(_every_host_fn(host, obs, tokens), jax.random.PRNGKey(0))
     assert {a.dtype for a in jax.tree.leaves(p)} == {jnp.dtype("float32")}
     assert [a.dtype for a in outs] == [jnp.dtype("float32")] * 6, host_name
 
