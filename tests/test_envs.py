@@ -461,6 +461,23 @@ def test_objects_touch_the_support_and_the_pads_but_not_each_other(suite_envs):
       assert not any(touch(gid(o.name), g) for g in range(m.ngeom)), (s, o.name)
 
 
+def test_every_object_settles_upright_at_its_rest_height(suite_envs):
+  # rest_z is where reset drops an object and what the place, push, lift and displace predicates
+  # measure heights from: a wrong one (a capsule's half-length without its radius) starts the object
+  # inside the table, and it pops out or tips over. Native MuJoCo, 0.5 s with no command: no compile.
+  for s, env in suite_envs.items():
+    m, d, tb = env.model, mujoco.MjData(env.model), env.tables
+    mujoco.mj_forward(m, d)
+    xy0 = d.xpos[tb["obj_body"]][:, :2].copy()
+    for _ in range(int(0.5 / m.opt.timestep)):
+      mujoco.mj_step(m, d)
+    for i, o in enumerate(env.spec.objects):
+      b = tb["obj_body"][i]
+      assert abs(d.xpos[b][2] - o.rest_z) < 0.002, (s, o.name, d.xpos[b][2], o.rest_z)
+      assert d.xmat[b].reshape(3, 3)[2, 2] > np.cos(np.radians(2)), (s, o.name, "tipped")
+      assert np.abs(d.xpos[b][:2] - xy0[i]).max() < 0.001, (s, o.name, "slid")
+
+
 def test_a_turntable_container_off_its_support_is_refused():
   spec = tasks.get_suite("spatial")
   tx, ty = spec.turntable_xy
