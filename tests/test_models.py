@@ -185,6 +185,61 @@ def test_expert_at_init_is_zero_and_its_blocks_are_identities():
     np.testing.assert_allclose(other, v, atol=1e-5)
 
 
+def _reference_expert(p, x, tau, h, f_hat, e, heads):
+  """The DiT expert of sjax/models/expert.py's docstring in plain numpy, one layer after another:
+  adaLN (shift, scale, gate) for self-attention, cross-attention to (h, f_hat, e) and the MLP."""
+  gelu = lambda u: 0.5 * u * (1 + np.tanh(np.sqrt(2 / np.pi) * (u + 0.044715 * u ** 3)))  # noqa: E731
+  norm = lambda u: (u - u.mean(-1, keepdims=True)) / np.sqrt(u.var(-1, keepdims=True) + 1e-6)  # noqa: E731
+  dense = lambda u, q: u @ q["kernel"] + q["bias"]  # noqa: E731
+
+  def attend(q, k, v):  # (B, T, d), (B, S, d) x 2 -> (B, T, d), per head
+    b, t, d = q.shape
+    split = lambda u: u.reshape(b, u.shape[1], heads, d // heads).transpose(0, 2, 1, 3)  # noqa: E731
+    w = split(q) @ split(k).transpose(0, 1, 3, 2) / np.sqrt(d // heads)
+    w = np.exp(w - w.max(-1, keepdims=True))
+    return ((w / w.sum(-1, keepdims=True)) @ split(v)).transpose(0, 2, 1, 3).reshape(b, t, d)
+
+  p = jax.tree.map(lambda a: np.asarray(a, np.float64), p)
+  n, d = p["qkv"].shape[0], p["qkv"].shape[1]
+  cond = dense(gelu(dense(np.asarray(models.layers.sinusoidal(tau, 256), np.float64), p["time"]["up"])),
+               p["time"]["down"])
+  mod = dense(cond * (1 / (1 + np.exp(-cond))), p["adaln"]).reshape(-1, n, 9, 1, d)
+  ctx = np.concatenate([dense(h, p["ctx_h"]) + p["ctx_type"][0], dense(f_hat, p["ctx_f"]) + p["ctx_type"][1],
+                        dense(e, p["ctx_e"]) + p["ctx_type"][2]], 1)
+  ctx = norm(ctx) * p["ctx_norm"]["scale"] + p["ctx_norm"]["bias"]
+  y = dense(x, p["embed"]) + p["pos"][None, :x.shape[1]]
+  for i in range(n):
+    md = mod[:, i].transpose(1, 0, 2, 3)  # (9, B, 1, d)
+    z = norm(y) * (1 + md[1]) + md[0]
+    q, k, v = np.split(z @ p["qkv"][i], 3, -1)
+    y = y + md[2] * (attend(q, k, v) @ p["out"][i])
+    z = norm(y) * (1 + md[4]) + md[3]
+    ck, cv = np.split(ctx @ p["cross_kv"][i], 2, -1)
+    y = y + md[5] * (attend(z @ p["cross_q"][i], ck, cv) @ p["cross_out"][i])
+    z = norm(y) * (1 + md[7]) + md[6]
+    y = y + md[8] * (gelu(z @ p["up"][i] + p["up_bias"][i]) @ p["down"][i])
+  fmod = dense(cond * (1 / (1 + np.exp(-cond))), p["final_adaln"])[:, None]
+  return dense(norm(y) * (1 + fmod[..., d:]) + fmod[..., :d], p["final"])
+
+
+def test_expert_equals_a_plain_reference_dit_with_every_parameter_live():
+  # Every zero-initialised weight (adaLN, final layer, biases) made random, so that no term of the
+  # block (a scale written as s for 1 + s, a gate or shift from the wrong slot, q/k/v from the
+  # wrong split) can hide behind a zero. Two layers, the scan's layer order included.
+  expert = models.expert.Expert(H=6, width=16, n_layers=2, heads=2)
+  ks = jax.random.split(jax.random.PRNGKey(3), 6)
+  x, tau = jax.random.normal(ks[0], (B, 6, 3)), jnp.array([0.1, 0.7])
+  h, f_hat = jax.random.normal(ks[1], (B, 5, 8)), jax.random.normal(ks[2], (B, 5, 8))
+  e = jax.random.normal(ks[3], (B, 4, 12))
+  params = jax.jit(expert.init)(ks[4], x, tau, h, f_hat, e)["params"]
+  leaves, tree = jax.tree.flatten(params)
+  keys = jax.random.split(ks[5], len(leaves))
+  params = tree.unflatten([0.3 * jax.random.normal(k, a.shape) for a, k in zip(leaves, keys)])
+  v = jax.jit(expert.apply)({"params": params}, x, tau, h, f_hat, e)
+  ref = _reference_expert(params, *(np.asarray(a, np.float64) for a in (x, tau, h, f_hat, e)), heads=2)
+  np.testing.assert_allclose(v, ref, rtol=1e-4, atol=1e-4)
+
+
 def test_trained_expert_reads_tau_each_context_part_and_the_action_positions(tiny_lawam, tiny_inputs):
   cfg, host, params = tiny_lawam
   obs, tokens = tiny_inputs
