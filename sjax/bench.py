@@ -285,18 +285,20 @@ def _is_stream_line(name: str) -> bool:
   return not (name.startswith("XLA") or name in ("Steps", "Framework Name Scope", "Launch Stats"))
 
 
-def _trace_events(xplane_path: str) -> list[tuple[str, float]]:
-  """(name, duration ns) of every op the device ran: on a GPU the device planes' kernels (one
-  line per stream; the "XLA Modules" / "XLA Ops" summary lines are left out so nothing counts twice),
-  on a CPU the XLA client threads' innermost ops."""
-  data = jax.profiler.ProfileData.from_file(xplane_path)
-  planes = list(data.planes)
+def _device_lines(planes):
+  """The lines of a trace's device planes (GPU streams and summaries; none on a CPU)."""
+  return [line for plane in planes if plane.name.startswith("/device:") and "CUSTOM" not in plane.name
+          for line in plane.lines]
+
+
+def _trace_events(planes) -> list[tuple[str, float]]:
+  """(name, duration ns) of every op the device ran, from a trace's planes: on a GPU the device
+  planes' kernels (one line per stream; the "XLA Modules" / "XLA Ops" summary lines are left out so
+  nothing counts twice), on a CPU the XLA client threads' innermost ops."""
   events = []
-  for plane in planes:
-    if plane.name.startswith("/device:") and "CUSTOM" not in plane.name:
-      for line in plane.lines:
-        if _is_stream_line(line.name):
-          events += _leaves(line.events)
+  for line in _device_lines(planes):
+    if _is_stream_line(line.name):
+      events += _leaves(line.events)
   if events:
     return events
   for plane in planes:
@@ -308,19 +310,16 @@ def _trace_events(xplane_path: str) -> list[tuple[str, float]]:
   return events
 
 
-def _device_timeline(xplane_path: str) -> tuple[list[tuple[str, int, int]], list[tuple[int, int]]]:
+def _device_timeline(planes) -> tuple[list[tuple[str, int, int]], list[tuple[int, int]]]:
   """GPU traces only: every kernel as (name, start ns, end ns) on the stream lines, and every
   executed module as its (start ns, end ns) window on the "XLA Modules" line. Both empty on a CPU,
   whose trace has no device plane."""
   kernels, windows = [], []
-  for plane in jax.profiler.ProfileData.from_file(xplane_path).planes:
-    if not plane.name.startswith("/device:") or "CUSTOM" in plane.name:
-      continue
-    for line in plane.lines:
-      if line.name == "XLA Modules":
-        windows += [(e.start_ns, e.end_ns) for e in line.events]
-      elif _is_stream_line(line.name):
-        kernels += [(e.name, e.start_ns, e.end_ns) for e in line.events]
+  for line in _device_lines(planes):
+    if line.name == "XLA Modules":
+      windows += [(e.start_ns, e.end_ns) for e in line.events]
+    elif _is_stream_line(line.name):
+      kernels += [(e.name, e.start_ns, e.end_ns) for e in line.events]
   return kernels, windows
 
 
@@ -332,10 +331,10 @@ def call_timeline(kernels: list[tuple[str, int, int]], windows: list[tuple[int, 
   kernels of a call being those that start inside its window. Per call, `span` is the first
   kernel's start to the last one's end, `busy` the union of the kernels' intervals (overlapping
   streams count once) and `idle` = span - busy, the device waiting inside the call; p50s in ms
-  over the calls. `top_gaps`: the kernels most often followed by the longest waits, as {after: name,
-  us: mean wait a call, count: a call}; `gaps`: waits a call. A call whose span is its wall time but whose busy time is a
-  third of it is bound by launches or dependencies on the device; a span far below the wall is host
-  time before or after the device runs. None when no window holds a kernel.
+  over the calls. `top_gaps`: the kernels followed by the most waiting, as {after: name, us: mean
+  wait a call, count: a call}; `gaps`: waits a call. A call whose span is its wall time but whose
+  busy time is a third of it is bound by launches or dependencies on the device; a span far below
+  the wall is host time before or after the device runs. None when no window holds a kernel.
   """
   ks = sorted(kernels, key=lambda k: k[1])
   starts = np.array([k[1] for k in ks], dtype=np.int64)
@@ -390,8 +389,9 @@ def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 
       paths = [os.path.join(r, n) for r, _, ns in os.walk(d) for n in ns if n.endswith(".xplane.pb")]
       if not paths:
         raise RuntimeError(f"jax.profiler.trace wrote no .xplane.pb under {d}")
-      events = _trace_events(paths[0])
-      timeline = call_timeline(*_device_timeline(paths[0]))
+      planes = list(jax.profiler.ProfileData.from_file(paths[0]).planes)  # read once, for both
+      events = _trace_events(planes)
+      timeline = call_timeline(*_device_timeline(planes))
     total: dict[str, list] = {}
     for ev, ns in events:
       t = total.setdefault(ev, [0.0, 0])
@@ -482,9 +482,9 @@ def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | N
   (a CUDA graph, XLA's default for fusions and cuBLAS calls) are not traced one by one, so busy_ms
   then counts only the ops outside the graphs (eleventh session: 66 of 1308 for the lawam-2.3b plan,
   0.23 ms busy in a 6.9 ms call), which says nothing about launch- vs kernel-bound. With command
-  buffers off the trace still saw only 444 of the plan's 1308 (forty-third session, H200), with
-  per-call counts such as 29.85 of a kernel that runs 30 times: the profiler drops events, and
-  `kernel_count` counts instructions, some of which may launch nothing. busy_ms is then a lower
+  buffers off the trace still saw only 444 of the plan's 1308 (forty-third session, H200). Per-call
+  counts such as 29.85 of a kernel that runs 30 times say the profiler drops a few events; most of
+  the gap is `kernel_count` counting instructions that launch nothing. busy_ms is then a lower
   bound, and the warning says that instead of naming the flag."""
   if not kernels:
     return
