@@ -294,11 +294,15 @@ def _device_lines(planes):
 def _trace_events(planes) -> list[tuple[str, float]]:
   """(name, duration ns) of every op the device ran, from a trace's planes: on a GPU the device
   planes' kernels (one line per stream; the "XLA Modules" / "XLA Ops" summary lines are left out so
-  nothing counts twice), on a CPU the XLA client threads' innermost ops."""
+  nothing counts twice), on a CPU the XLA client threads' innermost ops.
+
+  A stream line's kernels never nest but can overlap their successor (on an H200 about 45% of the
+  backbone's did, forty-fifth session), so every one counts: `_leaves` there dropped them and read
+  434 of 793 kernels and 2.2 ms of a 5.9 ms busy time as "events the trace dropped"."""
   events = []
   for line in _device_lines(planes):
     if _is_stream_line(line.name):
-      events += _leaves(line.events)
+      events += [(e.name, e.duration_ns) for e in line.events]
   if events:
     return events
   for plane in planes:
@@ -351,15 +355,17 @@ def call_timeline(kernels: list[tuple[str, int, int]], windows: list[tuple[int, 
   is the first kernel's start to the last one's end, `busy` the union of the kernels' intervals
   (overlapping streams count once) and `idle` = span - busy, the device waiting inside the call;
   p50s in ms over the calls. `top_gaps`: the kernels followed by the most waiting, as {after:
-  name, us: mean wait a call, count: a call}; `gaps`: waits a call; `kernels_per_call`: [min,
-  max], equal when the windows cut the trace into calls of one program correctly. A call whose
+  name, us: mean wait a call, count: a call}; `gaps`: waits a call; `overlaps`: kernels a call
+  (p50) that start before the latest end so far (another stream, or a launch that overlaps its
+  predecessor on one stream); `kernels_per_call`: [min, max], equal when the windows cut the trace
+  into calls of one program correctly. A call whose
   span is its wall time but whose busy time is a third of it is bound by launches or dependencies
   on the device; a span far below the wall is host time before or after the device runs. None
   when no window holds a kernel.
   """
   ks = sorted(kernels, key=lambda k: k[1])
   starts = np.array([k[1] for k in ks], dtype=np.int64)
-  spans, busy, idle, counts, n = [], [], [], [], 0
+  spans, busy, idle, counts, overlaps, n = [], [], [], [], [], 0
   gaps: dict[str, list] = {}
   for w0, w1 in windows:
     # "right": a 0-ns kernel at the window's end belongs to it
@@ -370,16 +376,19 @@ def call_timeline(kernels: list[tuple[str, int, int]], windows: list[tuple[int, 
     n += 1
     counts.append(len(call))
     covered, end, last = 0, call[0][1], call[0][0]  # `last`: the kernel that ends at `end`
-    for name, a, b in call:
+    overlap = 0
+    for i, (name, a, b) in enumerate(call):
       if a > end:  # the device waits from the latest end so far to this start
         g = gaps.setdefault(last, [0, 0])
         g[0] += a - end
         g[1] += 1
+      overlap += i > 0 and a < end
       covered += max(0, b - max(a, end))
       if b > end:
         end, last = b, name
     span = end - call[0][1]
     spans.append(span)
+    overlaps.append(overlap)
     busy.append(covered)
     idle.append(span - covered)
   if not n:
@@ -387,7 +396,7 @@ def call_timeline(kernels: list[tuple[str, int, int]], windows: list[tuple[int, 
   ranked = sorted(gaps.items(), key=lambda kv: -kv[1][0])[:top]
   return {"calls": n, "span_ms": float(np.median(spans)) / 1e6, "busy_ms": float(np.median(busy)) / 1e6,
           "idle_ms": float(np.median(idle)) / 1e6, "gaps": sum(c for _, c in gaps.values()) / n,
-          "kernels_per_call": [min(counts), max(counts)],
+          "kernels_per_call": [min(counts), max(counts)], "overlaps": float(np.median(overlaps)),
           "top_gaps": [{"after": k[:120], "us": t / 1e3 / n, "count": c / n} for k, (t, c) in ranked]}
 
 
@@ -521,11 +530,11 @@ def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | N
   (a CUDA graph, XLA's default for fusions and cuBLAS calls) are not traced one by one, so busy_ms
   then counts only the ops outside the graphs (eleventh session: 66 of 1308 for the lawam-2.3b plan,
   0.23 ms busy in a 6.9 ms call), which says nothing about launch- vs kernel-bound. With command
-  buffers off two H200 traces of one plan saw 444 ops a call (2.24 ms busy; its per-layer kernels
-  28-29.85 times of 32) and 695 (4.35 ms; 31.95-32 of 32) (forty-third and forty-fourth
-  sessions): the profiler drops events, by a different share in each process, and `kernel_count`
-  also counts instructions that launch nothing. busy_ms is then a lower bound, and the warning
-  says that instead of naming the flag."""
+  buffers off an H200 trace of that plan holds 793 kernels in every one of 20 calls (forty-fifth
+  session; the 444 and 695 read before came from dropping the kernels that overlap their
+  successor, see _trace_events), so `kernel_count` also counts instructions that launch nothing.
+  Under half traced with command buffers off, busy_ms may be a lower bound, and the warning says
+  that instead of naming the flag."""
   if not kernels:
     return
   off = command_buffers_off(xla_flags)
@@ -535,8 +544,8 @@ def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | N
       if prof["traced_fraction"] < 0.5:
         if off:
           logging.warning("profile of %s saw %.0f of its %d counted kernels with command buffers off: "
-                          "the trace dropped events or the count includes instructions that launch "
-                          "nothing, so busy_ms is a lower bound", name, prof["ops"], kernels[name])
+                          "the count includes instructions that launch nothing or the trace dropped "
+                          "events, so busy_ms may be a lower bound", name, prof["ops"], kernels[name])
         else:
           logging.warning("profile of %s saw %.0f of its %d kernels: command buffers hide their "
                           "kernels from the trace, so busy_ms undercounts; rerun with "

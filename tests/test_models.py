@@ -2,6 +2,7 @@
 
 import dataclasses
 import time
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -472,8 +473,8 @@ def test_trace_coverage_flags_a_trace_that_missed_the_graphs_kernels(caplog):
   assert abs(prof["velocity"]["traced_fraction"] - 650 / 655) < 1e-12
   warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
   assert len(warned) == 1 and "plan_cached" in warned[0] and "command_buffer" in warned[0]
-  # With command buffers already off, the advice to turn them off would be wrong (forty-third
-  # session: 444 of 1308 traced): the warning must call busy_ms a lower bound instead.
+  # With command buffers already off, the advice to turn them off would be wrong: the warning must
+  # call busy_ms a possible lower bound instead.
   caplog.clear()
   with caplog.at_level("WARNING"):
     bench._check_trace_coverage(prof, {"plan_cached": 1308},
@@ -494,11 +495,28 @@ def test_call_timeline_splits_a_call_into_kernels_and_waits():
   assert t["calls"] == 2 and t["gaps"] == 1.0
   assert t["span_ms"] == 450e-6 and t["busy_ms"] == 325e-6 and t["idle_ms"] == 125e-6
   assert t["top_gaps"] == [{"after": "a", "us": (50 + 200) / 1e3 / 2, "count": 1.0}]
+  assert t["overlaps"] == 0.5  # c starts inside b in call 1, nothing overlaps in call 2
   # A wait is charged to the kernel that ended last, not to the one launched last: c ends at 400
   # after d starts at 300 and ends at 350, so the wait to e is after c.
   t = bench.call_timeline([("c", 0, 400), ("d", 300, 350), ("e", 450, 500)], [(0, 500)])
   assert t["top_gaps"] == [{"after": "c", "us": 0.05, "count": 1.0}] and t["idle_ms"] == 50e-6
-  assert t["kernels_per_call"] == [3, 3]
+  assert t["kernels_per_call"] == [3, 3] and t["overlaps"] == 1.0
+
+
+def test_trace_events_count_every_kernel_of_a_stream_line():
+  # On an H200 about 45% of the backbone's kernels start before their predecessor on the same
+  # stream ends (forty-fifth session). Each is a kernel of its own: dropping the overlapped ones
+  # (the CPU's rule for nested ops) read 434 of 793 kernels a call. The summary lines must not
+  # count, and a CPU trace still keeps only its innermost ops.
+  ev = lambda n, a, b: SimpleNamespace(name=n, start_ns=a, end_ns=b, duration_ns=b - a)
+  stream = SimpleNamespace(name="Stream #14(Compute)", events=[ev("a", 0, 100), ev("b", 90, 200),
+                                                                ev("c", 150, 300)])
+  summary = SimpleNamespace(name="XLA Ops", events=[ev("op", 0, 300)])
+  gpu = [SimpleNamespace(name="/device:GPU:0", lines=[summary, stream])]
+  assert bench._trace_events(gpu) == [("a", 100), ("b", 110), ("c", 150)]
+  cpu = [SimpleNamespace(name="/host:CPU", lines=[SimpleNamespace(
+      name="tf_XLAEigen", events=[ev("while", 0, 300), ev("dot", 10, 100), ev("add", 120, 200)])])]
+  assert bench._trace_events(cpu) == [("dot", 90), ("add", 80)]
 
 
 def test_split_calls_cuts_a_trace_at_the_waits_between_calls():
