@@ -405,7 +405,8 @@ def stage_profiles(host: Host, params, obs, tokens, iters: int = 20, top: int = 
   """Where each stage's time goes on the device, from a jax.profiler trace of `iters` calls.
 
   Per stage: `wall_ms` (p50 of the traced calls, blocking), `busy_ms` (the device's summed op
-  time a call: the compute; wall - busy is launch and idle time), `ops` (op events a call) and the
+  time a call: the compute; wall - busy is launch and idle time; where kernels overlap the sum
+  exceeds the timeline's union, which is the device's busy time), `ops` (op events a call) and the
   `top` ops by time as {name, ms a call, count a call}. A stage whose busy time is far below its wall
   time is launch-bound, one whose busy time is its wall time is bound by its kernels. On a GPU also
   `timeline` (see call_timeline): the device's span of a call, its waits between kernels and the
@@ -613,8 +614,9 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
       out["schedules"][spec] = entry
       if on_update is not None:
         on_update(out)
-  # Last: rungs timed after jax.profiler.trace in one process ran 14% and 34% slower than in
-  # processes without a trace (H200, forty-third and forty-fourth sessions), so they come first.
+  # Last, so no rung is timed after a trace (those ran 14% and 34% slow on an H200, forty-third
+  # and forty-fourth sessions; timed first, the forty-fifth's still ran 20% slow, so the trace is
+  # not the only cause, but a trace before a rung can only add doubt).
   if profile:
     out["stages_profile"] = stage_profiles(host, params, obs, tokens, calls=calls)
     _check_trace_coverage(out["stages_profile"], out.get("stages_kernels"))
