@@ -1,6 +1,7 @@
 """Hosts at the tiny size, presets, tokenizer, prompt-cache exactness and the bench ladder."""
 
 import dataclasses
+import functools
 import time
 from types import SimpleNamespace
 
@@ -135,18 +136,38 @@ def test_text_states_are_causal_and_padding_leaves_the_plan_unchanged(tiny_lawam
   j = 7  # the first token that differs ("place" / "push"): earlier text states cannot see it
   np.testing.assert_array_equal(states[0, :j], states[1, :j])
   assert not np.allclose(states[0, j], states[1, j])
-  # The same instruction padded to 8 or to max_tokens: pad tokens are invisible to the plan. pi05's
-  # e holds the pad states themselves, so only its z is padding-free. (pi05's params are lawam's:
-  # the heads have the same shapes; pi05 has no latent teacher.)
+  # The same instruction padded to 8 or to max_tokens: pad tokens are invisible to the plan and to
+  # the expert. pi05's e has a row per token position, the pads' zero, and its expert masks them,
+  # so its actions do not depend on how far the instruction is padded; without the mask they
+  # would. (pi05's params are lawam's: the heads have the same shapes; no latent teacher.)
   short = models.Tokenizer(cfg.vocab_size, 8).encode(["pick up the block"] * B)
   long = np.pad(short, ((0, 0), (0, cfg.max_tokens - 8)))
-  pi05 = models.make_host(config.get_preset("tiny", host="pi05"))
-  for h, p in ((host, params), (pi05, dict(params, latent={}))):
-    plan = jax.jit(h.plan)
-    (e8, z8), (e12, z12) = plan(p, obs, jnp.asarray(short)), plan(p, obs, jnp.asarray(long))
+  pi05_cfg = config.get_preset("tiny", host="pi05")
+  unmasked = models.make_standard_host(pi05_cfg, models.hosts.TokenHeads(pi05_cfg), False)
+  x = jax.random.normal(jax.random.PRNGKey(5), (B, cfg.H, cfg.action_dim))
+  tau = jnp.full((B,), 0.4)
+
+  def actions(h, p, tokens):
+    e, z = h.plan(p, obs, tokens)
+    hh = h.encode(p, obs)
+    return e, z, h.velocity(p, x, tau, hh, h.predict(p, hh, z), e)
+
+  for h, p in ((host, params), (models.make_host(pi05_cfg), dict(params, latent={})),
+               (unmasked, dict(params, latent={}))):
+    run = jax.jit(functools.partial(actions, h))
+    (e8, z8, v8), (e12, z12, v12) = run(p, jnp.asarray(short)), run(p, jnp.asarray(long))
     np.testing.assert_allclose(z8, z12, atol=1e-5, err_msg=h.name)
-    if h.name == "lawam":
+    if h is host:
       np.testing.assert_allclose(e8, e12, atol=1e-5)
+    else:  # pi05: one row a token position, exactly the pads' zero
+      assert e12.shape[1] == e8.shape[1] + cfg.max_tokens - 8
+      nonzero = np.any(np.asarray(e12) != 0, axis=-1)
+      np.testing.assert_array_equal(nonzero[:, :cfg.max_tokens], long != 0)
+      assert nonzero[:, cfg.max_tokens:].all() and (long == 0).any()
+    if h is unmasked:
+      assert not np.allclose(v8, v12, atol=1e-4)
+    else:
+      np.testing.assert_allclose(v8, v12, atol=1e-5, err_msg=h.name)
 
 
 def test_patch_merging_keeps_each_merged_token_one_square_of_patches():

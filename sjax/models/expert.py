@@ -22,7 +22,11 @@ _N_MOD = 9  # (shift, scale, gate) x (self-attention, cross-attention, MLP)
 
 
 class Expert(nn.Module):
-  """x (B, H, A), tau (B,), h (B, N_h, d_h), f_hat (B, N_h, d_h), e (B, N_e, d_e) -> v f32 (B, H, A)."""
+  """x (B, H, A), tau (B,), h (B, N_h, d_h), f_hat (B, N_h, d_h), e (B, N_e, d_e) -> v f32 (B, H, A).
+
+  `mask_zero_e`: rows of e that are exactly zero are padding, and the cross-attention does not see
+  them (pi05, whose e holds the instruction's pad positions as zero rows).
+  """
   H: int
   width: int
   n_layers: int
@@ -31,6 +35,7 @@ class Expert(nn.Module):
   dtype: Any = jnp.float32
   unroll: int = 1
   attention: str = "xla"
+  mask_zero_e: bool = False
 
   @nn.compact
   def __call__(self, x, tau, h, f_hat, e):
@@ -53,6 +58,11 @@ class Expert(nn.Module):
         nn.Dense(d, dtype=dt, name="ctx_e")(e.astype(dt)) + kinds[2],
     ], axis=1)
     ctx = nn.LayerNorm(dtype=dt, name="ctx_norm")(ctx)
+    cross_mask = None
+    if self.mask_zero_e:  # (B, H, N_ctx): h and f_hat always, e where its row is not all zero
+      keep = jnp.concatenate([jnp.ones(h.shape[:2], bool), jnp.ones(f_hat.shape[:2], bool),
+                              jnp.any(e != 0, axis=-1)], axis=1)
+      cross_mask = jnp.broadcast_to(keep[:, None, :], (b, hh, keep.shape[1]))
     w_ckv = self.param("cross_kv", layers.dense_init(), (n, d, 2 * d)).astype(dt)
     ckv = jnp.einsum("bsd,ndk->nbsk", ctx, w_ckv).reshape(n, b, ctx.shape[1], 2, self.heads, hd)
 
@@ -76,7 +86,7 @@ class Expert(nn.Module):
       y = y + md[2] * (o @ lp["out"])
       z = layers.layer_norm(y, one, nil) * (1 + md[4]) + md[3]
       q = (z @ lp["cq"]).reshape(b, hh, self.heads, hd)
-      o = layers.attention(q, kv[:, :, 0], kv[:, :, 1], None, self.attention).reshape(b, hh, d)
+      o = layers.attention(q, kv[:, :, 0], kv[:, :, 1], cross_mask, self.attention).reshape(b, hh, d)
       y = y + md[5] * (o @ lp["cout"])
       z = layers.layer_norm(y, one, nil) * (1 + md[7]) + md[6]
       y = y + md[8] * (nn.gelu(z @ lp["up"] + lp["up_b"], approximate=True) @ lp["down"])

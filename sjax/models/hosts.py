@@ -16,7 +16,8 @@ obs = {"images": uint8 (B, C, R, R, 3), "proprio": f32 (B, P)}; tokens int32 (B,
 
 The three hosts follow the paper's transfer study and differ in what the expert reads as e:
   lawam   e = the states of N_q learned plan queries; z = a head on the pooled queries; q teaches z.
-  pi05    e = every backbone token state (text, vision, proprio); z = a pooled projection with no
+  pi05    e = every backbone token state (text, vision, proprio), the instruction's pad positions
+          as zero rows that its expert does not attend to; z = a pooled projection with no
           teacher (has_latent_teacher=False, latent_target returns zeros).
   flower  e = the vision, proprio and query states (the encoder side of a Florence-like model); a
           smaller backbone and expert by preset.
@@ -72,14 +73,15 @@ class QueryHeads(nn.Module):
 
 
 class TokenHeads(nn.Module):
-  """pi05: e = every token state; z = a projection of the masked mean over all tokens."""
+  """pi05: e = every token state, the instruction's pad positions as zero rows (its expert masks
+  them: Expert.mask_zero_e); z = a projection of the mean over the non-pad tokens."""
   cfg: ModelConfig
 
   @nn.compact
   def __call__(self, text, rest, text_mask):
-    e = jnp.concatenate([text, rest], axis=1).astype(jnp.float32)
     w = jnp.concatenate([text_mask, jnp.ones(rest.shape[:2], bool)], axis=1).astype(jnp.float32)
-    pooled = (e * w[..., None]).sum(1) / w.sum(1, keepdims=True)
+    e = jnp.concatenate([text, rest], axis=1).astype(jnp.float32) * w[..., None]
+    pooled = e.sum(1) / w.sum(1, keepdims=True)
     return e, nn.Dense(self.cfg.d_z, name="z")(pooled)
 
 
@@ -104,15 +106,18 @@ def check_tokens(cfg: ModelConfig, tokens) -> None:
                      f"{tokens.dtype} {tuple(tokens.shape)}")
 
 
-def make_standard_host(cfg: ModelConfig, heads: nn.Module, has_latent_teacher: bool) -> Host:
-  """A host from the shared Backbone / VisionEncoder / FuturePredictor / Expert with custom heads."""
+def make_standard_host(cfg: ModelConfig, heads: nn.Module, has_latent_teacher: bool,
+                       mask_zero_e: bool = False) -> Host:
+  """A host from the shared Backbone / VisionEncoder / FuturePredictor / Expert with custom heads.
+
+  `mask_zero_e`: the heads mark padding in e as zero rows, which the expert does not attend to."""
   dt = jnp.dtype(cfg.dtype)
   encoder = VisionEncoder(cfg.enc_width, cfg.enc_layers, cfg.enc_heads, cfg.enc_patch, dt,
                           cfg.scan_unroll, cfg.attention)
   backbone = Backbone(cfg)
   predictor = FuturePredictor(cfg.pred_layers, cfg.enc_heads, dt, cfg.scan_unroll, cfg.attention)
   expert = Expert(cfg.H, cfg.expert_width, cfg.expert_layers, cfg.expert_heads,
-                  cfg.expert_mlp_ratio, dt, cfg.scan_unroll, cfg.attention)
+                  cfg.expert_mlp_ratio, dt, cfg.scan_unroll, cfg.attention, mask_zero_e)
   latent = LatentActionEncoder(cfg.d_z, 2 * cfg.enc_width)
 
   def init(key):
@@ -176,7 +181,7 @@ def make_standard_host(cfg: ModelConfig, heads: nn.Module, has_latent_teacher: b
 
 _REGISTRY: dict[str, Callable[[ModelConfig], Host]] = {
     "lawam": lambda cfg: make_standard_host(cfg, QueryHeads(cfg, "queries"), True),
-    "pi05": lambda cfg: make_standard_host(cfg, TokenHeads(cfg), False),
+    "pi05": lambda cfg: make_standard_host(cfg, TokenHeads(cfg), False, mask_zero_e=True),
     "flower": lambda cfg: make_standard_host(cfg, QueryHeads(cfg, "rest"), True),
 }
 
