@@ -6,9 +6,9 @@
   python -m experiments.gen_data --suite=spatial --exec_noise=0.3 --out=DIR   (DART-style recoveries)
   python -m experiments.gen_data --suite=spatial --expert=reactive --out=DIR   (the state-feedback expert)
 
-One jitted rollout per suite (lax.scan over steps, vmap over the episodes of one task); one shard per
-task, written atomically; a rerun resumes from the first missing shard. All episodes are kept with
-their success flag (training filters). The settings are recorded in DIR/generation.json first,
+One jitted rollout per suite (lax.scan over steps, vmap over the episodes of --tasks_per_call
+tasks); one shard per task, written atomically; a rerun regenerates only the missing or corrupt
+shards. All episodes are kept with their success flag (training filters). The settings are recorded in DIR/generation.json first,
 and a rerun with other settings is an error (its shards would mix two datasets). With
 --suite=all, task names are prefixed by the suite, and episodes (and qpos states, whose width
 differs per suite) are zero/last-frame padded to the longest.
@@ -45,6 +45,9 @@ _LEVEL = flags.DEFINE_integer("level", 2, "Perturbation level, 1..3.", lower_bou
 # another policy drove (experiments.dagger --labeller=reactive).
 EXPERTS = {"script": expert_lib.make, "reactive": reactive.make}
 _EXPERT = flags.DEFINE_enum("expert", "script", list(EXPERTS), "The demonstrating expert.")
+_TASKS_PER_CALL = flags.DEFINE_integer(
+    "tasks_per_call", 1, "Tasks of one suite per rollout call (0: all of the suite's missing ones, "
+    "for a GPU, where one task's episodes leave the device idle); the data is the same.", lower_bound=0)
 _EXEC_NOISE = flags.DEFINE_float("exec_noise", 0.0, "Std of Gaussian noise added to the executed motion "
                                  "(action units); the labels stay the expert's own actions, so the "
                                  "data shows its corrections (DART).", lower_bound=0.0)
@@ -74,7 +77,8 @@ def main(argv):
     generate(suite=_SUITE.value, episodes_per_task=_EPISODES.value, out=_OUT.value, seed=_SEED.value,
              dynamic=_DYNAMIC.value, image_size=_IMAGE_SIZE.value, preview=_PREVIEW.value,
              tasks=_TASKS.value, max_steps=_MAX_STEPS.value, perturbation=_PERTURBATION.value,
-             level=_LEVEL.value, exec_noise=_EXEC_NOISE.value, expert=_EXPERT.value)
+             level=_LEVEL.value, exec_noise=_EXEC_NOISE.value, expert=_EXPERT.value,
+             tasks_per_call=_TASKS_PER_CALL.value)
   except ValueError as err:  # unknown task or family, settings that differ from the dataset's: one line
     raise SystemExit(f"gen_data: {err}") from None
 
@@ -82,7 +86,7 @@ def main(argv):
 def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dynamic: bool = False,
              image_size: int = 32, preview: str | None = None, tasks: list[str] | None = None,
              max_steps: int | None = None, perturbation: str | None = None, level: int = 2,
-             exec_noise: float = 0.0, expert: str = "script",
+             exec_noise: float = 0.0, expert: str = "script", tasks_per_call: int = 1,
              _cache: dict | None = None) -> dataset.DatasetMeta:
   """Writes (or completes) the dataset at `out`; returns its meta. Arguments mirror the flags.
 
@@ -90,6 +94,8 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
   fold_in(episode key, sjax.rollout.PERTURB_FOLD), as evaluation draws them); None: unperturbed.
   exec_noise: envs.expert.rollout's executed-action noise (meta.extra records it).
   expert: a name of EXPERTS (meta.extra records it).
+  tasks_per_call: tasks of one suite per compiled rollout call (0: every missing task of the
+  suite); the shards are the same. A call that runs out of device memory falls back to one task.
   """
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -100,6 +106,8 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
     envs.perturb.check_family(perturbation)
   if expert not in EXPERTS:
     raise ValueError(f"--expert={expert!r} is not one of {sorted(EXPERTS)}")
+  if tasks_per_call < 0:
+    raise ValueError(f"--tasks_per_call={tasks_per_call} must be >= 0 (0: all of a suite's tasks)")
 
   items = plan(suite, tasks)
   kw = {"max_steps": max_steps} if max_steps else {}
@@ -129,23 +137,24 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
   stale = dataset.remove_stale_temps(out)  # one writer per --out: these are a killed run's
   if stale:
     logging.warning("removed %d partial file(s) a killed run left in %s: %s", len(stale), out, stale)
-  successes, first_frames, start = [], [], time.time()
+  successes, first_frames, pending = {}, {}, []
   for index, (s, task_index, name) in enumerate(items):
     path = dataset.shard_path(out, index)
-    env = suite_envs[s]
     if os.path.exists(path):
       try:
         with np.load(path) as z:
-          success, first_frame = z["success"], z["images"][0, 0]
+          successes[index], first_frames[index] = z["success"], z["images"][0, 0]
       except dataset.UNREADABLE + (KeyError,) as err:  # KeyError: an array missing
         # Shards are written atomically, so this one was damaged afterwards; its seed is its index,
         # so regenerating it gives the same episodes.
         logging.warning("shard %d (%s) at %s is corrupt (%s): regenerating it", index, name, path, err)
       else:
-        successes.append(success)
-        first_frames.append(first_frame)
         logging.info("shard %d (%s) exists: skipped", index, name)
         continue
+    pending.append(index)
+
+  def rollout_of(s):
+    env = suite_envs[s]
     cache_key = (s, dynamic, image_size, env.max_steps, perturbation, level, exec_noise, expert)
     if cache_key not in rollouts:
       ex = EXPERTS[expert](env)
@@ -155,17 +164,45 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
             perturbation, jax.random.fold_in(k, PERTURB_FOLD), level)
         return expert_lib.rollout(env, ex, k, t, observe=True, perturb=p, exec_noise=exec_noise)
       rollouts[cache_key] = jax.jit(jax.vmap(one))
-    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), index), n)
-    final, traj = rollouts[cache_key](keys, jnp.full((n,), task_index, jnp.int32))
-    traj = jax.tree.map(np.asarray, traj)
-    arrays = dataset.pack_episodes(traj, final.success, index, t_max, nq_max)
-    dataset.write_shard(out, index, arrays)
-    successes.append(arrays["success"])
-    first_frames.append(arrays["images"][0, 0])
+    return rollouts[cache_key]
+
+  # Calls of up to tasks_per_call missing tasks of one suite (0: all of them). Episode keys stay
+  # the shard's own (fold_in(seed, index)), so a call of many tasks writes the shards one task a
+  # call would; on a GPU one call of a suite's tasks fills the device where one task idles it.
+  calls = []
+  for s in dict.fromkeys(items[i][0] for i in pending):
+    mine = [i for i in pending if items[i][0] == s]
+    size = len(mine) if tasks_per_call == 0 else tasks_per_call
+    calls += [mine[j:j + size] for j in range(0, len(mine), size)]
+  start, written = time.time(), 0
+  while calls:
+    group = calls.pop(0)
+    keys = jnp.concatenate([jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), n)
+                            for i in group])
+    task_ids = jnp.asarray(np.repeat([items[i][1] for i in group], n), jnp.int32)
+    try:
+      final, traj = rollout_of(items[group[0]][0])(keys, task_ids)
+      traj, success = jax.tree.map(np.asarray, traj), np.asarray(final.success)
+    except jax.errors.JaxRuntimeError as err:
+      if len(group) == 1 or "RESOURCE_EXHAUSTED" not in str(err):
+        raise
+      logging.warning("a call of %d tasks ran out of device memory: one task a call for them",
+                      len(group))
+      calls = [[i] for i in group] + calls
+      continue
+    written += len(group)  # the ETA is per call: a call's shards finish together
     elapsed = time.time() - start
-    done_items = index + 1
-    logging.info("shard %d/%d %s: success %.2f, %.1f s, ETA %.0f s", done_items, len(items), name,
-                 arrays["success"].mean(), elapsed, elapsed / done_items * (len(items) - done_items))
+    for j, index in enumerate(group):
+      part = slice(j * n, (j + 1) * n)
+      arrays = dataset.pack_episodes(jax.tree.map(lambda a: a[part], traj), success[part], index,
+                                     t_max, nq_max)
+      dataset.write_shard(out, index, arrays)
+      successes[index], first_frames[index] = arrays["success"], arrays["images"][0, 0]
+      logging.info("shard %d/%d %s: success %.2f, %.1f s, ETA %.0f s", index + 1, len(items),
+                   items[index][2], arrays["success"].mean(), elapsed,
+                   elapsed / written * (len(pending) - written))
+  successes = [successes[i] for i in range(len(items))]
+  first_frames = [first_frames[i] for i in range(len(items))]
   any_env = next(iter(suite_envs.values()))
   rate = float(np.concatenate(successes).mean())
   meta = dataset.DatasetMeta(

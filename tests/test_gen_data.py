@@ -113,3 +113,47 @@ def test_unknown_expert_is_rejected_before_any_rollout(tmp_path):
   with pytest.raises(ValueError, match="--expert='oracle' is not one of"):
     gen_data.generate(suite="goal", episodes_per_task=1, out=str(tmp_path / "d"), expert="oracle")
   assert not (tmp_path / "d").exists()
+
+
+def _shards(out, indices):
+  return [dict(np.load(dataset.shard_path(out, i))) for i in indices]
+
+
+def test_tasks_in_one_call_write_the_shards_one_task_a_call_writes(generated, tmp_path):
+  # --tasks_per_call=0 runs a suite's tasks in one rollout (for a GPU). Keys stay the shard's own,
+  # so the shards must be the one-task-a-call fixture's, array for array, and the log order and
+  # the meta's per-task rates must follow the tasks.
+  out, _, cache = generated
+  two = GOAL_TASKS[:2]  # item indices 0 and 1, as in the fixture
+  meta = gen_data.generate(suite="goal", episodes_per_task=2, out=str(tmp_path / "b"), seed=0,
+                           image_size=16, max_steps=80, tasks=two, tasks_per_call=0, _cache=cache)
+  for got, want in zip(_shards(str(tmp_path / "b"), [0, 1]), _shards(out, [0, 1])):
+    assert set(got) == set(want)
+    for k in want:
+      np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+  assert list(meta.extra["per_task_success"]) == two and meta.episodes == 4
+
+
+def test_a_call_out_of_device_memory_falls_back_to_one_task_a_call(generated, tmp_path):
+  import jax  # pylint: disable=g-import-not-at-top
+  out, _, cache = generated
+  (key, fn), = [(k, f) for k, f in cache.items() if k[0] == "goal"]
+  calls = []
+
+  def tight(keys, task_ids):  # a device that holds one task's episodes, not two
+    calls.append(keys.shape[0])
+    if keys.shape[0] > 2:
+      raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate")
+    return fn(keys, task_ids)
+
+  cache[key] = tight
+  try:
+    gen_data.generate(suite="goal", episodes_per_task=2, out=str(tmp_path / "c"), seed=0,
+                      image_size=16, max_steps=80, tasks=GOAL_TASKS[:2], tasks_per_call=0, _cache=cache)
+  finally:
+    cache[key] = fn
+  assert calls == [4, 2, 2]
+  for got, want in zip(_shards(str(tmp_path / "c"), [0, 1]), _shards(out, [0, 1])):
+    np.testing.assert_array_equal(got["actions"], want["actions"])
+  with pytest.raises(ValueError, match="tasks_per_call"):
+    gen_data.generate(suite="goal", episodes_per_task=2, out=str(tmp_path / "d"), tasks_per_call=-1)
