@@ -47,10 +47,15 @@ EXPERTS = {"script": expert_lib.make, "reactive": reactive.make}
 _EXPERT = flags.DEFINE_enum("expert", "script", list(EXPERTS), "The demonstrating expert.")
 _TASKS_PER_CALL = flags.DEFINE_integer(
     "tasks_per_call", 1, "Tasks of one suite per rollout call (0: all of the suite's missing ones, "
-    "for a GPU, where one task's episodes leave the device idle); the data is the same.", lower_bound=0)
+    "for a GPU, where one task's episodes leave the device idle); the episodes' keys are the same.",
+    lower_bound=0)
 _EXEC_NOISE = flags.DEFINE_float("exec_noise", 0.0, "Std of Gaussian noise added to the executed motion "
                                  "(action units); the labels stay the expert's own actions, so the "
                                  "data shows its corrections (DART).", lower_bound=0.0)
+
+
+# How an allocation failure reads in a JaxRuntimeError (XLA's own, or through cuBLAS / the driver).
+_OUT_OF_MEMORY = ("resource_exhausted", "out of memory", "alloc_failed")
 
 
 def plan(suite: str, only: list[str] | None) -> list[tuple[str, int, str]]:
@@ -95,7 +100,8 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
   exec_noise: envs.expert.rollout's executed-action noise (meta.extra records it).
   expert: a name of EXPERTS (meta.extra records it).
   tasks_per_call: tasks of one suite per compiled rollout call (0: every missing task of the
-  suite); the shards are the same. A call that runs out of device memory falls back to one task.
+  suite); the episodes' keys are the same. After a call runs out of device memory every later
+  call is one task.
   """
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -167,8 +173,10 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
     return rollouts[cache_key]
 
   # Calls of up to tasks_per_call missing tasks of one suite (0: all of them). Episode keys stay
-  # the shard's own (fold_in(seed, index)), so a call of many tasks writes the shards one task a
-  # call would; on a GPU one call of a suite's tasks fills the device where one task idles it.
+  # the shard's own (fold_in(seed, index)), so a call of many tasks runs the episodes one task a
+  # call would (bitwise on the CPU; a GPU may compile another batch size to other kernels); on a
+  # GPU one call of a suite's tasks fills the device where one task idles it. A call's shards are
+  # written when it returns, so a run killed mid-call redoes that call's tasks on resume.
   calls = []
   for s in dict.fromkeys(items[i][0] for i in pending):
     mine = [i for i in pending if items[i][0] == s]
@@ -184,11 +192,11 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
       final, traj = rollout_of(items[group[0]][0])(keys, task_ids)
       traj, success = jax.tree.map(np.asarray, traj), np.asarray(final.success)
     except jax.errors.JaxRuntimeError as err:
-      if len(group) == 1 or "RESOURCE_EXHAUSTED" not in str(err):
+      if len(group) == 1 or not any(m in str(err).lower() for m in _OUT_OF_MEMORY):
         raise
-      logging.warning("a call of %d tasks ran out of device memory: one task a call for them",
+      logging.warning("a call of %d tasks ran out of device memory: one task a call from here on",
                       len(group))
-      calls = [[i] for i in group] + calls
+      calls = [[i] for g in [group] + calls for i in g]
       continue
     written += len(group)  # the ETA is per call: a call's shards finish together
     elapsed = time.time() - start

@@ -534,7 +534,7 @@ def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | N
   buffers off an H200 trace of that plan holds 793 kernels in every one of 20 calls (forty-fifth
   session; the 444 and 695 read before came from dropping the kernels that overlap their
   successor, see _trace_events), so `kernel_count` also counts instructions that launch nothing.
-  Under half traced with command buffers off, busy_ms may be a lower bound, and the warning says
+  Under half traced with command buffers off, busy_ms may miss kernels, and the warning says
   that instead of naming the flag."""
   if not kernels:
     return
@@ -546,7 +546,7 @@ def _check_trace_coverage(profiles: dict[str, dict], kernels: dict[str, int] | N
         if off:
           logging.warning("profile of %s saw %.0f of its %d counted kernels with command buffers off: "
                           "the count includes instructions that launch nothing or the trace dropped "
-                          "events, so busy_ms may be a lower bound", name, prof["ops"], kernels[name])
+                          "events, so busy_ms may miss kernels", name, prof["ops"], kernels[name])
         else:
           logging.warning("profile of %s saw %.0f of its %d kernels: command buffers hide their "
                           "kernels from the trace, so busy_ms undercounts; rerun with "
@@ -620,7 +620,7 @@ def run_bench(cfg: ModelConfig, specs: list[str], rungs: tuple[str, ...] = RUNGS
   if profile:
     out["stages_profile"] = stage_profiles(host, params, obs, tokens, calls=calls)
     _check_trace_coverage(out["stages_profile"], out.get("stages_kernels"))
-    logging.info("stages (device busy ms / wall ms): %s", {
+    logging.info("stages (summed kernel ms / wall ms; the timeline's busy is their union): %s", {
         k: (round(v["busy_ms"], 3), round(v["wall_ms"], 3)) for k, v in out["stages_profile"].items()})
     for k, v in out["stages_profile"].items():
       if "timeline" in v:

@@ -147,13 +147,13 @@ def test_a_call_out_of_device_memory_falls_back_to_one_task_a_call(generated, tm
     return fn(keys, task_ids)
 
   cache[key] = tight
-  try:
+  try:  # two calls of two tasks planned: after the first fails, every call is one task
     gen_data.generate(suite="goal", episodes_per_task=2, out=str(tmp_path / "c"), seed=0,
-                      image_size=16, max_steps=80, tasks=GOAL_TASKS[:2], tasks_per_call=0, _cache=cache)
+                      image_size=16, max_steps=80, tasks=GOAL_TASKS[:4], tasks_per_call=2, _cache=cache)
   finally:
     cache[key] = fn
-  assert calls == [4, 2, 2]
-  for got, want in zip(_shards(str(tmp_path / "c"), [0, 1]), _shards(out, [0, 1])):
+  assert calls == [4, 2, 2, 2, 2]
+  for got, want in zip(_shards(str(tmp_path / "c"), range(4)), _shards(out, range(4))):
     np.testing.assert_array_equal(got["actions"], want["actions"])
   with pytest.raises(ValueError, match="tasks_per_call"):
     gen_data.generate(suite="goal", episodes_per_task=2, out=str(tmp_path / "d"), tasks_per_call=-1)

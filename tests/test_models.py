@@ -495,13 +495,13 @@ def test_trace_coverage_flags_a_trace_that_missed_the_graphs_kernels(caplog):
   warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
   assert len(warned) == 1 and "plan_cached" in warned[0] and "command_buffer" in warned[0]
   # With command buffers already off, the advice to turn them off would be wrong: the warning must
-  # call busy_ms a possible lower bound instead.
+  # say busy_ms may miss kernels instead.
   caplog.clear()
   with caplog.at_level("WARNING"):
     bench._check_trace_coverage(prof, {"plan_cached": 1308},
                                 xla_flags="--xla_foo=1 --xla_gpu_enable_command_buffer=")
   warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
-  assert len(warned) == 1 and "lower bound" in warned[0] and "rerun" not in warned[0]
+  assert len(warned) == 1 and "may miss kernels" in warned[0] and "rerun" not in warned[0]
 
 
 def test_call_timeline_splits_a_call_into_kernels_and_waits():
