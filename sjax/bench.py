@@ -358,10 +358,9 @@ def call_timeline(kernels: list[tuple[str, int, int]], windows: list[tuple[int, 
   name, us: mean wait a call, count: a call}; `gaps`: waits a call; `overlaps`: kernels a call
   (p50) that start before the latest end so far (another stream, or a launch that overlaps its
   predecessor on one stream); `kernels_per_call`: [min, max], equal when the windows cut the trace
-  into calls of one program correctly. A call whose
-  span is its wall time but whose busy time is a third of it is bound by launches or dependencies
-  on the device; a span far below the wall is host time before or after the device runs. None
-  when no window holds a kernel.
+  into calls of one program correctly. A call whose span is its wall time but whose busy time is
+  a third of it is bound by launches or dependencies on the device; a span far below the wall is
+  host time before or after the device runs. None when no window holds a kernel.
   """
   ks = sorted(kernels, key=lambda k: k[1])
   starts = np.array([k[1] for k in ks], dtype=np.int64)
