@@ -10,9 +10,8 @@ One jitted rollout per suite (lax.scan over steps, vmap over the episodes of --t
 tasks); one shard per task, written atomically; a rerun regenerates only the missing or corrupt
 shards. All episodes are kept with their success flag (training filters). The settings are
 recorded in DIR/generation.json first, and a rerun with other settings is an error (its shards
-would mix two datasets). With
---suite=all, task names are prefixed by the suite, and episodes (and qpos states, whose width
-differs per suite) are zero/last-frame padded to the longest.
+would mix two datasets). With --suite=all, task names are prefixed by the suite, and episodes
+(and qpos states, whose width differs per suite) are zero/last-frame padded to the longest.
 """
 
 from __future__ import annotations
