@@ -25,6 +25,7 @@
 #           compile (each rung's JSON is saved as it finishes): the flower-1.0b, pi05-3.5b and
 #           lawam-2.3b ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate
 #           A/B of lawam-2.3b's staircase split rung, lawam-2.3b's traced stages
+#   ladders speed9 without lawam-2.3b: the flower-1.0b and pi05-3.5b ladders alone (~12 min)
 #   speed10 what speed9's numbers ask next (~30 min): vanilla with the paper's 5 Euler steps a
 #           chunk (vanilla10x5, vanilla50x5; split, fused) for all three hosts, lawam-2.3b's stages
 #           traced with command buffers off (with them on, the trace saw ~5% of the kernels: a CUDA
@@ -163,6 +164,12 @@ print(' '.join('--%s=%s' % (o, str(x).lower() if isinstance(x, bool) else x)
     for p in pi05-3.5b flower-1.0b; do
       run "${p%%-*}_ladder" 200 python3 -m experiments.bench --preset=$p --schedules=staircase \
         --rungs=split,fused --warmup=10 --out="$out/bench_${p%%-*}_ladder.json"
+    done
+    ;;
+  ladders)  # the pi05-3.5b and flower-1.0b rows of issue 3's ladder on an H100 (~12 min); speed9 without lawam
+    for p in flower-1.0b:300 pi05-3.5b:400; do
+      run "${p%%-*}_ladder" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
+        --schedules=staircase,vanilla10 --rungs=split,fused --out="$out/bench_${p%%-*}_ladder.json"
     done
     ;;
   speed9)
