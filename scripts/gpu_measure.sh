@@ -64,6 +64,13 @@ run() {  # run NAME TIMEOUT CMD...: one stage's log and exit code, never stoppin
   tar -czf "$final/$stage.tgz" -C "$out" .
   return $rc
 }
+ladder_runs() {  # ladder_runs PRESET:TIMEOUT...: each preset's ladder (staircase, vanilla10; split, fused)
+  local p
+  for p in "$@"; do
+    run "${p%%-*}_ladder" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
+      --schedules=staircase,vanilla10 --rungs=split,fused --out="$out/bench_${p%%-*}_ladder.json"
+  done
+}
 GRAPHS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUDNN,CUSTOM_CALL,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1"
 case $stage in
   models)  # lawam-2.3b; every op in CUDA graphs when this XLA takes the flag; XLA's defaults if it aborts at once
@@ -167,16 +174,10 @@ print(' '.join('--%s=%s' % (o, str(x).lower() if isinstance(x, bool) else x)
     done
     ;;
   ladders)  # the pi05-3.5b and flower-1.0b rows of issue 3's ladder on an H100 (~12 min); speed9 without lawam
-    for p in flower-1.0b:300 pi05-3.5b:400; do
-      run "${p%%-*}_ladder" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
-        --schedules=staircase,vanilla10 --rungs=split,fused --out="$out/bench_${p%%-*}_ladder.json"
-    done
+    ladder_runs flower-1.0b:300 pi05-3.5b:400
     ;;
   speed9)
-    for p in flower-1.0b:300 pi05-3.5b:400 lawam-2.3b:400; do
-      run "${p%%-*}_ladder" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
-        --schedules=staircase,vanilla10 --rungs=split,fused --out="$out/bench_${p%%-*}_ladder.json"
-    done
+    ladder_runs flower-1.0b:300 pi05-3.5b:400 lawam-2.3b:400
     run lawam_nodonate 180 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
       --rungs=split --nodonate --out="$out/bench_lawam_nodonate.json"
     run lawam_profile 240 python3 -m experiments.bench --preset=lawam-2.3b --stages --profile \
