@@ -191,13 +191,18 @@ def pack_episodes(traj: dict[str, np.ndarray], success, task_index: int, t_max: 
   done = np.asarray(traj["done"])
   n = done.shape[0]
   length = np.where(done.any(1), done.argmax(1) + 1, done.shape[1]).astype(np.int32)
-  arrays = {k: np.asarray(traj[k]) for k in ("images", "proprio", "actions", "states")}
-  arrays["states"] = arrays["states"].astype(np.float32)
-  steps = np.minimum(np.arange(t_max)[None], length[:, None] - 1)  # repeat the last valid frame
-  for k in arrays:
-    arrays[k] = np.take_along_axis(arrays[k], steps.reshape(steps.shape + (1,) * (arrays[k].ndim - 2)), 1)
-  if arrays["states"].shape[-1] < nq_max:
-    arrays["states"] = np.pad(arrays["states"], ((0, 0), (0, 0), (0, nq_max - arrays["states"].shape[-1])))
+  arrays = {}
+  for k in ("images", "proprio", "actions", "states"):
+    src = np.asarray(traj[k])
+    width = max(nq_max, src.shape[-1]) if k == "states" else src.shape[-1]
+    dst = np.empty((n, t_max) + src.shape[2:-1] + (width,), np.float32 if k == "states" else src.dtype)
+    dst[..., src.shape[-1]:] = 0  # states: zero columns up to the widest suite's qpos
+    # Slice copies, one episode at a time: a gather (take_along_axis) over a shard's ~370 MB of
+    # images took ~6 s and was most of the GPU data stage (forty-ninth session).
+    for i, last in enumerate(length):
+      dst[i, :last, ..., :src.shape[-1]] = src[i, :last]
+      dst[i, last:, ..., :src.shape[-1]] = src[i, last - 1]  # repeat the last valid frame
+    arrays[k] = dst
   arrays.update(length=length, task_id=np.full((n,), task_index, np.int32),
                 success=np.asarray(success, bool).reshape(n))
   return arrays

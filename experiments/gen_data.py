@@ -16,6 +16,7 @@ would mix two datasets). With --suite=all, task names are prefixed by the suite,
 
 from __future__ import annotations
 
+import concurrent.futures
 import os
 import time
 
@@ -176,39 +177,52 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
   # the shard's own (fold_in(seed, index)), so a call of many tasks runs the episodes one task a
   # call would (bitwise on the CPU; a GPU may compile another batch size to other kernels); on a
   # GPU one call of a suite's tasks fills the device where one task idles it. A call's shards are
-  # written when it returns, so a run killed mid-call redoes that call's tasks on resume.
+  # written after it returns, so a run killed mid-call redoes that call's tasks on resume.
   calls = []
   for s in dict.fromkeys(items[i][0] for i in pending):
     mine = [i for i in pending if items[i][0] == s]
     size = len(mine) if tasks_per_call == 0 else tasks_per_call
     calls += [mine[j:j + size] for j in range(0, len(mine), size)]
   start, written = time.time(), 0
-  while calls:
-    group = calls.pop(0)
-    keys = jnp.concatenate([jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), n)
-                            for i in group])
-    task_ids = jnp.asarray(np.repeat([items[i][1] for i in group], n), jnp.int32)
-    try:
-      final, traj = rollout_of(items[group[0]][0])(keys, task_ids)
-      traj, success = jax.tree.map(np.asarray, traj), np.asarray(final.success)
-    except jax.errors.JaxRuntimeError as err:
-      if len(group) == 1 or not any(m in str(err).lower() for m in _OUT_OF_MEMORY):
-        raise
-      logging.warning("a call of %d tasks ran out of device memory: one task a call from here on",
-                      len(group))
-      calls = [[i] for g in [group] + calls for i in g]
-      continue
-    written += len(group)  # the ETA is per call: a call's shards finish together
-    elapsed = time.time() - start
-    for j, index in enumerate(group):
-      part = slice(j * n, (j + 1) * n)
-      arrays = dataset.pack_episodes(jax.tree.map(lambda a: a[part], traj), success[part], index,
-                                     t_max, nq_max)
-      dataset.write_shard(out, index, arrays)
-      successes[index], first_frames[index] = arrays["success"], arrays["images"][0, 0]
-      logging.info("shard %d/%d %s: success %.2f, %.1f s, ETA %.0f s", index + 1, len(items),
-                   items[index][2], arrays["success"].mean(), elapsed,
-                   elapsed / written * (len(pending) - written))
+
+  def save(index, traj, success, elapsed, done):  # on the writer thread
+    arrays = dataset.pack_episodes(traj, success, index, t_max, nq_max)
+    dataset.write_shard(out, index, arrays)
+    successes[index], first_frames[index] = arrays["success"], arrays["images"][0, 0]
+    logging.info("shard %d/%d %s: success %.2f, %.1f s, ETA %.0f s", index + 1, len(items),
+                 items[index][2], arrays["success"].mean(), elapsed,
+                 elapsed / done * (len(pending) - done))
+
+  # One writer thread packs and writes a call's shards while the next call runs on the device
+  # (numpy copies and file writes release the GIL). Waiting for the previous call's shards before
+  # queueing a call's keeps at most two calls' trajectories on the host.
+  writer, queued = concurrent.futures.ThreadPoolExecutor(1, "gen_data-writer"), []
+  try:
+    while calls:
+      group = calls.pop(0)
+      keys = jnp.concatenate([jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), n)
+                              for i in group])
+      task_ids = jnp.asarray(np.repeat([items[i][1] for i in group], n), jnp.int32)
+      try:
+        final, traj = rollout_of(items[group[0]][0])(keys, task_ids)
+        traj, success = jax.tree.map(np.asarray, traj), np.asarray(final.success)
+      except jax.errors.JaxRuntimeError as err:
+        if len(group) == 1 or not any(m in str(err).lower() for m in _OUT_OF_MEMORY):
+          raise
+        logging.warning("a call of %d tasks ran out of device memory: one task a call from here on",
+                        len(group))
+        calls = [[i] for g in [group] + calls for i in g]
+        continue
+      written += len(group)  # the ETA is per call: a call's shards finish together
+      for f in queued:
+        f.result()  # raises a write's error here
+      queued = [writer.submit(save, index, jax.tree.map(lambda a: a[j * n:(j + 1) * n], traj),
+                              success[j * n:(j + 1) * n], time.time() - start, written)
+                for j, index in enumerate(group)]
+    for f in queued:
+      f.result()
+  finally:
+    writer.shutdown(wait=True)  # a failed call still saves the shards of the calls before it
   successes = [successes[i] for i in range(len(items))]
   first_frames = [first_frames[i] for i in range(len(items))]
   any_env = next(iter(suite_envs.values()))

@@ -25,7 +25,8 @@
 #           compile (each rung's JSON is saved as it finishes): the flower-1.0b, pi05-3.5b and
 #           lawam-2.3b ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate
 #           A/B of lawam-2.3b's staircase split rung, lawam-2.3b's traced stages
-#   ladders speed9 without lawam-2.3b: the flower-1.0b and pi05-3.5b ladders alone (~12 min)
+#   ladders speed9 without lawam-2.3b: the flower-1.0b and pi05-3.5b ladders alone (~16 min; on an
+#           H200 in the forty-ninth session flower's took ~400 s and pi05's ~410 s)
 #   speed10 what speed9's numbers ask next (~30 min): vanilla with the paper's 5 Euler steps a
 #           chunk (vanilla10x5, vanilla50x5; split, fused) for all three hosts, lawam-2.3b's stages
 #           traced with command buffers off (with them on, the trace saw ~5% of the kernels: a CUDA
@@ -173,11 +174,11 @@ print(' '.join('--%s=%s' % (o, str(x).lower() if isinstance(x, bool) else x)
         --rungs=split,fused --warmup=10 --out="$out/bench_${p%%-*}_ladder.json"
     done
     ;;
-  ladders)  # the pi05-3.5b and flower-1.0b rows of issue 3's ladder on an H100 (~12 min); speed9 without lawam
-    ladder_runs flower-1.0b:300 pi05-3.5b:400
+  ladders)  # the pi05-3.5b and flower-1.0b rows of issue 3's ladder on an H100 (~16 min); speed9 without lawam
+    ladder_runs flower-1.0b:450 pi05-3.5b:520
     ;;
   speed9)
-    ladder_runs flower-1.0b:300 pi05-3.5b:400 lawam-2.3b:400
+    ladder_runs flower-1.0b:450 pi05-3.5b:520 lawam-2.3b:400
     run lawam_nodonate 180 python3 -m experiments.bench --preset=lawam-2.3b --schedules=staircase \
       --rungs=split --nodonate --out="$out/bench_lawam_nodonate.json"
     run lawam_profile 240 python3 -m experiments.bench --preset=lawam-2.3b --stages --profile \

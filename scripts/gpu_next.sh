@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # scripts/gpu_next.sh LEFT: a lease's first call, on the device. LEFT is the device seconds `status`
-# reported before the call. It launches, as a daemon that outlives the call, BUILD_NOTES Known gaps
-# item 1's converse test (four suites at the spatial-only exposure; ~16.5 min on an H200, ~24 on an
-# H100) when this card can finish it in LEFT, else the pi05-3.5b and flower-1.0b ladders
-# (gpu_measure.sh ladders, ~12 min), then polls as gpu_poll.sh does. Later calls run
-# `bash scripts/gpu_poll.sh 560` alone. PLAN=converse|ladders overrides the choice.
+# reported before the call less ~200 s for the machine's start (the forty-ninth session's start
+# took ~180 s of device time before the command ran). It launches, as a daemon that outlives the
+# call, BUILD_NOTES Known gaps item 1's converse test (four suites at the spatial-only exposure;
+# ~16.5 min on an H200, ~24 on an H100) when this card can finish it in LEFT, else the pi05-3.5b
+# and flower-1.0b ladders (gpu_measure.sh ladders, ~16 min), then polls as gpu_poll.sh does. Later
+# calls run `bash scripts/gpu_poll.sh 560` alone. PLAN=converse|ladders overrides the choice.
 set -u
 left=${1:?usage: scripts/gpu_next.sh LEFT_SECONDS}
 here=${BASH_SOURCE%/*}

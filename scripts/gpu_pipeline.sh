@@ -103,9 +103,10 @@ for o in ${OVERRIDES:-}; do model_overrides="$model_overrides --override=$o"; do
 ev="--episodes_per_task=$EVAL_EPISODES --max_steps=$MAX_STEPS --which=$WHICH"
 gen_max=; [ "$MAX_STEPS" != 0 ] && gen_max=--max_steps=$MAX_STEPS
 data_limit=240; [ "$SUITE" = all ] && data_limit=600
-# TASKS_PER_CALL: gen_data's tasks a rollout call; 0, a suite's tasks in one call, fills a GPU that
-# one task's 50 episodes leave idle (gen_data falls back to one task a call if memory runs out).
-TASKS_PER_CALL=${TASKS_PER_CALL:-0}
+# TASKS_PER_CALL: gen_data's tasks a rollout call (0: a suite's tasks in one call). One: the four
+# suites' data took 404 s so (H100, thirty-eighth session) and 549 s in suite calls (H200,
+# forty-ninth), where the host's packing of each shard, not the device, was most of the time.
+TASKS_PER_CALL=${TASKS_PER_CALL:-1}
 tr="--preset=$PRESET $model_overrides --data=$data --pretrained=$pre --batch_size=$BATCH --eval_every=1000 --save_every=1000 --log_every=50"
 run data $data_limit $PY -m experiments.gen_data --suite=$SUITE $scenes --episodes_per_task=$DATA_EPISODES \
     --image_size=$image --out=$data ${TASKS:+--tasks=$TASKS} $gen_max --tasks_per_call=$TASKS_PER_CALL \

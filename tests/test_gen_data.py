@@ -157,3 +157,30 @@ def test_a_call_out_of_device_memory_falls_back_to_one_task_a_call(generated, tm
     np.testing.assert_array_equal(got["actions"], want["actions"])
   with pytest.raises(ValueError, match="tasks_per_call"):
     gen_data.generate(suite="goal", episodes_per_task=2, out=str(tmp_path / "d"), tasks_per_call=-1)
+
+
+def test_a_failed_call_keeps_the_shards_of_the_calls_before_it(generated, tmp_path):
+  # A call's shards are written on a writer thread while the next call runs: when that next call
+  # fails, its error must reach the caller and the finished call's shards must still be on disk.
+  import jax  # pylint: disable=g-import-not-at-top
+  out, _, cache = generated
+  (key, fn), = [(k, f) for k, f in cache.items() if k[0] == "goal"]
+  calls = []
+
+  def second_fails(keys, task_ids):
+    calls.append(keys.shape[0])
+    if len(calls) == 2:
+      raise jax.errors.JaxRuntimeError("INTERNAL: the device went away")
+    return fn(keys, task_ids)
+
+  cache[key] = second_fails
+  d = tmp_path / "e"
+  try:
+    with pytest.raises(jax.errors.JaxRuntimeError, match="went away"):
+      gen_data.generate(suite="goal", episodes_per_task=2, out=str(d), seed=0, image_size=16,
+                        max_steps=80, tasks=GOAL_TASKS[:2], tasks_per_call=1, _cache=cache)
+  finally:
+    cache[key] = fn
+  assert calls == [2, 2]
+  assert sorted(p.name for p in d.glob("shard-*")) == ["shard-00000.npz"]
+  np.testing.assert_array_equal(_shards(str(d), [0])[0]["images"], _shards(out, [0])[0]["images"])
