@@ -47,8 +47,8 @@ _LEVEL = flags.DEFINE_integer("level", 2, "Perturbation level, 1..3.", lower_bou
 EXPERTS = {"script": expert_lib.make, "reactive": reactive.make}
 _EXPERT = flags.DEFINE_enum("expert", "script", list(EXPERTS), "The demonstrating expert.")
 _TASKS_PER_CALL = flags.DEFINE_integer(
-    "tasks_per_call", 1, "Tasks of one suite per rollout call (0: all of the suite's missing ones, "
-    "for a GPU, where one task's episodes leave the device idle); the episodes' keys are the same.",
+    "tasks_per_call", 1, "Tasks of one suite per rollout call (0: all of the suite's missing ones; "
+    "not faster on an H200, BUILD_NOTES forty-ninth session); the episodes' keys are the same.",
     lower_bound=0)
 _EXEC_NOISE = flags.DEFINE_float("exec_noise", 0.0, "Std of Gaussian noise added to the executed motion "
                                  "(action units); the labels stay the expert's own actions, so the "
@@ -175,9 +175,9 @@ def generate(*, suite: str, episodes_per_task: int, out: str, seed: int = 0, dyn
 
   # Calls of up to tasks_per_call missing tasks of one suite (0: all of them). Episode keys stay
   # the shard's own (fold_in(seed, index)), so a call of many tasks runs the episodes one task a
-  # call would (bitwise on the CPU; a GPU may compile another batch size to other kernels); on a
-  # GPU one call of a suite's tasks fills the device where one task idles it. A call's shards are
-  # written after it returns, so a run killed mid-call redoes that call's tasks on resume.
+  # call would (bitwise on the CPU; a GPU may compile another batch size to other kernels). A
+  # call's shards are written after it returns, so a run killed mid-call redoes that call's tasks
+  # on resume.
   calls = []
   for s in dict.fromkeys(items[i][0] for i in pending):
     mine = [i for i in pending if items[i][0] == s]

@@ -1,7 +1,9 @@
 """gen_data end to end on the goal suite: the expert solves every task, the dataset loads, resume works."""
 
+import contextlib
 import os
 
+import jax
 import numpy as np
 import pytest
 
@@ -12,6 +14,17 @@ GOAL_TASKS = [t.name for t in tasks.get_suite("goal").tasks]
 
 
 # `generated` (the goal dataset, session-wide) is in conftest.py.
+
+
+@contextlib.contextmanager
+def _goal_rollout_wrapped(cache, wrap):
+  """Within the block gen_data's compiled goal rollout is wrap(rollout); restored after."""
+  (key, fn), = [(k, f) for k, f in cache.items() if k[0] == "goal"]
+  cache[key] = wrap(fn)
+  try:
+    yield
+  finally:
+    cache[key] = fn
 
 
 def test_gen_data_writes_a_dataset_that_load_accepts(generated):
@@ -135,23 +148,21 @@ def test_tasks_in_one_call_write_the_shards_one_task_a_call_writes(generated, tm
 
 
 def test_a_call_out_of_device_memory_falls_back_to_one_task_a_call(generated, tmp_path):
-  import jax  # pylint: disable=g-import-not-at-top
   out, _, cache = generated
-  (key, fn), = [(k, f) for k, f in cache.items() if k[0] == "goal"]
   calls = []
 
-  def tight(keys, task_ids):  # a device that holds one task's episodes, not two
-    calls.append(keys.shape[0])
-    if keys.shape[0] > 2:
-      raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate")
-    return fn(keys, task_ids)
+  def tight(fn):  # a device that holds one task's episodes, not two
+    def call(keys, task_ids):
+      calls.append(keys.shape[0])
+      if keys.shape[0] > 2:
+        raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate")
+      return fn(keys, task_ids)
+    return call
 
-  cache[key] = tight
-  try:  # two calls of two tasks planned: after the first fails, every call is one task
+  # Two calls of two tasks planned: after the first fails, every call is one task.
+  with _goal_rollout_wrapped(cache, tight):
     gen_data.generate(suite="goal", episodes_per_task=2, out=str(tmp_path / "c"), seed=0,
                       image_size=16, max_steps=80, tasks=GOAL_TASKS[:4], tasks_per_call=2, _cache=cache)
-  finally:
-    cache[key] = fn
   assert calls == [4, 2, 2, 2, 2]
   for got, want in zip(_shards(str(tmp_path / "c"), range(4)), _shards(out, range(4))):
     np.testing.assert_array_equal(got["actions"], want["actions"])
@@ -162,25 +173,22 @@ def test_a_call_out_of_device_memory_falls_back_to_one_task_a_call(generated, tm
 def test_a_failed_call_keeps_the_shards_of_the_calls_before_it(generated, tmp_path):
   # A call's shards are written on a writer thread while the next call runs: when that next call
   # fails, its error must reach the caller and the finished call's shards must still be on disk.
-  import jax  # pylint: disable=g-import-not-at-top
   out, _, cache = generated
-  (key, fn), = [(k, f) for k, f in cache.items() if k[0] == "goal"]
   calls = []
 
-  def second_fails(keys, task_ids):
-    calls.append(keys.shape[0])
-    if len(calls) == 2:
-      raise jax.errors.JaxRuntimeError("INTERNAL: the device went away")
-    return fn(keys, task_ids)
+  def second_fails(fn):
+    def call(keys, task_ids):
+      calls.append(keys.shape[0])
+      if len(calls) == 2:
+        raise jax.errors.JaxRuntimeError("INTERNAL: the device went away")
+      return fn(keys, task_ids)
+    return call
 
-  cache[key] = second_fails
   d = tmp_path / "e"
-  try:
+  with _goal_rollout_wrapped(cache, second_fails):
     with pytest.raises(jax.errors.JaxRuntimeError, match="went away"):
       gen_data.generate(suite="goal", episodes_per_task=2, out=str(d), seed=0, image_size=16,
                         max_steps=80, tasks=GOAL_TASKS[:2], tasks_per_call=1, _cache=cache)
-  finally:
-    cache[key] = fn
   assert calls == [2, 2]
   assert sorted(p.name for p in d.glob("shard-*")) == ["shard-00000.npz"]
   np.testing.assert_array_equal(_shards(str(d), [0])[0]["images"], _shards(out, [0])[0]["images"])
