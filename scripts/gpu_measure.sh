@@ -26,7 +26,8 @@
 #           lawam-2.3b ladders (staircase, vanilla10; split, fused; carry donated), the --nodonate
 #           A/B of lawam-2.3b's staircase split rung, lawam-2.3b's traced stages
 #   ladders speed9 without lawam-2.3b: the flower-1.0b and pi05-3.5b ladders alone (~16 min; on an
-#           H200 in the forty-ninth session flower's took ~400 s and pi05's ~410 s)
+#           H200 in the forty-ninth session flower's took ~400 s and pi05's ~410 s); RUNGS=split:
+#           the split rungs alone, pi05-3.5b first (~11 min)
 #   speed10 what speed9's numbers ask next (~30 min): vanilla with the paper's 5 Euler steps a
 #           chunk (vanilla10x5, vanilla50x5; split, fused) for all three hosts, lawam-2.3b's stages
 #           traced with command buffers off (with them on, the trace saw ~5% of the kernels: a CUDA
@@ -65,11 +66,11 @@ run() {  # run NAME TIMEOUT CMD...: one stage's log and exit code, never stoppin
   tar -czf "$final/$stage.tgz" -C "$out" .
   return $rc
 }
-ladder_runs() {  # ladder_runs PRESET:TIMEOUT...: each preset's ladder (staircase, vanilla10; split, fused)
+ladder_runs() {  # ladder_runs PRESET:TIMEOUT...: each preset's ladder (staircase, vanilla10; RUNGS or split, fused)
   local p
   for p in "$@"; do
     run "${p%%-*}_ladder" "${p##*:}" python3 -m experiments.bench --preset="${p%%:*}" \
-      --schedules=staircase,vanilla10 --rungs=split,fused --out="$out/bench_${p%%-*}_ladder.json"
+      --schedules=staircase,vanilla10 --rungs="${RUNGS:-split,fused}" --out="$out/bench_${p%%-*}_ladder.json"
   done
 }
 GRAPHS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUDNN,CUSTOM_CALL,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1"
@@ -174,8 +175,11 @@ print(' '.join('--%s=%s' % (o, str(x).lower() if isinstance(x, bool) else x)
         --rungs=split,fused --warmup=10 --out="$out/bench_${p%%-*}_ladder.json"
     done
     ;;
-  ladders)  # the pi05-3.5b and flower-1.0b rows of issue 3's ladder on an H100 (~16 min); speed9 without lawam
-    ladder_runs flower-1.0b:450 pi05-3.5b:520
+  ladders)  # the pi05-3.5b and flower-1.0b rows of issue 3's ladder on an H100 (~16 min); speed9 without lawam.
+    # RUNGS=split, for a lease of ~11 min: the split rungs alone, pi05-3.5b first (on the forty-ninth
+    # session's H200 its init and split rungs took ~290 s, flower-1.0b's ~285 s).
+    if [ "${RUNGS:-}" = split ]; then ladder_runs pi05-3.5b:330 flower-1.0b:320
+    else ladder_runs flower-1.0b:450 pi05-3.5b:520; fi
     ;;
   speed9)
     ladder_runs flower-1.0b:450 pi05-3.5b:520 lawam-2.3b:400
