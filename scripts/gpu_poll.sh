@@ -5,7 +5,8 @@ lim=${1:-560}; t0=$(date +%s)
 while :; do
   cp /tmp/g/pipe.log "$OUT/" 2>/dev/null
   [ -d /tmp/p/root ] && bash "${BASH_SOURCE%/*}/pack_small.sh" /tmp/p/root /tmp/g/live.tgz && cp /tmp/g/live.tgz "$OUT/"
-  for f in /tmp/g/run/*.tgz; do [ -e "$f" ] && cp "$f" "$OUT/"; done
+  # live.log: the running bench's log, so a ladder cut mid-preset still returns its finished rungs
+  for f in /tmp/g/run/*.tgz /tmp/g/run/live.log; do [ -e "$f" ] && cp "$f" "$OUT/"; done
   [ -e /tmp/g/done ] && break
   [ $(( $(date +%s) - t0 )) -ge "$lim" ] && break
   sleep 10
